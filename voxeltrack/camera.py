@@ -1,0 +1,170 @@
+"""Pinhole cameras with OpenCV distortion, and projection of many points at once.
+
+Conventions, written once for the whole project:
+
+- World frame: the calibration's own world frame, in millimetres. Loaders scale cm or m to mm and never rotate;
+  where the world's up axis is not +z the capture space carries the rotation (see ``volume.Space``).
+- Camera frame: OpenCV's. x right, y down, z forward; ``points_cam = R @ points_world + t`` (t in mm).
+  The camera centre in world coordinates is ``-R.T @ t``.
+- Image pixels: origin at the centre of the top-left pixel, u to the right, v down (OpenCV's convention).
+  An image of width W covers u in [-0.5, W - 0.5].
+- Distortion: OpenCV's model with coefficients (k1, k2, p1, p2, k3).
+- Heatmaps of size (h, w) for an image of size (H, W) tile the same area, so a pixel coordinate maps to
+  heatmap coordinates by ``u_h = (u + 0.5) * w / W - 0.5``. Sampling heatmaps therefore uses
+  ``grid_sample(..., align_corners=False)`` with ``x_norm = (u + 0.5) / W * 2 - 1``, which does not depend on the
+  heatmap's resolution at all (``normalized_pixels``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+# Beyond this normalised radius (|x/z|, |y/z|) the distortion polynomial is not trusted: it can fold far-away
+# points back into the image. Points past it are reported as not visible.
+_MAX_NORMALISED_RADIUS = 2.5
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One calibrated camera. Units: pixels for ``K`` and ``image_size``, mm for ``t``.
+
+    ``R`` (3, 3) and ``t`` (3,) map world to camera: ``points_cam = R @ X + t``.
+    ``image_size`` is (W, H) of the full image the intrinsics belong to.
+    """
+
+    name: str
+    K: np.ndarray  # (3, 3)
+    R: np.ndarray  # (3, 3) world -> camera
+    t: np.ndarray  # (3,) mm
+    image_size: tuple[int, int]  # (W, H)
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))  # (5,) k1 k2 p1 p2 k3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "K", np.asarray(self.K, dtype=np.float64).reshape(3, 3))
+        object.__setattr__(self, "R", np.asarray(self.R, dtype=np.float64).reshape(3, 3))
+        object.__setattr__(self, "t", np.asarray(self.t, dtype=np.float64).reshape(3))
+        dist = np.zeros(5)
+        given = np.asarray(self.dist, dtype=np.float64).reshape(-1)[:5]
+        dist[: given.size] = given
+        object.__setattr__(self, "dist", dist)
+        w, h = self.image_size
+        object.__setattr__(self, "image_size", (int(w), int(h)))
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in world coordinates, mm. (3,)"""
+        return -self.R.T @ self.t
+
+    @property
+    def optical_axis(self) -> np.ndarray:
+        """Unit viewing direction in world coordinates. (3,)"""
+        return self.R[2].copy()
+
+    def scaled(self, new_size: tuple[int, int]) -> Camera:
+        """The same camera for the image resized to ``new_size`` (W, H); keeps the pixel-centre convention."""
+        sx = new_size[0] / self.image_size[0]
+        sy = new_size[1] / self.image_size[1]
+        K = self.K.copy()
+        K[0, 0] *= sx
+        K[0, 1] *= sx
+        K[1, 1] *= sy
+        # u' + 0.5 = (u + 0.5) * s  =>  cx' = (cx + 0.5) * s - 0.5
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+        return replace(self, K=K, image_size=(int(new_size[0]), int(new_size[1])))
+
+
+def project(camera: Camera, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project world points (..., 3) in mm to pixels (..., 2).
+
+    Returns ``(pixels, depth)``; depth is z in the camera frame, mm. Points with depth <= 0 get garbage pixels:
+    check ``visible`` or the depth before using them.
+    """
+    dtype = points_world.dtype
+    R = torch.as_tensor(camera.R, dtype=dtype)
+    t = torch.as_tensor(camera.t, dtype=dtype)
+    points_cam = points_world @ R.T + t  # (..., 3)
+    depth = points_cam[..., 2]
+    z = depth.clamp(min=1e-6)
+    x = points_cam[..., 0] / z
+    y = points_cam[..., 1] / z
+    k1, k2, p1, p2, k3 = (float(c) for c in camera.dist)
+    if any((k1, k2, p1, p2, k3)):
+        # Clamp so a point far outside the field of view cannot wrap around through the polynomial.
+        x = x.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
+        y = y.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = xd, yd
+    K = camera.K
+    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    v = K[1, 1] * y + K[1, 2]
+    return torch.stack([u, v], dim=-1), depth
+
+
+def visible(camera: Camera, points_world: torch.Tensor, *, margin: float = 0.0) -> torch.Tensor:
+    """Whether each world point (..., 3) is in front of the camera and inside the image (bool, (...))."""
+    pixels, depth = project(camera, points_world)
+    R = torch.as_tensor(camera.R, dtype=points_world.dtype)
+    t = torch.as_tensor(camera.t, dtype=points_world.dtype)
+    points_cam = points_world @ R.T + t
+    z = depth.clamp(min=1e-6)
+    in_fov = (points_cam[..., 0].abs() / z < _MAX_NORMALISED_RADIUS) & (
+        points_cam[..., 1].abs() / z < _MAX_NORMALISED_RADIUS
+    )
+    w, h = camera.image_size
+    inside = (
+        (pixels[..., 0] >= -0.5 - margin)
+        & (pixels[..., 0] <= w - 0.5 + margin)
+        & (pixels[..., 1] >= -0.5 - margin)
+        & (pixels[..., 1] <= h - 0.5 + margin)
+    )
+    return (depth > 1.0) & in_fov & inside
+
+
+def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
+    """Pixels (..., 2) -> grid_sample coordinates in [-1, 1] for ``align_corners=False`` (see module doc)."""
+    w, h = camera.image_size
+    scale = torch.tensor([2.0 / w, 2.0 / h], dtype=pixels.dtype)
+    return (pixels + 0.5) * scale - 1.0
+
+
+def to_heatmap_pixels(pixels: torch.Tensor | np.ndarray, image_size: tuple[int, int], heatmap_size: tuple[int, int]):
+    """Image pixels (..., 2) -> heatmap pixels for a heatmap of (w, h) tiling an image of (W, H)."""
+    sx = heatmap_size[0] / image_size[0]
+    sy = heatmap_size[1] / image_size[1]
+    u = (pixels[..., 0] + 0.5) * sx - 0.5
+    v = (pixels[..., 1] + 0.5) * sy - 0.5
+    if isinstance(pixels, torch.Tensor):
+        return torch.stack([u, v], dim=-1)
+    return np.stack([u, v], axis=-1)
+
+
+def look_at(
+    name: str,
+    center: np.ndarray,
+    target: np.ndarray,
+    *,
+    focal: float,
+    image_size: tuple[int, int],
+    up: np.ndarray | None = None,
+) -> Camera:
+    """A distortion-free camera at ``center`` (mm) looking at ``target``; world up defaults to +z."""
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
+    center = np.asarray(center, dtype=np.float64)
+    forward = np.asarray(target, dtype=np.float64) - center
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-6:  # looking straight along up: any right vector will do
+        right = np.cross(forward, np.array([1.0, 0.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    R = np.stack([right, down, forward])  # rows: camera axes in world coordinates
+    w, h = image_size
+    K = np.array([[focal, 0.0, (w - 1) / 2], [0.0, focal, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    return Camera(name=name, K=K, R=R, t=-R @ center, image_size=(w, h))

@@ -1,0 +1,134 @@
+"""Joint sets, bones and conversions between 2D detector layouts and the paper's 15 joints.
+
+The project's joint set is the paper's (CMU Panoptic's 15 body joints, in this order); every 3D pose, heatmap
+channel and tracks.json file uses it. Detector layouts are converted on load: a target joint that the layout
+lacks (the neck of COCO-17, the mid-hip of COCO-17/18) is the mean of its sources, scored by their minimum.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+JOINTS: tuple[str, ...] = (
+    "neck",
+    "nose",
+    "mid_hip",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
+)
+NUM_JOINTS = len(JOINTS)
+J = {name: i for i, name in enumerate(JOINTS)}
+ROOT = J["mid_hip"]
+
+BONES: tuple[tuple[int, int], ...] = tuple(
+    (J[a], J[b])
+    for a, b in (
+        ("neck", "nose"),
+        ("neck", "mid_hip"),
+        ("neck", "l_shoulder"),
+        ("l_shoulder", "l_elbow"),
+        ("l_elbow", "l_wrist"),
+        ("neck", "r_shoulder"),
+        ("r_shoulder", "r_elbow"),
+        ("r_elbow", "r_wrist"),
+        ("mid_hip", "l_hip"),
+        ("l_hip", "l_knee"),
+        ("l_knee", "l_ankle"),
+        ("mid_hip", "r_hip"),
+        ("r_hip", "r_knee"),
+        ("r_knee", "r_ankle"),
+    )
+)
+
+# Index permutation that mirrors a pose left <-> right (used for flips and for simulated left/right swaps).
+FLIP: tuple[int, ...] = tuple(
+    J[name.replace("l_", "r_", 1)] if name.startswith("l_")
+    else J[name.replace("r_", "l_", 1)] if name.startswith("r_")
+    else J[name]
+    for name in JOINTS
+)
+
+LAYOUT_JOINTS: dict[str, tuple[str, ...]] = {
+    "panoptic15": JOINTS,
+    "coco17": (
+        "nose", "l_eye", "r_eye", "l_ear", "r_ear", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow",
+        "l_wrist", "r_wrist", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle",
+    ),
+    "coco18": (
+        "nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow", "l_wrist", "r_hip",
+        "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "r_eye", "l_eye", "r_ear", "l_ear",
+    ),
+    "body25": (
+        "nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow", "l_wrist", "mid_hip",
+        "r_hip", "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "r_eye", "l_eye", "r_ear", "l_ear",
+        "l_big_toe", "l_small_toe", "l_heel", "r_big_toe", "r_small_toe", "r_heel",
+    ),
+}
+LAYOUTS = tuple(LAYOUT_JOINTS)
+
+# Joints a layout may lack, and what stands in for them.
+_DERIVED = {"neck": ("l_shoulder", "r_shoulder"), "mid_hip": ("l_hip", "r_hip")}
+
+
+def layout_sources(layout: str) -> tuple[tuple[int, ...], ...]:
+    """For each of the 15 joints, the indices in ``layout`` whose mean gives it."""
+    if layout not in LAYOUT_JOINTS:
+        raise ValueError(f"unknown joint layout {layout!r}; valid layouts: {', '.join(LAYOUTS)}")
+    names = LAYOUT_JOINTS[layout]
+    index = {n: i for i, n in enumerate(names)}
+    sources = []
+    for joint in JOINTS:
+        if joint in index:
+            sources.append((index[joint],))
+        else:
+            sources.append(tuple(index[s] for s in _DERIVED[joint]))
+    return tuple(sources)
+
+
+def convert_keypoints(keypoints: np.ndarray, layout: str) -> np.ndarray:
+    """Keypoints (..., K, 3) as (x, y, score) in ``layout`` -> (..., 15, 3) in the paper's joint set.
+
+    A derived joint is scored by the minimum of its sources, so it is 'not detected' (0) when any source is.
+    """
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    sources = layout_sources(layout)
+    expected = len(LAYOUT_JOINTS[layout])
+    if keypoints.shape[-2] != expected:
+        raise ValueError(f"layout {layout!r} has {expected} joints, got {keypoints.shape[-2]}")
+    out = np.zeros((*keypoints.shape[:-2], NUM_JOINTS, 3))
+    for j, src in enumerate(sources):
+        picked = keypoints[..., list(src), :]
+        out[..., j, :2] = picked[..., :2].mean(axis=-2)
+        out[..., j, 2] = picked[..., 2].min(axis=-1)
+    return out
+
+
+def convert_candidates(candidates: list[list[list[float]]], layout: str) -> list[np.ndarray]:
+    """Ungrouped peaks, one list of (x, y, score) per joint of ``layout`` -> one (N, 3) array per joint of 15.
+
+    A derived joint of ungrouped peaks cannot be averaged (nothing says which peaks belong together), so it takes
+    the peaks of all its sources, which is what a heatmap of that joint would roughly show.
+    """
+    sources = layout_sources(layout)
+    expected = len(LAYOUT_JOINTS[layout])
+    if len(candidates) != expected:
+        raise ValueError(f"layout {layout!r} has {expected} joints, got {len(candidates)} candidate lists")
+    per_joint = [np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in candidates]
+    return [np.concatenate([per_joint[s] for s in src], axis=0) for src in sources]
+
+
+def bone_lengths(poses: np.ndarray) -> np.ndarray:
+    """Bone lengths (..., len(BONES)) of poses (..., 15, 3)."""
+    a = np.array([b[0] for b in BONES])
+    b = np.array([b[1] for b in BONES])
+    return np.linalg.norm(poses[..., a, :] - poses[..., b, :], axis=-1)

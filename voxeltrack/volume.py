@@ -1,0 +1,159 @@
+"""Capture space, voxel grids and back-projection of 2D heatmaps into a feature volume.
+
+Space frame: x and y span the floor, z points up, origin at the space's centre; it is tied to the world by
+``R_world_space`` (identity for z-up worlds such as Shelf/Campus; a rotation for y-down worlds such as CMU
+Panoptic's). Units are mm throughout.
+
+Voxel (i, j, k) covers ``[lo + i * s, lo + (i + 1) * s)`` along each axis, with ``lo = -size / 2`` and
+``s = size / shape``; its centre is ``lo + (i + 0.5) * s``. Volumes are indexed ``[..., X, Y, Z]``.
+
+A voxel's feature is the mean of the heatmaps sampled at its projection over the views that see it; a voxel
+seen by fewer than ``min_views`` views gets 0, because a single view says nothing about depth and would fill
+the space with rays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .camera import Camera, normalized_pixels, project, visible
+
+# Features below this are set to zero: the paper's sparsity threshold.
+ACTIVE_THRESHOLD = 0.15
+
+
+@dataclass(frozen=True)
+class Space:
+    """A box of the world divided into voxels. ``center`` in world mm, ``size`` in mm along the space axes."""
+
+    center: np.ndarray  # (3,) world, mm
+    size: np.ndarray  # (3,) mm, along space x, y (floor) and z (up)
+    shape: tuple[int, int, int]  # (X, Y, Z)
+    R_world_space: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) space axes -> world axes
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", np.asarray(self.center, dtype=np.float64).reshape(3))
+        object.__setattr__(self, "size", np.asarray(self.size, dtype=np.float64).reshape(3))
+        object.__setattr__(self, "shape", tuple(int(s) for s in self.shape))
+        object.__setattr__(self, "R_world_space", np.asarray(self.R_world_space, dtype=np.float64).reshape(3, 3))
+
+    @property
+    def voxel_size(self) -> np.ndarray:
+        """(3,) mm."""
+        return self.size / np.asarray(self.shape)
+
+    @property
+    def num_voxels(self) -> int:
+        return int(np.prod(self.shape))
+
+    @classmethod
+    def with_voxel_size(cls, center, size, voxel_mm: float, *, R_world_space=None) -> Space:
+        """A space whose shape is the size divided by ``voxel_mm`` (size rounded up to whole voxels)."""
+        shape = tuple(int(np.ceil(s / voxel_mm - 1e-9)) for s in np.asarray(size, dtype=np.float64))
+        rot = np.eye(3) if R_world_space is None else R_world_space
+        return cls(center=center, size=np.asarray(shape) * voxel_mm, shape=shape, R_world_space=rot)
+
+    def space_to_world(self, points_space: np.ndarray | torch.Tensor):
+        """Points (..., 3) in the space frame (mm, origin at the centre) -> world mm."""
+        if isinstance(points_space, torch.Tensor):
+            R = torch.as_tensor(self.R_world_space, dtype=points_space.dtype)
+            c = torch.as_tensor(self.center, dtype=points_space.dtype)
+            return points_space @ R.T + c
+        return points_space @ self.R_world_space.T + self.center
+
+    def world_to_space(self, points_world: np.ndarray | torch.Tensor):
+        """World points (..., 3) mm -> space frame (mm, origin at the centre)."""
+        if isinstance(points_world, torch.Tensor):
+            R = torch.as_tensor(self.R_world_space, dtype=points_world.dtype)
+            c = torch.as_tensor(self.center, dtype=points_world.dtype)
+            return (points_world - c) @ R
+        return (points_world - self.center) @ self.R_world_space
+
+    def index_to_world(self, index: np.ndarray | torch.Tensor):
+        """Continuous voxel indices (..., 3) -> world mm; integer indices give voxel centres."""
+        lo = -self.size / 2
+        vs = self.voxel_size
+        if isinstance(index, torch.Tensor):
+            p = (index + 0.5) * torch.as_tensor(vs, dtype=index.dtype) + torch.as_tensor(lo, dtype=index.dtype)
+        else:
+            p = (index + 0.5) * vs + lo
+        return self.space_to_world(p)
+
+    def world_to_index(self, points_world: np.ndarray | torch.Tensor):
+        """World mm (..., 3) -> continuous voxel indices (voxel centres are integers)."""
+        p = self.world_to_space(points_world)
+        lo = -self.size / 2
+        vs = self.voxel_size
+        if isinstance(p, torch.Tensor):
+            return (p - torch.as_tensor(lo, dtype=p.dtype)) / torch.as_tensor(vs, dtype=p.dtype) - 0.5
+        return (p - lo) / vs - 0.5
+
+    def voxel_centers(self, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """World coordinates of all voxel centres, (X, Y, Z, 3)."""
+        axes = [torch.arange(n, dtype=torch.float64) for n in self.shape]
+        index = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1)
+        return self.index_to_world(index).to(dtype)
+
+    def contains(self, points_world: np.ndarray) -> np.ndarray:
+        """Whether world points (..., 3) lie inside the space (bool, (...))."""
+        p = self.world_to_space(np.asarray(points_world, dtype=np.float64))
+        return np.all(np.abs(p) <= self.size / 2, axis=-1)
+
+
+@dataclass(frozen=True)
+class SamplingGrid:
+    """Where a set of world points falls in each view, computed once per rig and point set.
+
+    ``grid`` (V, N, 2) holds grid_sample coordinates (align_corners=False), ``seen`` (V, N) whether the point is
+    in front of the camera and inside the image.
+    """
+
+    grid: torch.Tensor  # (V, N, 2)
+    seen: torch.Tensor  # (V, N) bool
+
+    @property
+    def num_points(self) -> int:
+        return int(self.grid.shape[1])
+
+
+def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> SamplingGrid:
+    """Sampling locations of world points (N, 3) mm in every view."""
+    points = points_world.reshape(-1, 3).to(torch.float64)
+    grids, seen = [], []
+    for cam in cameras:
+        pixels, _ = project(cam, points)
+        grids.append(normalized_pixels(cam, pixels).to(torch.float32))
+        seen.append(visible(cam, points))
+    return SamplingGrid(grid=torch.stack(grids), seen=torch.stack(seen))
+
+
+def backproject(
+    heatmaps: torch.Tensor,
+    sampling: SamplingGrid,
+    *,
+    min_views: int = 2,
+    threshold: float = ACTIVE_THRESHOLD,
+) -> torch.Tensor:
+    """Mean over the views that see each point of the heatmap values at its projection.
+
+    heatmaps (V, C, h, w) in [0, 1] -> features (N, C); values below ``threshold`` are zeroed.
+    """
+    V, C = heatmaps.shape[:2]
+    if sampling.grid.shape[0] != V:
+        raise ValueError(f"{V} heatmaps for a sampling grid of {sampling.grid.shape[0]} views")
+    sampled = F.grid_sample(
+        heatmaps, sampling.grid.unsqueeze(1), mode="bilinear", padding_mode="zeros", align_corners=False
+    )  # (V, C, 1, N)
+    seen = sampling.seen.to(heatmaps.dtype)  # (V, N)
+    total = (sampled[:, :, 0] * seen[:, None]).sum(0)  # (C, N)
+    count = seen.sum(0)  # (N,)
+    features = total / count.clamp(min=1)
+    features = features * (count >= min_views)
+    if threshold > 0:
+        features = features * (features >= threshold)
+    return features.T.contiguous()  # (N, C)
