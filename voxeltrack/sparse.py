@@ -1,0 +1,250 @@
+"""Submanifold sparse 3D convolution in plain torch.
+
+A feature volume (C, X, Y, Z) that is mostly zero is stored as its active sites: integer voxel indices
+``coords`` (N, 3) in (x, y, z) order, matching the volume's ``[..., X, Y, Z]`` indexing, and their
+``features`` (N, C). A submanifold convolution computes outputs only at the active sites and reads inputs only
+from them, so the active set never grows from layer to layer (Graham et al., "3D Semantic Segmentation with
+Submanifold Sparse Convolutional Networks", 2018).
+
+Exactness: at every active site, ``submanifold_conv3d`` equals ``F.conv3d(dense, weight, bias,
+padding=dilation * (k // 2), dilation=dilation)`` where ``dense`` is the input scattered into a zero volume.
+The weight has ``nn.Conv3d``'s layout (Cout, Cin, kx, ky, kz) and meaning (cross-correlation: tap (a, b, c)
+reads the input at offset ``dilation * (a - k // 2, b - k // 2, c - k // 2)``), so the same trained weights
+run dense or sparse.
+
+Per active-site set (once per frame), ``neighbour_table`` lists, for every site and every kernel tap, the
+row of the neighbour in ``coords`` or ``N`` (one past the end) where the neighbour is inactive or outside the
+volume. ``N`` points at a zero row appended to the features, which turns the convolution into one gather and
+one matmul with no masking.
+
+Sparse batch normalisation needs no code: it is ``nn.BatchNorm1d(C)`` applied to ``features`` (N, C), since
+the statistics are over active sites only, and so are ReLU and other pointwise layers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn as nn
+
+TableMethod = Literal["auto", "grid", "sorted"]
+Reduce = Literal["max", "mean"]
+
+# A dense lookup grid above this many voxels costs more to fill than a sort of the active keys.
+_GRID_MAX_VOXELS = 4_000_000
+
+
+class SparseInputError(ValueError):
+    """Sparse-volume inputs with the wrong shape, dtype or range (tensors, not files: no path to name)."""
+
+
+@dataclass(frozen=True)
+class SparseVolume:
+    """Active sites of a (C, X, Y, Z) feature volume: voxel indices (x, y, z) and their features."""
+
+    coords: torch.Tensor  # (N, 3) int64, 0 <= coords < shape
+    features: torch.Tensor  # (N, C)
+    shape: tuple[int, int, int]  # (X, Y, Z)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "shape", tuple(int(s) for s in self.shape))
+        if len(self.shape) != 3:
+            raise SparseInputError(f"SparseVolume shape must be (X, Y, Z), got {self.shape}")
+        _check_coords(self.coords, self.shape)
+        if self.features.ndim != 2 or self.features.shape[0] != self.coords.shape[0]:
+            raise SparseInputError(
+                f"SparseVolume features must be (N, C) with N = {self.coords.shape[0]} sites, "
+                f"got {tuple(self.features.shape)}"
+            )
+
+    @property
+    def num_sites(self) -> int:
+        return int(self.coords.shape[0])
+
+    @property
+    def num_channels(self) -> int:
+        return int(self.features.shape[1])
+
+    @classmethod
+    def from_dense(cls, dense: torch.Tensor, threshold: float = 0.0) -> SparseVolume:
+        """Active sites of ``dense`` (C, X, Y, Z): values ``<= threshold`` are zeroed, and a voxel is active
+        where any channel is non-zero after that (for ``threshold >= 0``: where any channel > threshold)."""
+        if dense.ndim != 4:
+            raise SparseInputError(f"from_dense expects a (C, X, Y, Z) volume, got {tuple(dense.shape)}")
+        kept = torch.where(dense > threshold, dense, torch.zeros((), dtype=dense.dtype))
+        active = (kept != 0).any(dim=0)  # (X, Y, Z)
+        coords = active.nonzero()  # (N, 3), row-major order
+        features = kept[:, coords[:, 0], coords[:, 1], coords[:, 2]].T.contiguous()  # (N, C)
+        return cls(coords=coords, features=features, shape=tuple(dense.shape[1:]))  # type: ignore[arg-type]
+
+    def to_dense(self) -> torch.Tensor:
+        """(C, X, Y, Z) volume, zero at inactive voxels."""
+        C = self.num_channels
+        dense = self.features.new_zeros((C, *self.shape))
+        c = self.coords
+        dense[:, c[:, 0], c[:, 1], c[:, 2]] = self.features.T
+        return dense
+
+    def replace(self, features: torch.Tensor) -> SparseVolume:
+        """The same sites with new features (N, C')."""
+        return SparseVolume(coords=self.coords, features=features, shape=self.shape)
+
+
+def _check_coords(coords: torch.Tensor, shape: tuple[int, ...]) -> None:
+    if coords.ndim != 2 or coords.shape[1] != 3 or coords.dtype != torch.int64:
+        raise SparseInputError(
+            f"coords must be an (N, 3) int64 tensor, got {tuple(coords.shape)} {coords.dtype}"
+        )
+    if coords.shape[0] and (
+        bool((coords < 0).any()) or bool((coords >= torch.tensor(shape, dtype=torch.int64)).any())
+    ):
+        raise SparseInputError(f"coords outside the volume of shape {tuple(shape)}")
+
+
+def kernel_offsets(kernel_size: int = 3, dilation: int = 1) -> torch.Tensor:
+    """(K^3, 3) int64 voxel offsets of the kernel taps in ``nn.Conv3d`` weight order (kx slowest, kz fastest).
+
+    Tap ``o = (a * k + b) * k + c`` reads the input at ``dilation * (a, b, c) - dilation * (k // 2)``.
+    """
+    if kernel_size < 1 or kernel_size % 2 == 0:
+        raise SparseInputError(f"kernel_size must be odd and positive, got {kernel_size}")
+    if dilation < 1:
+        raise SparseInputError(f"dilation must be positive, got {dilation}")
+    r = torch.arange(kernel_size, dtype=torch.int64) - kernel_size // 2
+    grid = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1)  # (k, k, k, 3)
+    return grid.reshape(-1, 3) * dilation
+
+
+def neighbour_table(
+    coords: torch.Tensor,
+    shape: tuple[int, int, int],
+    kernel_size: int = 3,
+    dilation: int = 1,
+    *,
+    method: TableMethod = "auto",
+) -> torch.Tensor:
+    """Row in ``coords`` of each site's neighbour at each kernel tap, (N, K^3) int64; ``N`` where absent.
+
+    coords (N, 3) int64 unique voxel indices inside ``shape`` (X, Y, Z). ``method``: "grid" fills a dense
+    int32 lookup volume (fast up to a few million voxels), "sorted" binary-searches the sorted linear indices
+    (memory independent of the volume), "auto" picks by volume size.
+    """
+    shape = tuple(int(s) for s in shape)  # type: ignore[assignment]
+    _check_coords(coords, shape)
+    if method not in ("auto", "grid", "sorted"):
+        raise SparseInputError(f"method must be one of 'auto', 'grid', 'sorted', got {method!r}")
+    N = coords.shape[0]
+    offsets = kernel_offsets(kernel_size, dilation)  # (K, 3)
+    # Linear indices in the volume padded by the kernel's reach on every side: every neighbour of an active
+    # site has a valid padded index, and the padding is never active, so no bounds checks are needed.
+    pad = dilation * (kernel_size // 2)
+    X, Y, Z = (s + 2 * pad for s in shape)
+    strides = torch.tensor([Y * Z, Z, 1], dtype=torch.int64)
+    base = (coords + pad) @ strides  # (N,)
+    delta = offsets @ strides  # (K,)
+    query = base[:, None] + delta[None, :]  # (N, K)
+    if method == "auto":
+        method = "grid" if X * Y * Z <= _GRID_MAX_VOXELS else "sorted"
+    if method == "grid":
+        lookup = torch.full((X * Y * Z,), N, dtype=torch.int32)
+        lookup[base] = torch.arange(N, dtype=torch.int32)
+        return lookup[query].to(torch.int64)
+    keys, order = torch.sort(base)
+    pos = torch.searchsorted(keys, query).clamp_(max=max(N - 1, 0))  # (N, K)
+    if N == 0:
+        return query.new_zeros((0, offsets.shape[0]))
+    found = keys[pos] == query
+    return torch.where(found, order[pos], torch.full((), N, dtype=torch.int64))
+
+
+def submanifold_conv3d(
+    features: torch.Tensor,
+    table: torch.Tensor,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Submanifold convolution: features (N, Cin), table (N, K^3) from ``neighbour_table``, weight
+    (Cout, Cin, k, k, k) as ``nn.Conv3d``'s, bias (Cout,) -> (N, Cout) at the same sites."""
+    N, Cin = features.shape
+    Cout, wc, kx, ky, kz = weight.shape
+    K = kx * ky * kz
+    if wc != Cin or not kx == ky == kz:
+        raise SparseInputError(
+            f"weight {tuple(weight.shape)} does not fit features with {Cin} channels "
+            "(need Cout, Cin, k, k, k)"
+        )
+    if table.shape != (N, K):
+        raise SparseInputError(f"table {tuple(table.shape)} does not fit {N} sites and a {kx}^3 kernel")
+    w = weight.permute(2, 3, 4, 1, 0).reshape(K * Cin, Cout)  # (K * Cin, Cout), tap-major like the table
+    if K == 1:
+        gathered = features
+    else:
+        padded = torch.cat([features, features.new_zeros((1, Cin))])  # (N + 1, Cin), row N is the absent one
+        gathered = padded[table].reshape(N, K * Cin)  # (N, K * Cin)
+    if bias is None:
+        return gathered @ w
+    return torch.addmm(bias, gathered, w)
+
+
+class SubMConv3d(nn.Module):
+    """Submanifold 3D convolution holding ``nn.Conv3d``-layout weights; call with features and a table."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        *,
+        dilation: int = 1,
+        bias: bool = True,
+    ) -> None:
+        super().__init__()
+        # Initialise exactly as nn.Conv3d does, so a sparse network trains like its dense twin.
+        conv = nn.Conv3d(in_channels, out_channels, kernel_size, dilation=dilation, bias=bias)
+        self.kernel_size = kernel_size
+        self.dilation = dilation
+        self.weight = nn.Parameter(conv.weight.detach().clone())  # (Cout, Cin, k, k, k)
+        self.bias = nn.Parameter(conv.bias.detach().clone()) if conv.bias is not None else None
+
+    @classmethod
+    def from_dense_conv(cls, conv: nn.Conv3d) -> SubMConv3d:
+        """A sparse layer with a copy of ``conv``'s weights (cubic kernel, stride 1, 'same' padding)."""
+        k = conv.kernel_size[0]
+        d = conv.dilation[0]
+        if (
+            len(set(conv.kernel_size)) != 1
+            or len(set(conv.dilation)) != 1
+            or conv.stride != (1, 1, 1)
+            or conv.groups != 1
+            or conv.padding not in ((d * (k // 2),) * 3, "same")
+        ):
+            raise SparseInputError(
+                "from_dense_conv needs a cubic, odd, stride-1, ungrouped Conv3d with padding "
+                f"dilation * (k // 2), got kernel {conv.kernel_size} stride {conv.stride} "
+                f"padding {conv.padding} groups {conv.groups}"
+            )
+        layer = cls(conv.in_channels, conv.out_channels, k, dilation=d, bias=conv.bias is not None)
+        layer.to(dtype=conv.weight.dtype, device=conv.weight.device)
+        layer.load_state_dict(conv.state_dict())
+        return layer
+
+    def to_dense_conv(self) -> nn.Conv3d:
+        """An ``nn.Conv3d`` with a copy of these weights: the same outputs on the zero-filled volume."""
+        Cout, Cin = self.weight.shape[:2]
+        k, d = self.kernel_size, self.dilation
+        conv = nn.Conv3d(Cin, Cout, k, padding=d * (k // 2), dilation=d, bias=self.bias is not None)
+        conv.to(dtype=self.weight.dtype, device=self.weight.device)
+        conv.load_state_dict(self.state_dict())
+        return conv
+
+    def forward(self, features: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+        """features (N, Cin), table (N, k^3) from ``neighbour_table(coords, shape, k, dilation)``
+        -> (N, Cout)."""
+        return submanifold_conv3d(features, table, self.weight, self.bias)
+
+    def extra_repr(self) -> str:
+        Cout, Cin = self.weight.shape[:2]
+        k, d, b = self.kernel_size, self.dilation, self.bias is not None
+        return f"{Cin}, {Cout}, kernel_size={k}, dilation={d}, bias={b}"
