@@ -1,0 +1,32 @@
+"""Synthetic training data for the 3D networks: poses, camera rigs, and heatmaps of corrupted projections.
+
+- ``bodies``: a forward-kinematics pose sampler with activity priors (``sample_poses``).
+- ``rigs``: the real rigs at hand and random ones (``real_rigs``, ``random_rig``, ``floor_space``).
+- ``corruption``: how detections fail (``Corruption``).
+- ``scenes``: people placed, projected, detected and rendered (``make_scene`` -> ``Scene``).
+"""
+
+from .bodies import ACTIVITIES, sample_poses
+from .corruption import Corruption, Detections, corrupt, hidden_joints
+from .rigs import RigArrays, floor_space, panoptic_to_z_up, random_rig, real_rigs, real_space
+from .scenes import Placement, Scene, default_floor_z, make_scene, place_people
+
+__all__ = [
+    "ACTIVITIES",
+    "Corruption",
+    "Detections",
+    "Placement",
+    "RigArrays",
+    "Scene",
+    "corrupt",
+    "default_floor_z",
+    "floor_space",
+    "hidden_joints",
+    "make_scene",
+    "panoptic_to_z_up",
+    "place_people",
+    "random_rig",
+    "real_rigs",
+    "real_space",
+    "sample_poses",
+]

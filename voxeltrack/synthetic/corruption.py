@@ -1,0 +1,196 @@
+"""How synthetic 2D detections go wrong, the ways real bottom-up detectors do.
+
+Works on the true projections of a scene's people in every view and returns what a detector would report:
+keypoints (score 0 = not detected), false blobs, and a per-view blob width. Pixel magnitudes are in the
+camera's own heatmap pixels (a quarter of its image, ``heatmaps.heatmap_size_for``), the unit of ``sigma``, so
+that one setting means the same on a 360x288 and a 1920x1080 camera.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..skeleton import FLIP, J
+
+# Joints of each limb, left then right: swapping one limb's sides swaps these pairs.
+_LIMBS = (
+    (("l_shoulder", "l_elbow", "l_wrist"), ("r_shoulder", "r_elbow", "r_wrist")),
+    (("l_elbow", "l_wrist"), ("r_elbow", "r_wrist")),
+    (("l_hip", "l_knee", "l_ankle"), ("r_hip", "r_knee", "r_ankle")),
+    (("l_knee", "l_ankle"), ("r_knee", "r_ankle")),
+)
+# A nearer person hides a joint only if their body is this much (mm) closer to the camera.
+_OCCLUSION_DEPTH_MARGIN = 150.0
+
+
+@dataclass(frozen=True)
+class Corruption:
+    """Probabilities (per joint, person or limb in one view) and magnitudes of detector failures."""
+
+    score_range: tuple[float, float] = (0.3, 1.0)  # amplitude of a detected joint
+    joint_dropout: float = 0.05  # a joint is not detected
+    view_dropout: float = 0.03  # a person is not detected at all in a view
+    occlusion: bool = True  # joints behind a nearer person's body box are dropped or weakened
+    occluded_drop: float = 0.6  # ... dropped with this probability, else their score is scaled by:
+    occluded_weaken: tuple[float, float] = (0.1, 0.6)
+    occluder_width: float = 0.7  # share of a body box's width that hides (a box's corners are mostly empty)
+    false_random: float = 0.1  # expected false blobs per view and joint anywhere in the image
+    false_on_person: float = 0.1  # ... and on some person's other joint (a wrist heatmap firing on an elbow)
+    false_score_range: tuple[float, float] = (0.15, 0.7)
+    swap_person: float = 0.03  # left and right of a whole person swapped in a view
+    swap_limb: float = 0.03  # left and right of one limb (arm, forearm, leg, shin) swapped in a view
+    pixel_noise: float = 0.6  # Gaussian std of keypoint positions, heatmap px
+    outlier_rate: float = 0.02  # a keypoint lands far off ...
+    outlier_noise: float = 6.0  # ... with this std, heatmap px
+    sigma_range: tuple[float, float] = (1.5, 3.0)  # blob width per view, heatmap px
+
+    @classmethod
+    def clean(cls) -> Corruption:
+        """Perfect detections: every joint in view, at its projection, score 1, sigma 2."""
+        return cls(
+            score_range=(1.0, 1.0),
+            joint_dropout=0.0,
+            view_dropout=0.0,
+            occlusion=False,
+            false_random=0.0,
+            false_on_person=0.0,
+            swap_person=0.0,
+            swap_limb=0.0,
+            pixel_noise=0.0,
+            outlier_rate=0.0,
+            sigma_range=(2.0, 2.0),
+        )
+
+    @classmethod
+    def default(cls) -> Corruption:
+        """Failures at rates like an OpenPose-style detector's on multi-person footage."""
+        return cls()
+
+
+@dataclass(frozen=True)
+class Detections:
+    """What the corrupted detector reports, in each camera's own image pixels.
+
+    ``keypoints`` (V, P, J, 3) as (x, y, score), score 0 = not detected; ``false_blobs`` (N, 5) as
+    (view, joint, x, y, score); ``sigma`` (V,) blob width in the camera's own heatmap pixels; ``hidden``
+    (V, P, J) whether the joint lies behind a nearer person (whether or not that changed the detection).
+    """
+
+    keypoints: np.ndarray  # (V, P, J, 3)
+    false_blobs: np.ndarray  # (N, 5)
+    sigma: np.ndarray  # (V,)
+    hidden: np.ndarray  # (V, P, J) bool
+
+
+def hidden_joints(
+    pixels: np.ndarray, depth: np.ndarray, in_view: np.ndarray, *, occluder_width: float = 0.7
+) -> np.ndarray:
+    """Joints (V, P, J) inside the (narrowed) box of the joints of another person nearer the camera.
+
+    pixels (V, P, J, 2), depth (V, P, J) mm, in_view (V, P, J) bool.
+    """
+    big = 1e9
+    u = np.where(in_view, pixels[..., 0], np.nan)
+    v = np.where(in_view, pixels[..., 1], np.nan)
+    with warnings.catch_warnings():  # people out of a view have no box: all-NaN rows are expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo_u, hi_u = np.nanmin(u, axis=2), np.nanmax(u, axis=2)  # (V, Q)
+        lo_v, hi_v = np.nanmin(v, axis=2), np.nanmax(v, axis=2)
+        body_depth = np.nanmedian(np.where(in_view, depth, np.nan), axis=2)  # (V, Q)
+    mid, half = (lo_u + hi_u) / 2, (hi_u - lo_u) / 2 * occluder_width
+    lo_u, hi_u = mid - half, mid + half
+    lo_u, hi_u, lo_v, hi_v = (np.nan_to_num(a, nan=big) for a in (lo_u, hi_u, lo_v, hi_v))
+    body_depth = np.nan_to_num(body_depth, nan=big)
+    pu, pv = pixels[..., 0, None], pixels[..., 1, None]  # (V, P, J, 1)
+    inside = (pu >= lo_u[:, None, None]) & (pu <= hi_u[:, None, None])
+    inside &= (pv >= lo_v[:, None, None]) & (pv <= hi_v[:, None, None])  # (V, P, J, Q)
+    nearer = body_depth[:, None, None, :] + _OCCLUSION_DEPTH_MARGIN < depth[..., None]
+    P = pixels.shape[1]
+    other = ~np.eye(P, dtype=bool)[None, :, None, :]  # (1, P, 1, Q)
+    return np.any(inside & nearer & other, axis=-1) & in_view
+
+
+def corrupt(
+    rng: np.random.Generator,
+    corruption: Corruption,
+    pixels: np.ndarray,
+    depth: np.ndarray,
+    in_view: np.ndarray,
+    *,
+    image_sizes: np.ndarray,
+    heatmap_scale: np.ndarray,
+) -> Detections:
+    """Detections of people whose true projections are ``pixels`` (V, P, J, 2) in image px, ``depth``
+    (V, P, J) mm, ``in_view`` (V, P, J). ``image_sizes`` (V, 2) W, H; ``heatmap_scale`` (V, 2) image px per
+    heatmap px."""
+    c = corruption
+    V, P, NJ = in_view.shape
+    hidden = (
+        hidden_joints(pixels, depth, in_view, occluder_width=c.occluder_width) if P > 1 else in_view & False
+    )
+    # Scores: a per-person level in each view, varied per joint.
+    lo, hi = c.score_range
+    score = 0.5 * (rng.uniform(lo, hi, (V, P, 1)) + rng.uniform(lo, hi, (V, P, NJ)))
+    score = np.where(in_view, score, 0.0)
+    if c.occlusion:
+        drop = rng.random((V, P, NJ)) < c.occluded_drop
+        weaken = rng.uniform(*c.occluded_weaken, (V, P, NJ))
+        score = np.where(hidden, np.where(drop, 0.0, score * weaken), score)
+    if c.joint_dropout > 0:
+        score = np.where(rng.random((V, P, NJ)) < c.joint_dropout, 0.0, score)
+    if c.view_dropout > 0:
+        score = np.where(rng.random((V, P, 1)) < c.view_dropout, 0.0, score)
+    # Swaps relabel joints: channel j shows what sits at joint perm[j].
+    perm = np.broadcast_to(np.arange(NJ), (V, P, NJ)).copy()
+    if c.swap_limb > 0:
+        for left, right in _LIMBS:
+            li, ri = [J[n] for n in left], [J[n] for n in right]
+            m = rng.random((V, P, 1)) < c.swap_limb
+            a, b = perm[..., li].copy(), perm[..., ri].copy()
+            perm[..., li] = np.where(m, b, a)
+            perm[..., ri] = np.where(m, a, b)
+    if c.swap_person > 0:
+        m = rng.random((V, P, 1)) < c.swap_person
+        perm = np.where(
+            m, np.take_along_axis(perm, np.broadcast_to(np.array(FLIP), perm.shape), axis=2), perm
+        )
+    xy = np.take_along_axis(pixels, perm[..., None], axis=2)  # (V, P, J, 2)
+    score = np.take_along_axis(score, perm, axis=2)
+    scale = heatmap_scale[:, None, None, :]  # (V, 1, 1, 2) image px per heatmap px
+    if c.pixel_noise > 0:
+        xy = xy + rng.normal(0, c.pixel_noise, xy.shape) * scale
+    if c.outlier_rate > 0:
+        out = rng.random((V, P, NJ, 1)) < c.outlier_rate
+        xy = xy + np.where(out, rng.normal(0, c.outlier_noise, xy.shape), 0.0) * scale
+    keypoints = np.concatenate([xy, score[..., None]], axis=-1)
+    false_blobs = _false_blobs(rng, c, pixels, in_view, image_sizes=image_sizes, heatmap_scale=heatmap_scale)
+    sigma = np.asarray(rng.uniform(*c.sigma_range, V))
+    return Detections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden)
+
+
+def _false_blobs(rng, c: Corruption, pixels, in_view, *, image_sizes, heatmap_scale) -> np.ndarray:
+    """(N, 5) false blobs as (view, joint, x, y, score): uniform in the image, or on some person's joint."""
+    V, P, NJ = in_view.shape
+    rows = []
+    if c.false_random > 0:
+        count = rng.poisson(c.false_random, (V, NJ))
+        view, joint = np.nonzero(count)
+        view, joint = np.repeat(view, count[view, joint]), np.repeat(joint, count[view, joint])
+        xy = rng.random((view.size, 2)) * image_sizes[view] - 0.5
+        rows.append(np.column_stack([view, joint, xy]))
+    if c.false_on_person > 0 and P > 0:
+        count = rng.poisson(c.false_on_person, (V, NJ))
+        view, joint = np.nonzero(count)
+        view, joint = np.repeat(view, count[view, joint]), np.repeat(joint, count[view, joint])
+        person = rng.integers(P, size=view.size)
+        source = rng.integers(NJ, size=view.size)  # another joint of someone, often a neighbour in reality
+        ok = in_view[view, person, source] & (source != joint)
+        xy = pixels[view, person, source] + rng.normal(0, 1.0, (view.size, 2)) * heatmap_scale[view]
+        rows.append(np.column_stack([view, joint, xy])[ok])
+    if not rows:
+        return np.zeros((0, 5))
+    blobs = np.concatenate(rows, axis=0)
+    return np.column_stack([blobs, rng.uniform(*c.false_score_range, len(blobs))])

@@ -1,0 +1,184 @@
+"""Camera rigs for synthetic scenes: the real rigs at hand (Shelf, Campus, a Panoptic subset) and random ones.
+
+All rigs here live in z-up worlds, mm, with the floor at world z = 0, so that poses from ``bodies`` (z up,
+feet on z = 0) can be dropped into them as they are. Panoptic's y-down cm world is turned z-up on load.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera, look_at
+from ..volume import Space
+
+IMAGE_SIZES: tuple[tuple[int, int], ...] = ((1920, 1080), (1280, 720), (1032, 776), (960, 540))
+# VoxelPose JSON has no image size; these are the datasets' own.
+REAL_IMAGE_SIZES = {"shelf": (1032, 776), "campus": (360, 288)}
+PANOPTIC_DEMO_CAMERAS = ("00_03", "00_06", "00_12", "00_13", "00_23")
+# Panoptic (y down) -> z up: X_zup = M^T X_pan, so x_cam = R_pan X_pan + t = (R_pan M) X_zup + t.
+M_PANOPTIC = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+# Capture spaces of the real rigs (VoxelPose's configurations), world mm, z up.
+REAL_SPACES = {
+    "shelf": ((450.0, -320.0, 800.0), (8000.0, 8000.0, 2000.0)),
+    "campus": ((3000.0, 4500.0, 1000.0), (12000.0, 12000.0, 2000.0)),
+    "panoptic": ((0.0, -500.0, 800.0), (8000.0, 8000.0, 2000.0)),
+}
+
+
+def panoptic_to_z_up(camera: Camera) -> Camera:
+    """A Panoptic camera (world y down, mm) re-expressed in the z-up world X_zup = M^T X_pan (mm)."""
+    return replace(camera, R=camera.R @ M_PANOPTIC)
+
+
+def real_rigs(shared_dir: str | Path) -> dict[str, list[Camera]]:
+    """The Shelf, Campus and Panoptic-demo rigs from the shared data folder ``shared_dir`` (``../shared``).
+
+    Rigs whose files are absent are left out. All are z-up, mm.
+    """
+    from ..io.calibration import load_calibration
+
+    data = Path(shared_dir) / "data"
+    rigs: dict[str, list[Camera]] = {}
+    for name, size in REAL_IMAGE_SIZES.items():
+        path = data / "calibrations" / f"calibration_{name}.json"
+        if path.is_file():
+            rigs[name] = [replace(c, image_size=size) for c in load_calibration(path).cameras]
+    path = data / "panoptic_demo" / "camera_parameters.json"
+    if path.is_file():
+        cams = load_calibration(path, cameras=PANOPTIC_DEMO_CAMERAS).cameras
+        rigs["panoptic"] = [panoptic_to_z_up(c) for c in cams]
+    return rigs
+
+
+def real_space(name: str, *, shape: tuple[int, int, int] = (80, 80, 20)) -> Space:
+    """The capture space of a real rig (see ``REAL_SPACES``)."""
+    if name not in REAL_SPACES:
+        raise ValueError(f"no capture space for rig {name!r}; known: {', '.join(REAL_SPACES)}")
+    center, size = REAL_SPACES[name]
+    return Space(center=np.array(center), size=np.array(size), shape=shape)
+
+
+def floor_space(
+    size: Sequence[float] = (10000.0, 10000.0, 4000.0), *, shape: tuple[int, int, int] = (80, 80, 32)
+) -> Space:
+    """The space ``random_rig`` looks at: a box of ``size`` (mm) on the floor z = 0, centred on x = y = 0."""
+    extent = np.asarray(size, dtype=np.float64)
+    return Space(center=np.array([0.0, 0.0, extent[2] / 2]), size=extent, shape=shape)
+
+
+def random_rig(
+    rng: np.random.Generator,
+    *,
+    space_size: Sequence[float] = (10000.0, 10000.0, 4000.0),
+    num_cameras: int | None = None,
+) -> list[Camera]:
+    """3-8 cameras on a ring or rectangle at or beyond the walls of ``floor_space(space_size)``, 1.5-5 m
+    high, looking into it, with a field of view that roughly covers it and (half the time) mild distortion."""
+    sx, sy, sz = (float(s) for s in space_size)
+    n = int(num_cameras) if num_cameras is not None else int(rng.integers(3, 9))
+    if n < 1:
+        raise ValueError(f"a rig needs at least one camera, got num_cameras={n}")
+    if rng.random() < 0.75:  # all around
+        azimuth = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(n) / n + rng.normal(0, 0.4 / n, n)
+    else:  # from one side only, as Campus
+        arc = rng.uniform(np.pi / 2, 1.5 * np.pi)
+        azimuth = rng.uniform(0, 2 * np.pi) + arc * np.arange(n) / max(n - 1, 1) + rng.normal(0, 0.05, n)
+    c, s = np.cos(azimuth), np.sin(azimuth)
+    if rng.random() < 0.5:
+        radius = rng.uniform(0.4, 0.75) * np.hypot(sx, sy) * rng.uniform(0.95, 1.05, n)
+    else:
+        a, b = sx / 2 * rng.uniform(0.95, 1.25), sy / 2 * rng.uniform(0.95, 1.25)
+        radius = np.minimum(a / np.maximum(np.abs(c), 1e-9), b / np.maximum(np.abs(s), 1e-9))
+    heights = np.clip(rng.uniform(1500, 5000) + rng.normal(0, 400, n), 1500, 5000)
+    same_size = rng.random() < 0.8
+    rig_size = IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
+    corners = np.array(
+        [[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0.0, 2000.0)]
+    )
+    cameras = []
+    for k in range(n):
+        size = rig_size if same_size else IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
+        centre = np.array([radius[k] * c[k], radius[k] * s[k], heights[k]])
+        target = np.array(
+            [rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy, rng.uniform(600, 1400)]
+        )
+        cam = look_at(f"cam{k}", centre, target, focal=1.0, image_size=size)
+        # Focal length that fits the space's lower 2 m into the image, give or take.
+        cam_pts = corners @ cam.R.T + cam.t  # (8, 3)
+        front = cam_pts[cam_pts[:, 2] > 100.0]
+        half_x = np.max(np.abs(front[:, 0] / front[:, 2])) if len(front) else 1.0
+        half_y = np.max(np.abs(front[:, 1] / front[:, 2])) if len(front) else 1.0
+        W, H = size
+        focal = min(W / 2 / half_x, H / 2 / half_y) * rng.uniform(0.85, 1.3)
+        focal = float(np.clip(focal, W / 2 / np.tan(np.deg2rad(45)), W / 2 / np.tan(np.deg2rad(15))))
+        K = np.array([[focal, 0.0, (W - 1) / 2], [0.0, focal, (H - 1) / 2], [0.0, 0.0, 1.0]])
+        K[:2, 2] += rng.normal(0, 0.01, 2) * np.array([W, H])
+        K[1, 1] *= rng.uniform(0.995, 1.005)
+        dist = np.zeros(5)
+        if rng.random() < 0.5:
+            dist[:4] = [rng.uniform(-0.12, 0.03), rng.uniform(-0.02, 0.06), *rng.normal(0, 3e-4, 2)]
+        cameras.append(replace(cam, K=K, dist=dist))
+    return cameras
+
+
+@dataclass(frozen=True)
+class RigArrays:
+    """A rig's cameras stacked for numpy projection of many points at once (where torch's per-camera
+    ``camera.project`` would cost more than the work, e.g. trying placements). Same model as ``project``."""
+
+    R: np.ndarray  # (V, 3, 3)
+    t: np.ndarray  # (V, 3) mm
+    K: np.ndarray  # (V, 3, 3)
+    dist: np.ndarray  # (V, 5)
+    image_size: np.ndarray  # (V, 2) W, H
+    fold_radius: np.ndarray  # (V,) normalised radius beyond which the distortion folds back
+
+    @classmethod
+    def of(cls, cameras: Sequence[Camera]) -> RigArrays:
+        return cls(
+            R=np.stack([c.R for c in cameras]),
+            t=np.stack([c.t for c in cameras]),
+            K=np.stack([c.K for c in cameras]),
+            dist=np.stack([c.dist for c in cameras]),
+            image_size=np.array([c.image_size for c in cameras], dtype=np.float64),
+            fold_radius=np.array([fold_radius(c) for c in cameras]),
+        )
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World points (N, 3) mm -> pixels (V, N, 2), depth (V, N) mm, in_view (V, N) bool."""
+        cam = np.einsum("vij,nj->vni", self.R, points) + self.t[:, None]  # (V, N, 3)
+        depth = cam[..., 2]
+        z = np.maximum(depth, 1e-6)
+        x, y = cam[..., 0] / z, cam[..., 1] / z
+        r_undistorted = np.hypot(x, y)
+        in_fov = (np.abs(x) < 2.5) & (np.abs(y) < 2.5) & (r_undistorted < self.fold_radius[:, None])
+        x, y = np.clip(x, -2.5, 2.5), np.clip(y, -2.5, 2.5)
+        k1, k2, p1, p2, k3 = (self.dist[:, i, None] for i in range(5))
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        K = self.K
+        u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
+        v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
+        W, H = self.image_size[:, 0, None], self.image_size[:, 1, None]
+        inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+        return np.stack([u, v], axis=-1), depth, (depth > 1.0) & in_fov & inside
+
+
+def fold_radius(camera: Camera) -> float:
+    """Undistorted normalised radius at which ``r * radial(r)`` stops growing (inf when it never does).
+
+    Barrel distortion (k1 < 0) eventually maps points far outside the field of view back into the image;
+    such points must count as unseen, not as detections at the wrong place.
+    """
+    k1, k2, _, _, k3 = camera.dist
+    r = np.linspace(0.0, 2.5 * np.sqrt(2), 2000)
+    r2 = r * r
+    slope = 1 + 3 * k1 * r2 + 5 * k2 * r2 * r2 + 7 * k3 * r2**3  # d/dr of r (1 + k1 r^2 + k2 r^4 + k3 r^6)
+    bad = np.flatnonzero(slope <= 0.05)
+    return float(r[bad[0]]) if bad.size else float("inf")
