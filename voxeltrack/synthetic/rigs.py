@@ -78,7 +78,7 @@ def random_rig(
 ) -> list[Camera]:
     """3-8 cameras on a ring or rectangle at or beyond the walls of ``floor_space(space_size)``, 1.5-5 m
     high, looking into it, with a field of view that roughly covers it and (half the time) mild distortion."""
-    sx, sy, sz = (float(s) for s in space_size)
+    sx, sy = float(space_size[0]), float(space_size[1])
     n = int(num_cameras) if num_cameras is not None else int(rng.integers(3, 9))
     if n < 1:
         raise ValueError(f"a rig needs at least one camera, got num_cameras={n}")
@@ -96,9 +96,6 @@ def random_rig(
     heights = np.clip(rng.uniform(1500, 5000) + rng.normal(0, 400, n), 1500, 5000)
     same_size = rng.random() < 0.8
     rig_size = IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
-    corners = np.array(
-        [[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0.0, 2000.0)]
-    )
     cameras = []
     for k in range(n):
         size = rig_size if same_size else IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
@@ -107,14 +104,10 @@ def random_rig(
             [rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy, rng.uniform(600, 1400)]
         )
         cam = look_at(f"cam{k}", centre, target, focal=1.0, image_size=size)
-        # Focal length that fits the space's lower 2 m into the image, give or take.
-        cam_pts = corners @ cam.R.T + cam.t  # (8, 3)
-        front = cam_pts[cam_pts[:, 2] > 100.0]
-        half_x = np.max(np.abs(front[:, 0] / front[:, 2])) if len(front) else 1.0
-        half_y = np.max(np.abs(front[:, 1] / front[:, 2])) if len(front) else 1.0
+        # Horizontal field of view 40-100 degrees (Campus 45, Shelf 52, Panoptic HD 61): a camera at the wall
+        # sees a wedge of the space, as in real rigs; scenes place people where two or more cameras see them.
         W, H = size
-        focal = min(W / 2 / half_x, H / 2 / half_y) * rng.uniform(0.85, 1.3)
-        focal = float(np.clip(focal, W / 2 / np.tan(np.deg2rad(45)), W / 2 / np.tan(np.deg2rad(15))))
+        focal = W / 2 / np.tan(np.deg2rad(rng.uniform(40, 100)) / 2)
         K = np.array([[focal, 0.0, (W - 1) / 2], [0.0, focal, (H - 1) / 2], [0.0, 0.0, 1.0]])
         K[:2, 2] += rng.normal(0, 0.01, 2) * np.array([W, H])
         K[1, 1] *= rng.uniform(0.995, 1.005)
