@@ -3,6 +3,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from voxeltrack import sparse
 from voxeltrack.sparse import (
     SparseInputError,
     SparseVolume,
@@ -159,3 +160,23 @@ def test_sparse_volume_rejects_coords_outside_shape():
         SparseVolume(coords=torch.tensor([[0, 0, 4]]), features=torch.zeros((1, 2)), shape=(4, 4, 4))
     with pytest.raises(SparseInputError, match="int64"):
         neighbour_table(torch.zeros((2, 3), dtype=torch.int32), (4, 4, 4))
+
+
+def test_blocked_gather_gives_the_same_outputs_and_gradients(monkeypatch):
+    vol = _random_sparse((6, 5, 7), 3, occupancy=0.4, seed=11)
+    table = neighbour_table(vol.coords, vol.shape, 3)
+    layer = SubMConv3d(3, 2).double()
+    features = vol.features.clone().requires_grad_()
+
+    def run():
+        features.grad = None
+        layer.zero_grad()
+        out = layer(features, table)
+        (out * torch.arange(out.numel(), dtype=out.dtype).view_as(out)).sum().backward()
+        return out.detach(), _not_none(features.grad), _not_none(layer.weight.grad)
+
+    whole = run()
+    monkeypatch.setattr(sparse, "_BLOCK_BYTES", 27 * 3 * 8 * 5)  # blocks of 5 sites, the last one partial
+    blocked = run()
+    for a, b in zip(whole, blocked, strict=True):
+        assert torch.allclose(a, b, atol=1e-12)

@@ -32,8 +32,9 @@ import torch.nn as nn
 TableMethod = Literal["auto", "grid", "sorted"]
 Reduce = Literal["max", "mean"]
 
-# A dense lookup grid above this many voxels costs more to fill than a sort of the active keys.
-_GRID_MAX_VOXELS = 4_000_000
+# The dense lookup grid is faster than sorted keys at every size measured (up to 480x272x64 voxels), so it
+# is the default up to this size: 16 M voxels are a 128 MB int64 grid, about the memory we allow it.
+_GRID_MAX_VOXELS = 16_000_000
 
 
 class SparseInputError(ValueError):
@@ -128,8 +129,8 @@ def neighbour_table(
     """Row in ``coords`` of each site's neighbour at each kernel tap, (N, K^3) int64; ``N`` where absent.
 
     coords (N, 3) int64 unique voxel indices inside ``shape`` (X, Y, Z). ``method``: "grid" fills a dense
-    int32 lookup volume (fast up to a few million voxels), "sorted" binary-searches the sorted linear indices
-    (memory independent of the volume), "auto" picks by volume size.
+    int64 lookup volume (8 bytes per voxel; the fastest), "sorted" binary-searches the sorted linear indices
+    (memory independent of the volume), "auto" takes "grid" up to 16 M voxels.
     """
     shape = tuple(int(s) for s in shape)  # type: ignore[assignment]
     _check_coords(coords, shape)
@@ -148,9 +149,9 @@ def neighbour_table(
     if method == "auto":
         method = "grid" if X * Y * Z <= _GRID_MAX_VOXELS else "sorted"
     if method == "grid":
-        lookup = torch.full((X * Y * Z,), N, dtype=torch.int32)
-        lookup[base] = torch.arange(N, dtype=torch.int32)
-        return lookup[query].to(torch.int64)
+        lookup = torch.full((X * Y * Z,), N, dtype=torch.int64)
+        lookup[base] = torch.arange(N, dtype=torch.int64)
+        return lookup.index_select(0, query.reshape(-1)).view(query.shape)
     keys, order = torch.sort(base)
     pos = torch.searchsorted(keys, query).clamp_(max=max(N - 1, 0))  # (N, K)
     if N == 0:
@@ -166,7 +167,12 @@ def submanifold_conv3d(
     bias: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Submanifold convolution: features (N, Cin), table (N, K^3) from ``neighbour_table``, weight
-    (Cout, Cin, k, k, k) as ``nn.Conv3d``'s, bias (Cout,) -> (N, Cout) at the same sites."""
+    (Cout, Cin, k, k, k) as ``nn.Conv3d``'s, bias (Cout,) -> (N, Cout) at the same sites.
+
+    Differentiable in features, weight and bias (once: no double backward). The backward pass relies on the
+    table being symmetric (site j is i's neighbour at tap o iff i is j's at the opposite tap), which every
+    table from ``neighbour_table`` is.
+    """
     N, Cin = features.shape
     Cout, wc, kx, ky, kz = weight.shape
     K = kx * ky * kz
@@ -177,15 +183,85 @@ def submanifold_conv3d(
         )
     if table.shape != (N, K):
         raise SparseInputError(f"table {tuple(table.shape)} does not fit {N} sites and a {kx}^3 kernel")
-    w = weight.permute(2, 3, 4, 1, 0).reshape(K * Cin, Cout)  # (K * Cin, Cout), tap-major like the table
+    if table.dtype != torch.int64:
+        raise SparseInputError(f"table must be int64, got {table.dtype}")
+    return _SubMConv3dFunction.apply(features, table, weight, bias)
+
+
+# Rows are gathered and multiplied this many bytes of gathered input at a time: a block that stays in the
+# L2 cache runs ~3x faster than gathering all (N, K * Cin) at once, which is also a large allocation.
+_BLOCK_BYTES = 2 << 20
+
+
+def _gather_matmul(
+    features: torch.Tensor, table: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None
+) -> torch.Tensor:
+    """sum over taps o of features[table[:, o]] @ w[o]: features (N, Cin), w (K * Cin, Cout) -> (N, Cout)."""
+    N, Cin = features.shape
+    K = table.shape[1]
+    out = features.new_empty((N, w.shape[1]))
     if K == 1:
-        gathered = features
-    else:
-        padded = torch.cat([features, features.new_zeros((1, Cin))])  # (N + 1, Cin), row N is the absent one
-        gathered = padded[table].reshape(N, K * Cin)  # (N, K * Cin)
-    if bias is None:
-        return gathered @ w
-    return torch.addmm(bias, gathered, w)
+        return torch.mm(features, w, out=out) if bias is None else torch.addmm(bias, features, w, out=out)
+    padded = torch.cat([features, features.new_zeros((1, Cin))])  # (N + 1, Cin), row N is the absent site
+    rows = max(1, _BLOCK_BYTES // (K * Cin * features.element_size()))
+    buffer = features.new_empty((rows * K, Cin))
+    for s in range(0, N, rows):
+        e = min(s + rows, N)
+        gathered = torch.index_select(padded, 0, table[s:e].reshape(-1), out=buffer[: (e - s) * K])
+        gathered = gathered.view(e - s, K * Cin)
+        if bias is None:
+            torch.mm(gathered, w, out=out[s:e])
+        else:
+            torch.addmm(bias, gathered, w, out=out[s:e])
+    return out
+
+
+def _gathered_t_matmul(features: torch.Tensor, table: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+    """sum over sites of features[table[n]]^T grad_out[n]: the weight gradient, (K * Cin, Cout)."""
+    N, Cin = features.shape
+    K = table.shape[1]
+    if K == 1:
+        return features.T @ grad_out
+    padded = torch.cat([features, features.new_zeros((1, Cin))])
+    rows = max(1, _BLOCK_BYTES // (K * Cin * features.element_size()))
+    buffer = features.new_empty((rows * K, Cin))
+    grad_w = features.new_zeros((K * Cin, grad_out.shape[1]))
+    for s in range(0, N, rows):
+        e = min(s + rows, N)
+        gathered = torch.index_select(padded, 0, table[s:e].reshape(-1), out=buffer[: (e - s) * K])
+        torch.addmm(grad_w, gathered.view(e - s, K * Cin).T, grad_out[s:e], out=grad_w)
+    return grad_w
+
+
+class _SubMConv3dFunction(torch.autograd.Function):
+    """Blocked gather + matmul; the input gradient is the same convolution with the kernel mirrored and
+    transposed (the table is symmetric), so no scatter-add is needed anywhere."""
+
+    @staticmethod
+    def forward(ctx, features, table, weight, bias):  # type: ignore[override]
+        Cout, Cin, k = weight.shape[:3]
+        w = weight.permute(2, 3, 4, 1, 0).reshape(k**3 * Cin, Cout)  # (K * Cin, Cout), tap-major as the table
+        ctx.save_for_backward(features, table, weight)
+        ctx.has_bias = bias is not None
+        return _gather_matmul(features.contiguous(), table, w, bias)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):  # type: ignore[override]
+        features, table, weight = ctx.saved_tensors
+        Cout, Cin, k = weight.shape[:3]
+        grad_out = grad_out.contiguous()
+        grad_features = grad_weight = grad_bias = None
+        if ctx.needs_input_grad[0]:
+            # tap o of site i reads site j = table[i, o]; j's gradient from it is read at j's tap K - 1 - o
+            w_mirror = weight.flip(2, 3, 4).permute(2, 3, 4, 0, 1).reshape(k**3 * Cout, Cin)
+            grad_features = _gather_matmul(grad_out, table, w_mirror, None)
+        if ctx.needs_input_grad[2]:
+            grad_w = _gathered_t_matmul(features.contiguous(), table, grad_out)  # (K * Cin, Cout)
+            grad_weight = grad_w.reshape(k, k, k, Cin, Cout).permute(4, 3, 0, 1, 2)
+        if ctx.has_bias and ctx.needs_input_grad[3]:
+            grad_bias = grad_out.sum(0)
+        return grad_features, None, grad_weight, grad_bias
 
 
 class SubMConv3d(nn.Module):
