@@ -8,8 +8,11 @@ from voxeltrack.sparse import (
     SparseInputError,
     SparseVolume,
     SubMConv3d,
+    downsampled_shape,
     kernel_offsets,
     neighbour_table,
+    sparse_downsample,
+    sparse_upsample,
     submanifold_conv3d,
 )
 
@@ -180,3 +183,26 @@ def test_blocked_gather_gives_the_same_outputs_and_gradients(monkeypatch):
     blocked = run()
     for a, b in zip(whole, blocked, strict=True):
         assert torch.allclose(a, b, atol=1e-12)
+
+
+def test_downsample_max_equals_dense_max_pool_for_nonnegative_features():
+    vol = _random_sparse((7, 6, 5), 3, occupancy=0.3, seed=13)
+    features = vol.features.abs()
+    coarse, pooled, parent = sparse_downsample(vol.coords, features, 2, shape=vol.shape)
+    dense = F.max_pool3d(vol.replace(features).to_dense()[None], 2, ceil_mode=True)[0]
+    assert downsampled_shape(vol.shape, 2) == tuple(dense.shape[1:]) == (4, 3, 3)
+    # the coarse sites are exactly the blocks with an active site
+    assert torch.equal(coarse, (dense.amax(0) > 0).nonzero())
+    assert torch.equal(pooled, dense[:, coarse[:, 0], coarse[:, 1], coarse[:, 2]].T)
+    assert torch.equal(coarse[parent], vol.coords // 2)
+
+
+def test_downsample_mean_averages_active_sites_and_upsample_copies_parents():
+    coords = torch.tensor([[0, 0, 0], [1, 1, 1], [2, 0, 0], [3, 3, 3]])
+    features = torch.tensor([[1.0, -2.0], [3.0, 4.0], [5.0, 6.0], [-7.0, 8.0]])
+    coarse, pooled, parent = sparse_downsample(coords, features, 2, shape=(4, 4, 4), reduce="mean")
+    assert coarse.tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 1]]
+    assert pooled.tolist() == [[2.0, 1.0], [5.0, 6.0], [-7.0, 8.0]]
+    assert sparse_upsample(pooled, parent).tolist() == [[2.0, 1.0], [2.0, 1.0], [5.0, 6.0], [-7.0, 8.0]]
+    _, pooled_max, _ = sparse_downsample(coords, features, 2, shape=(4, 4, 4), reduce="max")
+    assert pooled_max.tolist() == [[3.0, 4.0], [5.0, 6.0], [-7.0, 8.0]]  # negatives kept: active sites only

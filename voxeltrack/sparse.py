@@ -324,3 +324,55 @@ class SubMConv3d(nn.Module):
         Cout, Cin = self.weight.shape[:2]
         k, d, b = self.kernel_size, self.dilation, self.bias is not None
         return f"{Cin}, {Cout}, kernel_size={k}, dilation={d}, bias={b}"
+
+
+def downsampled_shape(shape: tuple[int, int, int], factor: int = 2) -> tuple[int, int, int]:
+    """(X, Y, Z) of the coarse volume: ``ceil(shape / factor)``, so border voxels keep a parent."""
+    X, Y, Z = (-(-int(s) // factor) for s in shape)
+    return X, Y, Z
+
+
+def sparse_downsample(
+    coords: torch.Tensor,
+    features: torch.Tensor,
+    factor: int = 2,
+    *,
+    shape: tuple[int, int, int],
+    reduce: Reduce = "max",
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pool active sites into ``factor``^3 blocks: the coarse site ``coords // factor`` of every active site.
+
+    coords (N, 3), features (N, C) in a volume of ``shape`` -> coarse coords (M, 3) (row-major order, in
+    ``downsampled_shape(shape, factor)``), coarse features (M, C) reduced over each block's *active* sites
+    ("max" or "mean"), and ``parent`` (N,) int64, the coarse row of each site, for ``sparse_upsample``.
+
+    For features >= 0 (after a ReLU) "max" equals ``F.max_pool3d(dense, factor, ceil_mode=True)`` at the
+    coarse sites, since the inactive voxels a dense pool also sees are 0; "mean" is not a dense average pool
+    (which divides by factor^3), it averages the active sites only.
+    """
+    if reduce not in ("max", "mean"):
+        raise SparseInputError(f"reduce must be 'max' or 'mean', got {reduce!r}")
+    if factor < 1:
+        raise SparseInputError(f"factor must be positive, got {factor}")
+    _check_coords(coords, shape)
+    if features.ndim != 2 or features.shape[0] != coords.shape[0]:
+        raise SparseInputError(
+            f"features must be (N, C) with N = {coords.shape[0]}, got {tuple(features.shape)}"
+        )
+    _, Y, Z = downsampled_shape(shape, factor)
+    strides = torch.tensor([Y * Z, Z, 1], dtype=torch.int64)
+    keys, parent = torch.unique(
+        torch.div(coords, factor, rounding_mode="floor") @ strides, return_inverse=True
+    )
+    coarse = torch.stack([keys // (Y * Z), (keys // Z) % Y, keys % Z], dim=1)  # (M, 3)
+    index = parent[:, None].expand(-1, features.shape[1])  # (N, C)
+    pooled = features.new_zeros((keys.shape[0], features.shape[1])).scatter_reduce(
+        0, index, features, reduce="amax" if reduce == "max" else "mean", include_self=False
+    )
+    return coarse, pooled, parent
+
+
+def sparse_upsample(coarse_features: torch.Tensor, parent: torch.Tensor) -> torch.Tensor:
+    """Copy each coarse site's features (M, C) back to its fine sites: (N, C), with ``parent`` (N,) from
+    ``sparse_downsample`` (the sparse nearest-neighbour upsampling of an encoder-decoder)."""
+    return coarse_features.index_select(0, parent)
