@@ -305,3 +305,16 @@ def test_missing_views_and_occlusion_lower_what_a_view_sees():
     heavy = replace(Corruption.default(), view_dropout=1.0, false_random=0.0, false_on_person=0.0)
     scene = make_scene(np.random.default_rng(12), rig, space, num_people=3, corruption=heavy)
     assert scene.heatmaps.max() == 0
+
+
+def test_a_scene_without_people_has_empty_heatmaps():
+    rig = _two_camera_rig()
+    scene = make_scene(
+        np.random.default_rng(13),
+        rig,
+        floor_space((6000, 6000, 2500)),
+        num_people=0,
+        corruption=Corruption.clean(),
+    )
+    assert scene.poses.shape == (0, 15, 3)
+    assert scene.heatmaps.shape[:2] == (2, 15) and scene.heatmaps.max() == 0

@@ -276,6 +276,8 @@ def sample_poses(
     (see ``ACTIVITIES``).
     """
     labels = _resolve_labels(rng, n, activities)
+    if n == 0:
+        return np.zeros((0, NUM_JOINTS, 3))
     angles = _draw(rng, labels)
     for k, v in angles.items():
         lo, hi = LIMITS[k.split("_", 1)[1] if k[:2] in ("l_", "r_") else k]

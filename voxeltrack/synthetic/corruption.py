@@ -8,7 +8,6 @@ that one setting means the same on a 360x288 and a 1920x1080 camera.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,18 +91,15 @@ def hidden_joints(
 
     pixels (V, P, J, 2), depth (V, P, J) mm, in_view (V, P, J) bool.
     """
-    big = 1e9
-    u = np.where(in_view, pixels[..., 0], np.nan)
-    v = np.where(in_view, pixels[..., 1], np.nan)
-    with warnings.catch_warnings():  # people out of a view have no box: all-NaN rows are expected
-        warnings.simplefilter("ignore", RuntimeWarning)
-        lo_u, hi_u = np.nanmin(u, axis=2), np.nanmax(u, axis=2)  # (V, Q)
-        lo_v, hi_v = np.nanmin(v, axis=2), np.nanmax(v, axis=2)
-        body_depth = np.nanmedian(np.where(in_view, depth, np.nan), axis=2)  # (V, Q)
-    mid, half = (lo_u + hi_u) / 2, (hi_u - lo_u) / 2 * occluder_width
+    # A person out of a view gets an empty box (lo = +inf, hi = -inf) and an infinite depth.
+    u, v = pixels[..., 0], pixels[..., 1]
+    lo_u, hi_u = np.where(in_view, u, np.inf).min(axis=2), np.where(in_view, u, -np.inf).max(axis=2)  # (V, Q)
+    lo_v, hi_v = np.where(in_view, v, np.inf).min(axis=2), np.where(in_view, v, -np.inf).max(axis=2)
+    count = in_view.sum(axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        body_depth = np.where(count > 0, np.where(in_view, depth, 0.0).sum(axis=2) / count, np.inf)  # (V, Q)
+        mid, half = (lo_u + hi_u) / 2, (hi_u - lo_u) / 2 * occluder_width
     lo_u, hi_u = mid - half, mid + half
-    lo_u, hi_u, lo_v, hi_v = (np.nan_to_num(a, nan=big) for a in (lo_u, hi_u, lo_v, hi_v))
-    body_depth = np.nan_to_num(body_depth, nan=big)
     pu, pv = pixels[..., 0, None], pixels[..., 1, None]  # (V, P, J, 1)
     inside = (pu >= lo_u[:, None, None]) & (pu <= hi_u[:, None, None])
     inside &= (pv >= lo_v[:, None, None]) & (pv <= hi_v[:, None, None])  # (V, P, J, Q)

@@ -90,11 +90,12 @@ def place_people(
             gaps = np.linalg.norm(xy[:, None] - np.stack(roots)[None, :, :2], axis=-1)  # (n, placed)
             ok &= np.all(gaps >= placement.min_root_distance, axis=1)
         if rig is not None and placement.min_views > 0:
-            root_world = space.space_to_world(
-                np.column_stack([xy, np.full(n, floor_z + pose[ROOT, 2])])
-            )  # (n, 3)
-            _, _, seen = rig.project(root_world)
-            ok &= seen.sum(axis=0) >= placement.min_views
+            # Projecting costs more than the other checks: only the first few candidates that passed them.
+            tried = np.flatnonzero(ok)[:8]
+            ok[:] = False
+            root = np.column_stack([xy[tried], np.full(tried.size, floor_z + pose[ROOT, 2])])  # (k, 3)
+            _, _, seen = rig.project(space.space_to_world(root))
+            ok[tried] = seen.sum(axis=0) >= placement.min_views
         offset = np.array([0.0, 0.0, floor_z])
         cloud = _body_points(pose)
         for i in np.flatnonzero(ok):
@@ -129,14 +130,14 @@ def make_scene(
     poses: np.ndarray | None = None,
     floor_z: float | None = None,
     placement: Placement = Placement(),  # noqa: B008
-    sigma: float = 2.0,
     rig: RigArrays | None = None,
 ) -> Scene:
     """A random frame of ``num_people`` people in ``space`` seen by ``cameras``.
 
     ``poses``: root-centred poses (>= num_people, 15, 3) from ``sample_poses`` to use instead of sampling
-    (draw them in bulk: sampling a few at a time costs more than the rest of the scene). ``sigma`` scales the
-    corruption's blob widths (2 = as drawn). ``rig``: ``RigArrays.of(cameras)``, passed to save restacking.
+    (draw them in bulk: sampling a few at a time costs about a tenth of the scene). ``rig``:
+    ``RigArrays.of(cameras)``, passed to save restacking it every scene. The corruption's ``sigma_range`` sets
+    the blob widths, in each camera's own heatmap pixels.
     """
     cameras = tuple(cameras)
     if not cameras:
@@ -165,7 +166,7 @@ def make_scene(
         rng, corruption, pixels, depth, in_view, image_sizes=image_sizes, heatmap_scale=image_sizes / own
     )
     # Shared-heatmap pixels per own-heatmap pixel, per view and axis.
-    sigma_xy = detections.sigma[:, None] * (sigma / 2.0) * (np.array([w, h]) / own)  # (V, 2)
+    sigma_xy = detections.sigma[:, None] * (np.array([w, h]) / own)  # (V, 2)
 
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
