@@ -1,0 +1,99 @@
+"""Colours of identities and the per-view occlusion overlay, shared by the 3D scene and the view strip.
+
+A track's colour depends on its id alone (golden-angle hues), so a person keeps its colour across frames,
+clients and the web page (static/app.js computes the same colours). The overlay paints each person's visible
+mask (``voxeltrack.occlusion.occlusion_masks``, rebuilt from the stored boxes and depths, so it agrees with
+the stored weights) in its track's colour over the view.
+"""
+
+from __future__ import annotations
+
+import colorsys
+
+import cv2
+import numpy as np
+
+from voxeltrack.occlusion import Occlusion, occlusion_masks
+
+from .frame_view import UNTRACKED, FrameView
+
+UNTRACKED_RGB = (150, 150, 150)
+SELECTED_RGB = (255, 221, 0)
+# Raster cells per image pixel of the masks (the occlusion stage's default).
+MASK_SCALE = 1 / 8
+
+
+def track_rgb(track_id: int) -> tuple[int, int, int]:
+    """The colour (0..255 RGB) of a track; grey for untracked poses."""
+    if track_id == UNTRACKED:
+        return UNTRACKED_RGB
+    hue = (track_id * 0.618033988749895 + 0.1) % 1.0
+    r, g, b = colorsys.hsv_to_rgb(hue, 0.7, 0.95)
+    return (round(r * 255), round(g * 255), round(b * 255))
+
+
+def track_rgbs(ids: np.ndarray) -> np.ndarray:
+    """(P, 3) uint8 colours of ``ids`` (P,)."""
+    return np.array([track_rgb(int(i)) for i in ids], dtype=np.uint8).reshape(-1, 3)
+
+
+def masks_of_view(view: FrameView, v: int, image_sizes: tuple[tuple[int, int], ...]) -> np.ndarray | None:
+    """Visible masks (P, h, w) bool of the people of ``view`` in view ``v`` (people without a record row:
+    empty); None when the run stored no occlusion. ``image_sizes`` (V,) of (W, H): the run's cameras."""
+    record = view.record
+    weights = record.occlusion_weights
+    if weights is None or weights.shape[1] <= v:
+        return None
+    occ = Occlusion(
+        weights=np.asarray(weights, dtype=np.float64),
+        visible_fraction=np.asarray(weights, dtype=np.float64),
+        boxes=np.asarray(record.occlusion_boxes, dtype=np.float64),
+        depth=np.asarray(record.occlusion_depth, dtype=np.float64),
+        image_sizes=tuple(image_sizes),
+        scale=MASK_SCALE,
+    )
+    per_row = occlusion_masks(occ, v)  # (R, h, w)
+    rows = view.rows
+    keep = rows >= 0
+    out = np.zeros((len(view), *per_row.shape[1:]), dtype=bool)
+    out[keep] = per_row[rows[keep]]
+    return out
+
+
+def overlay_rgba(
+    view: FrameView, v: int, image_sizes: tuple[tuple[int, int], ...], *, selected: int | None = None
+) -> np.ndarray:
+    """RGBA (h, w, 4) uint8 at mask resolution: each person's visible cells in its colour, see-through."""
+    masks = masks_of_view(view, v, image_sizes)
+    if masks is None:
+        w, h = image_sizes[v]
+        return np.zeros((max(1, round(h * MASK_SCALE)), max(1, round(w * MASK_SCALE)), 4), dtype=np.uint8)
+    P, h, w = masks.shape
+    out = np.zeros((h, w, 4), dtype=np.uint8)
+    for p in range(P):
+        rgb = (
+            SELECTED_RGB
+            if selected is not None and int(view.ids[p]) == selected
+            else track_rgb(int(view.ids[p]))
+        )
+        out[masks[p], :3] = rgb
+        out[masks[p], 3] = 110
+    return out
+
+
+def overlay_png(
+    view: FrameView, v: int, image_sizes: tuple[tuple[int, int], ...], *, selected: int | None = None
+) -> bytes:
+    rgba = overlay_rgba(view, v, image_sizes, selected=selected)
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    assert ok
+    return data.tobytes()
+
+
+def blend(picture_rgb: np.ndarray | None, rgba: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The overlay over a picture (RGB uint8, any size) at ``size`` (W, H); a dark background without one."""
+    w, h = size
+    base = np.full((h, w, 3), 24, np.uint8) if picture_rgb is None else cv2.resize(picture_rgb, (w, h))
+    over = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_NEAREST)
+    alpha = over[..., 3:4].astype(np.float32) / 255.0
+    return (base * (1 - alpha) + over[..., :3] * alpha).astype(np.uint8)

@@ -1,0 +1,165 @@
+"""What the 3D scene draws, as arrays: no viser here, so it can be checked and timed on its own.
+
+Scene frame: the capture space's frame (x, y on the floor, z up; see ``volume.Space``) in metres, shifted so
+that the floor (the bottom of the space) is z = 0. viser's cameras and frustums use OpenCV's axes, as
+camera.py does, so a camera's orientation in the scene is ``R_space_world @ R_cam.T``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import trimesh
+
+from voxeltrack.camera import Camera
+from voxeltrack.skeleton import BONES
+from voxeltrack.volume import Space
+
+from .frame_view import FrameView, top_voxels
+from .overlays import SELECTED_RGB, track_rgbs
+
+JOINT_RADIUS_M = 0.045
+PEAK_RADIUS_M = 0.08
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """How world mm maps into the scene."""
+
+    space: Space
+
+    def points(self, points_world: np.ndarray) -> np.ndarray:
+        """World mm (..., 3) -> scene metres (..., 3) float32."""
+        p = self.space.world_to_space(np.asarray(points_world, dtype=np.float64))
+        p = p + np.array([0.0, 0.0, self.space.size[2] / 2])
+        return (p / 1000.0).astype(np.float32)
+
+    def camera_pose(self, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(wxyz (4,), position (3,)) of the camera in the scene, OpenCV axes."""
+        R_scene_cam = self.space.R_world_space.T @ camera.R.T
+        return _wxyz(R_scene_cam), self.points(camera.center)
+
+    @property
+    def floor_size(self) -> tuple[float, float]:
+        return float(self.space.size[0] / 1000), float(self.space.size[1] / 1000)
+
+    @property
+    def center(self) -> np.ndarray:
+        """The middle of the space, scene metres."""
+        return np.array([0.0, 0.0, self.space.size[2] / 2000.0], dtype=np.float32)
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method, stable for every angle)."""
+    m = R
+    t = np.trace(m)
+    if t > 0:
+        s = np.sqrt(t + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    wxyz = np.asarray(q, dtype=np.float64)
+    return wxyz / np.linalg.norm(wxyz)
+
+
+def frustum_shape(camera: Camera) -> tuple[float, float]:
+    """(vertical fov in radians, aspect W / H) of a camera."""
+    w, h = camera.image_size
+    return 2.0 * float(np.arctan2(h / 2.0, camera.K[1, 1])), w / h
+
+
+_SPHERE = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+SPHERE_VERTICES = np.asarray(_SPHERE.vertices, dtype=np.float32)  # (n, 3) unit sphere
+SPHERE_FACES = np.asarray(_SPHERE.faces, dtype=np.uint32)
+
+
+@dataclass(frozen=True)
+class Skeletons:
+    """Joints as sphere instances (P * J of them, person-major: instance i is person i // J) and bones."""
+
+    joint_positions: np.ndarray  # (P * J, 3) scene m
+    joint_colors: np.ndarray  # (P * J, 3) uint8
+    joint_scales: np.ndarray  # (P * J,)
+    bones: np.ndarray  # (P * B, 2, 3) scene m
+    bone_colors: np.ndarray  # (P * B, 2, 3) uint8
+    label_positions: np.ndarray  # (P, 3) scene m, above the head
+    labels: tuple[str, ...]
+    ids: np.ndarray  # (P,) track id of each person
+
+
+def skeletons(view: FrameView, frame: SceneFrame, *, selected: int | None) -> Skeletons:
+    P = len(view)
+    J = view.joints.shape[1] if P else 15
+    points = frame.points(view.joints)  # (P, J, 3)
+    colors = track_rgbs(view.ids)  # (P, 3)
+    is_selected = (view.ids == selected) if selected is not None else np.zeros(P, bool)
+    colors[is_selected] = SELECTED_RGB
+    joint_colors = np.repeat(colors, J, axis=0)
+    scales = np.where(np.repeat(is_selected, J), 1.5, 1.0) * JOINT_RADIUS_M
+    a = np.array([b[0] for b in BONES])
+    b = np.array([b[1] for b in BONES])
+    bones = np.stack([points[:, a], points[:, b]], axis=2).reshape(-1, 2, 3)  # (P * B, 2, 3)
+    bone_colors = np.repeat(np.repeat(colors[:, None, None, :], len(BONES), axis=1), 2, axis=2).reshape(
+        -1, 2, 3
+    )
+    top = points.max(axis=1) if P else np.zeros((0, 3), np.float32)
+    heads = points.mean(axis=1) if P else np.zeros((0, 3), np.float32)
+    heads[:, 2] = top[:, 2] + 0.18 if P else 0
+    labels = tuple(
+        ("untracked" if i < 0 else f"#{int(i)}") + ("  (selected)" if s else "")
+        for i, s in zip(view.ids, is_selected, strict=True)
+    )
+    return Skeletons(
+        joint_positions=points.reshape(-1, 3),
+        joint_colors=joint_colors.astype(np.uint8),
+        joint_scales=scales.astype(np.float32),
+        bones=bones.astype(np.float32),
+        bone_colors=bone_colors.astype(np.uint8),
+        label_positions=heads.astype(np.float32),
+        labels=labels,
+        ids=view.ids.copy(),
+    )
+
+
+# Value -> colour: OpenCV's turbo map, low values blue, high red.
+_TURBO = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1].copy()
+
+
+def voxel_cloud(
+    view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Active voxels as points (N, 3) scene m and colours (N, 3) uint8 by value (0.15 .. 1 -> blue .. red).
+
+    ``joint``: only the voxels whose strongest joint is this one (None: all, coloured by their maximum).
+    At most ``limit`` voxels, the highest first.
+    """
+    record = view.record
+    pick = top_voxels(record, limit)
+    if joint is not None:
+        pick = pick[record.voxel_joint[pick] == joint]
+    index = record.voxel_index[pick].astype(np.float32)
+    space = frame.space
+    # Voxel centres straight in the scene frame (space frame, floor at 0), in float32: this is the hot path.
+    lo = (-space.size / 2).astype(np.float32)
+    vs = space.voxel_size.astype(np.float32)
+    shift = np.array([0.0, 0.0, space.size[2] / 2], dtype=np.float32)
+    points = ((index + 0.5) * vs + lo + shift) / 1000.0
+    values = record.voxel_value[pick].astype(np.float32)
+    level = np.clip((values - 0.15) / 0.85, 0.0, 1.0)
+    colors = _TURBO[(level * 255).astype(np.uint8)]
+    return points.astype(np.float32), colors
+
+
+def peak_colors(scores: np.ndarray) -> np.ndarray:
+    """Root peaks coloured by score (N, 3) uint8, same map as the voxels."""
+    level = np.clip(np.asarray(scores, dtype=np.float32), 0.0, 1.0)
+    return _TURBO[(level * 255).astype(np.uint8)]

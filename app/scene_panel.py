@@ -1,0 +1,457 @@
+"""One browser client's view of the 3D scene: its GUI panel (session, frame slider, play/pause/step, what to
+show, the selected track and its edits) and the drawing of a frame into its own scene."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from voxeltrack.edits import EditError
+from voxeltrack.skeleton import JOINTS
+
+from .errors import AppError
+from .overlays import blend, overlay_rgba
+from .scene_draw import (
+    PEAK_RADIUS_M,
+    SPHERE_FACES,
+    SPHERE_VERTICES,
+    SceneFrame,
+    frustum_shape,
+    peak_colors,
+    skeletons,
+    voxel_cloud,
+)
+
+log = logging.getLogger("voxeltrack.scene")
+NO_SESSION = "(no session with results)"
+PICTURE_WIDTH = 192  # px of the pictures shown in the camera frustums
+MAX_PLAY_FPS = 15.0
+
+
+class ClientScene:
+    """Session, frame and selection of one client, and everything it draws. Thread-safe: GUI callbacks,
+    the player thread and session refreshes may call in at once; drawing is serialised, latest frame wins."""
+
+    def __init__(self, owner, client) -> None:
+        self.owner = owner
+        self.state = owner.state
+        self.client = client
+        self.session: str | None = None
+        self.frame = 0
+        self.selected: int | None = None
+        self.frames_drawn = 0
+        self.last_draw_ms = 0.0
+        self._frame_numbers = np.zeros(0, np.int64)
+        self._meta: Any = None
+        self._scene_frame: SceneFrame | None = None
+        self._frustums: list[Any] = []
+        self._labels: list[Any] = []
+        self._draw_lock = threading.Lock()
+        self._want: int | None = None
+        self._busy = False
+        self._playing = threading.Event()
+        self._closed = False
+        self._build_gui()
+
+    # --- GUI -----------------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.client.gui
+        self.g_session = gui.add_dropdown(
+            "Session", options=self._session_options(), hint="sessions with results"
+        )
+        self.g_session.on_update(lambda _: self._session_picked())
+        with gui.add_folder("Frame"):
+            self.g_frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
+            self.g_frame.on_update(lambda _: self.request(int(self.g_frame.value)))
+            self.g_prev = gui.add_button("Step back", icon=viser_icon("PLAYER_TRACK_PREV"))
+            self.g_play = gui.add_button("Play", icon=viser_icon("PLAYER_PLAY"))
+            self.g_next = gui.add_button("Step", icon=viser_icon("PLAYER_TRACK_NEXT"))
+            self.g_prev.on_click(lambda _: self.step(-1))
+            self.g_next.on_click(lambda _: self.step(+1))
+            self.g_play.on_click(lambda _: self.toggle_play())
+        with gui.add_folder("Show"):
+            self.g_voxels = gui.add_dropdown("Voxels", options=("max", "off", *JOINTS), initial_value="max")
+            self.g_peaks = gui.add_checkbox("Root peaks", initial_value=True)
+            self.g_pictures = gui.add_checkbox("Views and occlusion", initial_value=True)
+            for g in (self.g_voxels, self.g_peaks, self.g_pictures):
+                g.on_update(lambda _: self.request(self.frame))
+        with gui.add_folder("Selected track"):
+            self.g_selection = gui.add_markdown("Click a skeleton to select its track.")
+            self.g_new_id = gui.add_number("New id", initial_value=0, min=0, step=1)
+            self.g_relabel = gui.add_button("Relabel", hint="give the selected track the new id")
+            self.g_other_id = gui.add_number("Other id", initial_value=0, min=0, step=1)
+            self.g_swap = gui.add_button("Swap", hint="exchange the two ids from this frame on")
+            self.g_merge = gui.add_button("Merge", hint="join the other track into the selected one")
+            self.g_split = gui.add_button(
+                "Split here", hint="the selected track takes a new id from this frame on"
+            )
+            self.g_delete = gui.add_button("Delete", color="red", hint="remove the selected track")
+        with gui.add_folder("History"):
+            self.g_undo = gui.add_button("Undo")
+            self.g_redo = gui.add_button("Redo")
+            self.g_status = gui.add_markdown("")
+        self.g_relabel.on_click(lambda _: self._edit(self._relabel))
+        self.g_swap.on_click(
+            lambda _: self._edit(
+                lambda t: {
+                    "op": "swap",
+                    "id_a": t,
+                    "id_b": int(self.g_other_id.value),
+                    "from_frame": self.frame,
+                }
+            )
+        )
+        self.g_merge.on_click(
+            lambda _: self._edit(
+                lambda t: {"op": "merge", "keep_id": t, "other_id": int(self.g_other_id.value)}
+            )
+        )
+        self.g_split.on_click(
+            lambda _: self._edit(lambda t: {"op": "split", "track_id": t, "at_frame": self.frame})
+        )
+        self.g_delete.on_click(lambda _: self._edit(lambda t: {"op": "delete", "track_id": t}))
+        self.g_undo.on_click(lambda _: self._history(self.state.corrections.undo))
+        self.g_redo.on_click(lambda _: self._history(self.state.corrections.redo))
+
+    def _session_options(self) -> tuple[str, ...]:
+        names = [n for n in self.state.workspace.names() if self.state.workspace.has_results(n)]
+        return tuple(names) or (NO_SESSION,)
+
+    def _session_picked(self) -> None:
+        value = str(self.g_session.value)
+        if value != self.session and value != NO_SESSION:
+            self.open(value)
+
+    # --- session and frame ---------------------------------------------------------------------------
+
+    def open(self, name: str | None) -> None:
+        """Show session ``name`` (or the first with results), from its first frame."""
+        options = self._session_options()
+        self.g_session.options = options
+        if name not in options:
+            name = options[0]
+        if name == NO_SESSION:
+            self._clear()
+            self.session = None
+            return
+        results = self.state.workspace.results(name)
+        self._playing.clear()
+        with self._draw_lock:
+            self.session, self.selected = name, None
+            self._meta = results.meta
+            self._scene_frame = SceneFrame(results.meta.space)
+            self._frame_numbers = np.asarray(results.frame_numbers)
+        if self.g_session.value != name:
+            self.g_session.value = name
+        first = int(self._frame_numbers[0]) if self._frame_numbers.size else 0
+        last = int(self._frame_numbers[-1]) if self._frame_numbers.size else 1
+        self.g_frame.min, self.g_frame.max = first, max(last, first + 1)
+        self._draw_static()
+        self._look_at_space()
+        self._select(None)
+        if int(self.g_frame.value) != first:
+            self.g_frame.value = first  # fires on_update, which draws the frame
+        else:
+            self.request(first)
+
+    def session_changed(self, name: str) -> None:
+        self.g_session.options = self._session_options()
+        if name != self.session:
+            if self.session is None:
+                self.open(name)
+            return
+        try:
+            self.state.workspace.path(name)
+            has = self.state.workspace.has_results(name)
+        except AppError:
+            has = False
+        if not has:
+            self._clear()
+            self.session = None
+            return
+        results = self.state.workspace.results(name)
+        if results.meta is not self._meta:  # a new run: start over
+            self.open(name)
+        else:
+            self.request(self.frame)
+
+    def step(self, delta: int) -> None:
+        if self._frame_numbers.size:
+            lo, hi = int(self._frame_numbers[0]), int(self._frame_numbers[-1])
+            self.g_frame.value = int(np.clip(self.frame + delta, lo, hi))
+
+    def toggle_play(self) -> None:
+        if self._playing.is_set():
+            self._playing.clear()
+            self.g_play.label = "Play"
+            return
+        self._playing.set()
+        self.g_play.label = "Pause"
+        threading.Thread(target=self._play, daemon=True, name=f"play-{self.client.client_id}").start()
+
+    def _play(self) -> None:
+        fps = min(MAX_PLAY_FPS, float(getattr(self._meta, "frame_rate", None) or MAX_PLAY_FPS))
+        while self._playing.is_set() and not self._closed and self._frame_numbers.size:
+            started = time.monotonic()
+            lo, hi = int(self._frame_numbers[0]), int(self._frame_numbers[-1])
+            self.g_frame.value = lo if self.frame >= hi else self.frame + 1
+            time.sleep(max(0.0, 1.0 / fps - (time.monotonic() - started)))
+
+    def request(self, frame: int) -> None:
+        """Draw ``frame`` now, or as soon as the current drawing ends (only the newest request is drawn)."""
+        with self._draw_lock:
+            self._want = int(frame)
+            if self._busy:
+                return
+            self._busy = True
+        try:
+            while True:
+                with self._draw_lock:
+                    want, self._want = self._want, None
+                    if want is None or self._closed:
+                        self._busy = False
+                        return
+                self._draw(want)
+        except BaseException:
+            with self._draw_lock:
+                self._busy = False
+            raise
+
+    # --- drawing -------------------------------------------------------------------------------------
+
+    def _draw_static(self) -> None:
+        """What stays over frames: the floor and the cameras."""
+        scene, meta, sf = self.client.scene, self._meta, self._scene_frame
+        assert sf is not None
+        width, depth = sf.floor_size
+        scene.add_grid("/vt/floor", width=width, height=depth, cell_size=0.5, section_size=1.0)
+        for handle in self._frustums:
+            handle.remove()
+        self._frustums = []
+        for v, cam in enumerate(meta.cameras):
+            fov, aspect = frustum_shape(cam)
+            wxyz, position = sf.camera_pose(cam)
+            self._frustums.append(
+                scene.add_camera_frustum(
+                    f"/vt/cameras/{v}",
+                    fov=fov,
+                    aspect=aspect,
+                    scale=0.45,
+                    color=(60, 60, 60),
+                    wxyz=wxyz,
+                    position=position,
+                )
+            )
+            scene.add_label(f"/vt/cameras/{v}/name", f"cam {cam.name}", position=(0.0, 0.0, 0.0))
+
+    def _look_at_space(self) -> None:
+        sf = self._scene_frame
+        assert sf is not None
+        w, d = sf.floor_size
+        span = max(w, d)
+        with contextlib.suppress(AssertionError):
+            self.client.camera.look_at = sf.center
+            self.client.camera.position = (0.0, -0.9 * span, 0.75 * span)
+
+    def _draw(self, frame: int) -> None:
+        name = self.session
+        if name is None:
+            return
+        started = time.perf_counter()
+        try:
+            view, meta = self.state.frame(name, frame)
+        except AppError as e:
+            self.g_status.content = f"_{e}_"
+            return
+        sf = self._scene_frame
+        assert sf is not None
+        scene = self.client.scene
+        sk = skeletons(view, sf, selected=self.selected)
+        J = view.joints.shape[1] if len(view) else 15
+        with self.client.atomic():
+            n = sk.joint_positions.shape[0]
+            joints = scene.add_batched_meshes_simple(
+                "/vt/people/joints",
+                SPHERE_VERTICES,
+                SPHERE_FACES,
+                batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (max(n, 1), 1)),
+                batched_positions=sk.joint_positions if n else np.zeros((1, 3), np.float32),
+                batched_scales=sk.joint_scales if n else np.zeros(1, np.float32),
+                batched_colors=sk.joint_colors if n else np.zeros((1, 3), np.uint8),
+                lod="off",
+                cast_shadow=False,
+                receive_shadow=False,
+                visible=n > 0,
+            )
+            ids = sk.ids
+            joints.on_click(lambda event: self._clicked(ids, J, event.instance_index))
+            if sk.bones.shape[0]:
+                scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
+            else:
+                scene.add_line_segments(
+                    "/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
+                )
+            for handle in self._labels:
+                handle.remove()
+            self._labels = [
+                scene.add_label(f"/vt/people/label_{k}", text, position=pos, anchor="bottom-center")
+                for k, (text, pos) in enumerate(zip(sk.labels, sk.label_positions, strict=True))
+            ]
+            self._draw_voxels(view, sf, meta)
+            self._draw_peaks(view, sf)
+            self._draw_pictures(view, meta, frame)
+        self.frame = frame
+        self.frames_drawn += 1
+        self.last_draw_ms = (time.perf_counter() - started) * 1000
+        self.client.local_storage.set_item("voxeltrack.frame", f"{name}:{frame}")
+
+    def _draw_voxels(self, view, sf: SceneFrame, meta) -> None:
+        mode = str(self.g_voxels.value)
+        if mode == "off" or view.record.voxel_value.shape[0] == 0:
+            self.client.scene.add_point_cloud(
+                "/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False
+            )
+            return
+        joint = None if mode == "max" else JOINTS.index(mode)
+        points, colors = voxel_cloud(view, sf, joint=joint, limit=self.state.settings.scene_max_voxels)
+        size = float(meta.space.voxel_size.min()) / 1000.0 * 0.8
+        if points.shape[0] == 0:
+            points, colors = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
+        self.client.scene.add_point_cloud("/vt/voxels", points, colors, point_size=size, point_shape="square")
+
+    def _draw_peaks(self, view, sf: SceneFrame) -> None:
+        scene = self.client.scene
+        peaks = view.record.root_peaks
+        k = peaks.shape[0]
+        show = bool(self.g_peaks.value) and k > 0
+        positions = sf.points(peaks) if k else np.zeros((1, 3), np.float32)
+        scene.add_batched_meshes_simple(
+            "/vt/peaks",
+            SPHERE_VERTICES,
+            SPHERE_FACES,
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (positions.shape[0], 1)),
+            batched_positions=positions,
+            batched_scales=np.full(positions.shape[0], PEAK_RADIUS_M, np.float32),
+            batched_colors=peak_colors(view.record.root_scores) if k else np.zeros((1, 3), np.uint8),
+            batched_opacities=np.full(positions.shape[0], 0.55, np.float32),
+            opacity=1.0,
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
+            visible=show,
+        )
+        for i in range(k):
+            label = f"{view.record.root_scores[i]:.2f}"
+            self._labels.append(
+                scene.add_label(
+                    f"/vt/peaks_label_{i}", label, position=positions[i], anchor="top-center", visible=show
+                )
+            )
+
+    def _draw_pictures(self, view, meta, frame: int) -> None:
+        """Each camera's frustum shows the view (the session's picture where it has one) with every person's
+        visible mask in its colour, so occlusion can be read per view."""
+        if not bool(self.g_pictures.value):
+            for handle in self._frustums:
+                handle.image = None
+            return
+        sizes = tuple(c.image_size for c in meta.cameras)
+        has_pictures = self.state.frame_images.available(self.session)
+        for v, (cam, handle) in enumerate(zip(meta.cameras, self._frustums, strict=True)):
+            picture = None
+            if has_pictures:
+                with contextlib.suppress(AppError):
+                    picture = self.state.frame_images.image(
+                        self.session, cam.name, frame, width=PICTURE_WIDTH
+                    )[..., ::-1]
+            rgba = overlay_rgba(view, v, sizes, selected=self.selected)
+            w, h = cam.image_size
+            handle.image = blend(picture, rgba, (PICTURE_WIDTH, max(1, round(PICTURE_WIDTH * h / w))))
+
+    def _clear(self) -> None:
+        for handle in [*self._frustums, *self._labels]:
+            handle.remove()
+        self._frustums, self._labels = [], []
+        with contextlib.suppress(Exception):
+            self.client.scene.reset()
+
+    # --- selection and edits -------------------------------------------------------------------------
+
+    def _clicked(self, ids: np.ndarray, J: int, instance: int | None) -> None:
+        if instance is None or not 0 <= instance // J < ids.shape[0]:
+            return
+        track = int(ids[instance // J])
+        if track < 0:
+            self.g_status.content = "That pose is in no track (the tracker left it unassigned)."
+            return
+        self._select(track)
+        self.request(self.frame)
+
+    def _select(self, track: int | None) -> None:
+        self.selected = track
+        if track is None:
+            self.g_selection.content = "Click a skeleton to select its track."
+        else:
+            frames = self.state.corrections.tracks(self.session).frames_of(track) if self.session else []
+            span = f"frames {frames[0]}-{frames[-1]}, {len(frames)} in all" if len(frames) else "no frames"
+            self.g_selection.content = f"**Track #{track}** ({span})"
+            self.g_new_id.value = (
+                int(self.state.corrections.tracks(self.session).next_id()) if self.session else 0
+            )
+        self.client.local_storage.set_item("voxeltrack.selected", "" if track is None else str(track))
+
+    def _relabel(self, track: int) -> dict:
+        return {"op": "relabel", "track_id": track, "new_id": int(self.g_new_id.value)}
+
+    def _edit(self, make) -> None:
+        if self.session is None or self.selected is None:
+            self.g_status.content = "Select a track first: click one of its joints."
+            return
+        edit = make(self.selected)
+        try:
+            tracks = self.state.corrections.edit(self.session, edit)
+        except (EditError, AppError) as e:
+            self.g_status.content = f"Refused: {e}"
+            return
+        self.g_status.content = f"Done: {edit['op']}."
+        if edit["op"] == "relabel":
+            self.selected = edit["new_id"]
+        elif edit["op"] == "delete" or (
+            self.selected is not None and not tracks.frames_of(self.selected).size
+        ):
+            self.selected = None
+        self._after_change()
+
+    def _history(self, action) -> None:
+        if self.session is None:
+            return
+        try:
+            action(self.session)
+        except (EditError, AppError) as e:
+            self.g_status.content = f"{e}"
+            return
+        self.g_status.content = "Done."
+        self._after_change()
+
+    def _after_change(self) -> None:
+        name = self.session
+        assert name is not None
+        self._select(self.selected)
+        self.client.local_storage.set_item("voxeltrack.edited", f"{name}:{time.time()}")
+        self.state.notify_changed(name)
+
+    def close(self) -> None:
+        self._closed = True
+        self._playing.clear()
+
+
+def viser_icon(name: str):
+    import viser
+
+    return getattr(viser.Icon, name, None)

@@ -1,0 +1,183 @@
+"""What the API takes and gives, as pydantic models (they are the OpenAPI schema).
+
+Units follow the library: world coordinates in mm (the calibration's world frame), pixels of the full image
+(origin at the top-left pixel's centre), times in Unix seconds.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, Field
+
+
+class Problem(BaseModel):
+    """Every refusal: one line that says what is wrong."""
+
+    detail: str
+
+
+class JobOut(BaseModel):
+    state: Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
+    stage: str = Field(default="", description="the stage the run is in, as the pipeline names it")
+    done: int = Field(default=0, description="steps of the current stage done")
+    total: int = Field(default=0, description="steps of the current stage")
+    error: str | None = Field(default=None, description="why a failed run failed, one line")
+    created: float
+    started: float | None = None
+    finished: float | None = None
+    pid: int | None = None
+
+
+class CameraOut(BaseModel):
+    """A camera as camera.py defines it: ``points_cam = R @ X + t`` (t in mm), OpenCV distortion."""
+
+    name: str
+    K: list[list[float]]
+    R: list[list[float]]
+    t: list[float]
+    dist: list[float] = Field(description="k1 k2 p1 p2 k3")
+    image_size: tuple[int, int] = Field(description="(W, H) pixels")
+    center: list[float] = Field(description="camera centre, world mm")
+
+
+class SpaceOut(BaseModel):
+    center: list[float] = Field(description="world mm")
+    size: list[float] = Field(description="mm along the space axes")
+    shape: tuple[int, int, int]
+    R_world_space: list[list[float]]
+
+
+class SessionSummary(BaseModel):
+    name: str
+    cameras: list[str]
+    num_frames: int
+    has_results: bool
+    job: JobOut | None = None
+    error: str | None = Field(default=None, description="set when the session folder no longer loads")
+
+
+class SessionDetail(SessionSummary):
+    camera_params: list[CameraOut] = []
+    space: SpaceOut | None = None
+    has_images: bool = Field(default=False, description="whether views have images or videos to show")
+
+
+class PersonView(BaseModel):
+    """One person in one view: where its joints project and how much of it is hidden there."""
+
+    joints: list[list[float] | None] = Field(description="(15,) pixel (u, v) or null where not in front")
+    box: list[float] | None = Field(default=None, description="[u0, v0, u1, v1] px, null when not in view")
+    weight: float | None = Field(default=None, description="Re-ID reliability in this view, 0..1")
+    depth: float | None = Field(default=None, description="mean joint depth, mm")
+
+
+class PersonOut(BaseModel):
+    id: int = Field(description="track id after the edits")
+    score: float
+    joints: list[list[float]] = Field(description="(J, 3) world mm")
+    views: list[PersonView] = Field(description="one per camera, in the session's camera order")
+
+
+class PeakOut(BaseModel):
+    position: list[float] = Field(description="world mm")
+    score: float
+
+
+class VoxelsOut(BaseModel):
+    """The highest active voxels of the frame (at most ``limit``), as world-mm voxel centres."""
+
+    total: int = Field(description="active voxels stored for this frame")
+    positions: list[list[float]]
+    values: list[float]
+    joint: list[int] = Field(description="argmax joint of each voxel (skeleton.JOINTS order)")
+    voxel_size: list[float] = Field(description="mm")
+
+
+class FrameOut(BaseModel):
+    frame: int
+    cameras: list[str]
+    people: list[PersonOut]
+    peaks: list[PeakOut]
+    voxels: VoxelsOut | None = None
+    linking: dict = Field(default_factory=dict, description="the tracker's decisions in this frame")
+
+
+class TrackOut(BaseModel):
+    id: int
+    first_frame: int
+    last_frame: int
+    num_frames: int
+    mean_score: float
+
+
+class RelabelIn(BaseModel):
+    op: Literal["relabel"]
+    track_id: int
+    new_id: int = Field(ge=0)
+    from_frame: int | None = None
+    to_frame: int | None = None
+
+
+class SwapIn(BaseModel):
+    op: Literal["swap"]
+    id_a: int
+    id_b: int
+    from_frame: int | None = None
+    to_frame: int | None = None
+
+
+class MergeIn(BaseModel):
+    op: Literal["merge"]
+    keep_id: int
+    other_id: int
+
+
+class SplitIn(BaseModel):
+    op: Literal["split"]
+    track_id: int
+    at_frame: int
+    new_id: int | None = None
+
+
+class DeleteIn(BaseModel):
+    op: Literal["delete"]
+    track_id: int
+    from_frame: int | None = None
+    to_frame: int | None = None
+
+
+EditIn = Annotated[RelabelIn | SwapIn | MergeIn | SplitIn | DeleteIn, Field(discriminator="op")]
+
+
+class HistoryEntry(BaseModel):
+    seq: int = Field(description="the journal line that made the edit")
+    edit: dict = Field(description="the edit as the journal stores it ({op, ...})")
+    description: str
+    time: str = Field(description="ISO 8601, UTC")
+    undone: bool = Field(description="undone: redo would bring it back")
+
+
+class HistoryOut(BaseModel):
+    entries: list[HistoryEntry] = Field(description="the edits in force, oldest first, then the undone ones")
+    can_undo: bool
+    can_redo: bool
+
+
+class ViewerOut(BaseModel):
+    available: bool
+    port: int | None = None
+    client_url: str = Field(description="the viser client page served by this app (add ?websocket=...)")
+
+
+class ViewerClientOut(BaseModel):
+    """A browser connected to the 3D scene, with its own session, frame and selection."""
+
+    client_id: int
+    session: str | None
+    frame: int
+    selected: int | None
+    camera_position: list[float] = Field(description="scene units (m, space frame)")
+    camera_wxyz: list[float]
+    camera_fov: float = Field(description="vertical, radians")
+    image_size: tuple[int, int] = Field(description="(W, H) css pixels of the client's canvas")

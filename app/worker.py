@@ -1,0 +1,132 @@
+"""The process that runs the pipeline for one session: ``python -m app.worker [--runner mod:fn] SESSION``.
+
+It writes its own progress to ``SESSION/.job.json`` (see jobs.py), runs into a fresh folder next to
+``SESSION/results`` and swaps it into place only when the run finished, so the results being viewed stay
+whole until the new ones are complete. SIGTERM asks the run to stop at its next ``should_stop`` check; a
+worker whose server went away (its parent changed) stops the same way and reports the run interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import shutil
+import signal
+import sys
+import time
+import traceback
+from dataclasses import replace
+from pathlib import Path
+
+from voxeltrack.errors import VoxelTrackError
+from voxeltrack.io.atomic import fsync_tree, replace_dir, temp_sibling
+
+from .jobs import Job, State, read_job, write_job
+from .workspace import JOB_FILE, JOURNAL, RESULTS
+
+# At most this often (s) does progress reach the job file: progress may be reported per frame.
+_PROGRESS_EVERY_S = 0.2
+
+
+def load_runner(spec: str):
+    """The function named by ``module:function``."""
+    module, _, func = spec.partition(":")
+    return getattr(importlib.import_module(module), func)
+
+
+class _Stop:
+    def __init__(self) -> None:
+        self.signalled = False
+        self.parent = os.getppid()
+
+    @property
+    def orphaned(self) -> bool:
+        return os.getppid() != self.parent
+
+    def __call__(self) -> bool:
+        return self.signalled or self.orphaned
+
+
+def run(session_dir: Path, runner_spec: str) -> int:
+    from voxeltrack.io.session import load_session
+
+    job_path = session_dir / JOB_FILE
+    job = read_job(job_path) or Job(state="queued", created=time.time())
+    job = replace(
+        job, state="running", started=time.time(), pid=os.getpid(), stage="loading", done=0, total=0
+    )
+    write_job(job_path, job)
+
+    stop = _Stop()
+    signal.signal(signal.SIGTERM, lambda *_: setattr(stop, "signalled", True))
+    last_write = 0.0
+
+    def progress(stage: str, done: int, total: int) -> None:
+        nonlocal job, last_write
+        now = time.monotonic()
+        changed = stage != job.stage or done >= total
+        job = replace(job, stage=stage, done=int(done), total=int(total))
+        if changed or now - last_write >= _PROGRESS_EVERY_S:
+            write_job(job_path, job)
+            last_write = now
+
+    results = session_dir / RESULTS
+    out_dir = temp_sibling(results, tag="run")
+    out_dir.mkdir()
+    try:
+        runner = load_runner(runner_spec)
+        session = load_session(session_dir)
+        runner(session, out_dir, progress=progress, should_stop=stop)
+        if stop():
+            raise _Stopped
+        fsync_tree(out_dir)
+        _archive_journal(session_dir)
+        replace_dir(out_dir, results)
+    except BaseException as e:  # every way a run ends goes into the job file
+        shutil.rmtree(out_dir, ignore_errors=True)
+        state: State
+        if stop.orphaned:
+            state, error = "interrupted", "the server stopped during the run"
+        elif stop.signalled or isinstance(e, _Stopped):
+            state, error = "cancelled", None
+        else:
+            state, error = "failed", _one_line(e)
+            traceback.print_exc()
+        write_job(job_path, replace(job, state=state, error=error, finished=time.time()))
+        return 0 if state == "cancelled" else 1
+    write_job(job_path, replace(job, state="done", error=None, finished=time.time()))
+    return 0
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _archive_journal(session_dir: Path) -> None:
+    """Keep the edits made on the old results: new results get new track ids, so the journal no longer
+    applies, but the corrections a person made are worth keeping to look at."""
+    journal = session_dir / JOURNAL
+    if journal.exists():
+        archive = session_dir / "edits-archive"
+        archive.mkdir(exist_ok=True)
+        shutil.move(journal, archive / time.strftime("edits-%Y%m%d-%H%M%S.jsonl"))
+
+
+def _one_line(e: BaseException) -> str:
+    if isinstance(e, VoxelTrackError):
+        return str(e)
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m app.worker")
+    parser.add_argument("--runner", default="voxeltrack.pipeline:run_session")
+    parser.add_argument("session", type=Path)
+    args = parser.parse_args(argv)
+    return run(args.session.resolve(), args.runner)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
