@@ -28,6 +28,10 @@ _HEIGHT_MM = 2500.0  # floor to ceiling of the space: a standing person with rai
 _PROBE_HEIGHTS_MM = (300.0, 1000.0, 1600.0)  # ankles, hips, head: a floor cell counts if any is seen
 _GRID_MM = 250.0
 _MAX_SIDE_MM = 40_000.0  # beyond this the "overlap" is two cameras looking along each other at the horizon
+# Cameras that film people stand metres apart: a median distance from the rig's centroid under 0.5 m is a rig
+# in cm or m read as mm (a 5 m rig in cm reads as 0.5 m), over 1 km one in mm read as metres.
+_MIN_SPREAD_MM = 500.0
+_MAX_SPREAD_MM = 1_000_000.0
 
 
 def space_rotation(up: np.ndarray) -> np.ndarray:
@@ -128,13 +132,13 @@ def check_rig(
     centroid = centers.mean(axis=0)
     if len(cameras) >= 2:
         spread = float(np.median(np.linalg.norm(centers - centroid, axis=1)))
-        if spread < 300.0:
+        if spread < _MIN_SPREAD_MM:
             unit = "cm" if spread > 30.0 else "m"
             warnings.append(
                 f"cameras are only {spread:.0f} mm from their centroid (median): the calibration looks "
                 f"like it is in {unit}, read as mm"
             )
-        elif spread > 100_000.0:
+        elif spread > _MAX_SPREAD_MM:
             warnings.append(
                 f"cameras are {spread / 1e6:.1f} km from their centroid (median): the calibration's "
                 "units look wrong (mm read as metres?)"

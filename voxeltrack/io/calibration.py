@@ -33,6 +33,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import VoxelTrackError
 from . import calibration_formats as formats
+from .atomic import write_text
 
 FORMATS: tuple[str, ...] = ("voxelpose", "panoptic", "4d-association", "opencv", "toml", "qualisys")
 FORMAT_NAMES = (
@@ -139,7 +140,7 @@ def save_calibration(path: str | Path, cameras: Iterable[Camera], *, format: str
         raise ValueError(
             f"cannot write calibration format {format!r}; writable: voxelpose, 4d-association, toml"
         )
-    formats.write_atomic(path, text)
+    write_text(path, text)
 
 
 def guess_up_axis(cameras: Sequence[Camera]) -> str:

@@ -7,9 +7,7 @@ Readers return cameras in the file's own length unit (``t`` in cm for Panoptic, 
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
@@ -136,21 +134,6 @@ def _distortion(path: Path, where: str, value: Any) -> np.ndarray:
             path, f"{where} has {array.size} coefficients; only OpenCV's k1 k2 p1 p2 k3 model is supported"
         )
     return array[:5]
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` so that ``path`` is either the old file or the whole new one, never half of it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --- VoxelPose JSON -----------------------------------------------------------------------------------------

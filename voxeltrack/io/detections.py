@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import VoxelTrackError
 from ..skeleton import LAYOUT_JOINTS, LAYOUTS, NUM_JOINTS, convert_candidates, convert_keypoints
-from .calibration_formats import write_atomic
+from .atomic import write_text
 
 FORMAT = "voxeltrack.detections/1"
 # A detector may place a joint of a person cut by the image border a little outside it; beyond this fraction
@@ -91,6 +91,7 @@ def load_detections(path: str | Path, *, camera: str | None = None) -> Detection
         raise VoxelTrackError(path, "'frames' must be a list")
     expected = len(LAYOUT_JOINTS[layout])
     frames: dict[int, FrameDetections] = {}
+    raw: dict[int, np.ndarray] = {}  # frame -> (N, 3) every point as the file gives it, for the range check
     for i, entry in enumerate(frames_raw):
         if not isinstance(entry, Mapping) or "frame" not in entry:
             raise VoxelTrackError(path, f"frames[{i}]: missing field 'frame'")
@@ -114,21 +115,21 @@ def load_detections(path: str | Path, *, camera: str | None = None) -> Detection
                 people = np.stack(kps)
         candidates = None
         if "candidates" in entry:
-            raw = entry["candidates"]
-            if not isinstance(raw, list) or len(raw) != expected:
-                got = len(raw) if isinstance(raw, list) else "no list"
+            given = entry["candidates"]
+            if not isinstance(given, list) or len(given) != expected:
+                got = len(given) if isinstance(given, list) else "no list"
                 raise VoxelTrackError(
                     path,
                     f"frame {frame}: 'candidates' needs one list per joint of {layout} ({expected}), "
                     f"got {got}",
                 )
             candidates = [
-                _points(path, f"frame {frame}: candidates[{j}]", c, None) for j, c in enumerate(raw)
+                _points(path, f"frame {frame}: candidates[{j}]", c, None) for j, c in enumerate(given)
             ]
         frames[frame] = _convert(people, candidates, layout)
-    detections = Detections(camera=camera or path.stem, image_size=size, frames=frames)
-    check_inside_image(path, detections)
-    return detections
+        raw[frame] = np.concatenate([people.reshape(-1, 3), *(candidates if candidates is not None else [])])
+    check_inside_image(path, size, raw)
+    return Detections(camera=camera or path.stem, image_size=size, frames=frames)
 
 
 def save_detections(path: str | Path, detections: Detections) -> None:
@@ -148,7 +149,7 @@ def save_detections(path: str | Path, detections: Detections) -> None:
         "image_size": list(detections.image_size),
         "frames": frames,
     }
-    write_atomic(Path(path), json.dumps(doc, separators=(",", ":")))
+    write_text(Path(path), json.dumps(doc, separators=(",", ":")))
 
 
 # --- OpenPose JSON folders ----------------------------------------------------------------------------------
@@ -173,7 +174,9 @@ def load_openpose_folder(
         frame_numbers = [n - first for n in order]  # OpenPose counts from the video's first frame
     else:
         frame_numbers = list(range(len(files)))
+    size = _image_size(folder, image_size)
     frames: dict[int, FrameDetections] = {}
+    raw: dict[int, np.ndarray] = {}
     for frame, file in zip(frame_numbers, files, strict=True):
         data = _read_json(file)
         if not isinstance(data, Mapping) or not isinstance(data.get("people"), list):
@@ -197,11 +200,9 @@ def load_openpose_folder(
         if layout is None:
             continue  # nobody detected in this frame
         frames[frame] = _convert(np.stack(kps), None, layout)
-    detections = Detections(
-        camera=camera or folder.name, image_size=_image_size(folder, image_size), frames=frames
-    )
-    check_inside_image(folder, detections)
-    return detections
+        raw[frame] = np.concatenate(kps, axis=0)
+    check_inside_image(folder, size, raw)
+    return Detections(camera=camera or folder.name, image_size=size, frames=frames)
 
 
 # --- COCO keypoint results ----------------------------------------------------------------------------------
@@ -245,27 +246,30 @@ def load_coco_results(
                 path, f"result [{i}]: image_id {image_id} has no frame in the given mapping"
             )
         kp = _points(path, f"result [{i}].keypoints", result["keypoints"], len(LAYOUT_JOINTS["coco17"]))
-        # COCO results carry visibility flags or raw confidences in the third slot; scale-free either way.
+        # The third slot holds a confidence (results) or a visibility flag 0/1/2 (annotations): clip it.
+        kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
         per_frame.setdefault(frame, []).append(kp)
+    size = _image_size(path, image_size)
+    check_inside_image(path, size, {f: np.concatenate(k, axis=0) for f, k in per_frame.items()})
     frames = {f: _convert(np.stack(k), None, "coco17") for f, k in sorted(per_frame.items())}
-    detections = Detections(
-        camera=camera or path.stem, image_size=_image_size(path, image_size), frames=frames
-    )
-    check_inside_image(path, detections)
-    return detections
+    return Detections(camera=camera or path.stem, image_size=size, frames=frames)
 
 
 # --- checks and helpers -------------------------------------------------------------------------------------
 
 
-def check_inside_image(path: Path, detections: Detections) -> None:
-    """Raise when points lie far outside the image: a wrong ``image_size``, normalised or scaled pixels."""
-    w, h = detections.image_size
+def check_inside_image(
+    path: Path, image_size: tuple[int, int], points_by_frame: Mapping[int, np.ndarray]
+) -> None:
+    """Raise when detected points (score > 0) lie far outside the image: a wrong ``image_size``, normalised or
+    scaled pixels. ``points_by_frame`` maps frame -> (N, 3) points as the file gives them."""
+    w, h = image_size
     lo = np.array([-0.5 - _OUTSIDE_MARGIN * w, -0.5 - _OUTSIDE_MARGIN * h])
     hi = np.array([w - 0.5 + _OUTSIDE_MARGIN * w, h - 0.5 + _OUTSIDE_MARGIN * h])
     outside, first, total, largest = 0, None, 0, 0.0
-    for frame in sorted(detections.frames):
-        points = np.concatenate(detections.frames[frame].joint_peaks(), axis=0)[:, :2]  # (N, 2)
+    for frame in sorted(points_by_frame):
+        points = points_by_frame[frame]
+        points = points[points[:, 2] > 0, :2]  # (N, 2); undetected joints are often (0, 0)
         total += len(points)
         if len(points):
             largest = max(largest, float(np.abs(points).max()))

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import VoxelTrackError
-from ..rig import VOXEL_MM, fit_space, space_rotation
+from ..rig import VOXEL_MM, check_rig, fit_space, space_rotation
 from ..volume import Space
 from .calibration import Calibration, load_calibration, up_vector
 from .detections import Detections, load_coco_results, load_detections, load_openpose_folder
@@ -143,6 +143,7 @@ def load_session(path: str | Path, *, voxel_mm: float = VOXEL_MM) -> Session:
         except ValueError as e:
             raise VoxelTrackError(calib_path, f"cannot fit a capture space: {e}") from None
         space_source = "fitted"
+    warnings += check_rig(cameras, space, detections)
     return Session(
         root=root,
         name=str(meta.get("name", root.name)),
