@@ -21,6 +21,7 @@ from voxeltrack.synthetic import (
     random_rig,
     real_rigs,
     sample_poses,
+    self_hidden_joints,
 )
 from voxeltrack.synthetic.bodies import BONE_MM, CHILD_SCALE_RANGE, SCALE_RANGE
 from voxeltrack.synthetic.rigs import IMAGE_SIZES
@@ -318,3 +319,19 @@ def test_a_scene_without_people_has_empty_heatmaps():
     )
     assert scene.poses.shape == (0, 15, 3)
     assert scene.heatmaps.shape[:2] == (2, 15) and scene.heatmaps.max() == 0
+
+
+def test_limbs_behind_the_own_torso_and_the_nose_of_someone_facing_away_are_hidden():
+    pixels = np.zeros((1, 1, 15, 2))
+    depth = np.full((1, 1, 15), 3000.0)
+    torso = [J[n] for n in ("neck", "mid_hip", "l_shoulder", "r_shoulder", "l_hip", "r_hip")]
+    pixels[0, 0, torso] = [[150, 100], [150, 300], [100, 110], [200, 110], [120, 300], [180, 300]]
+    pixels[0, 0, J["l_wrist"]] = [150, 200]
+    depth[0, 0, J["l_wrist"]] = 3300.0  # behind the torso
+    pixels[0, 0, J["r_wrist"]] = [150, 200]
+    depth[0, 0, J["r_wrist"]] = 2800.0  # in front of it
+    pixels[0, 0, J["l_knee"]] = [400, 200]
+    depth[0, 0, J["l_knee"]] = 3300.0  # behind, but beside the torso in the image
+    depth[0, 0, J["nose"]] = 3100.0  # facing away
+    hidden = self_hidden_joints(pixels, depth, np.ones((1, 1, 15), dtype=bool))
+    assert set(np.flatnonzero(hidden[0, 0])) == {J["l_wrist"], J["nose"]}

@@ -23,6 +23,14 @@ _LIMBS = (
 )
 # A nearer person hides a joint only if their body is this much (mm) closer to the camera.
 _OCCLUSION_DEPTH_MARGIN = 150.0
+# A person's own torso hides a limb joint this much (mm) behind it; the head hides the nose this much behind
+# the neck (the person faces away).
+_SELF_DEPTH_MARGIN = 100.0
+_NOSE_DEPTH_MARGIN = 60.0
+_TORSO = [J[n] for n in ("neck", "mid_hip", "l_shoulder", "r_shoulder", "l_hip", "r_hip")]
+_LIMB_ENDS = [
+    J[n] for n in ("l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")
+]
 
 
 @dataclass(frozen=True)
@@ -33,6 +41,9 @@ class Corruption:
     joint_dropout: float = 0.05  # a joint is not detected
     view_dropout: float = 0.03  # a person is not detected at all in a view
     occlusion: bool = True  # joints behind a nearer person's body box are dropped or weakened
+    self_occlusion: bool = (
+        True  # ... and limbs behind the person's own torso, the nose of someone facing away
+    )
     occluded_drop: float = 0.6  # ... dropped with this probability, else their score is scaled by:
     occluded_weaken: tuple[float, float] = (0.1, 0.6)
     occluder_width: float = 0.7  # share of a body box's width that hides (a box's corners are mostly empty)
@@ -54,6 +65,7 @@ class Corruption:
             joint_dropout=0.0,
             view_dropout=0.0,
             occlusion=False,
+            self_occlusion=False,
             false_random=0.0,
             false_on_person=0.0,
             swap_person=0.0,
@@ -75,7 +87,8 @@ class Detections:
 
     ``keypoints`` (V, P, J, 3) as (x, y, score), score 0 = not detected; ``false_blobs`` (N, 5) as
     (view, joint, x, y, score); ``sigma`` (V,) blob width in the camera's own heatmap pixels; ``hidden``
-    (V, P, J) whether the joint lies behind a nearer person (whether or not that changed the detection).
+    (V, P, J) whether the joint lies behind a nearer person or its own body, whether or not the corruption
+    let that change the detection.
     """
 
     keypoints: np.ndarray  # (V, P, J, 3)
@@ -109,6 +122,24 @@ def hidden_joints(
     return np.any(inside & nearer & other, axis=-1) & in_view
 
 
+def self_hidden_joints(pixels: np.ndarray, depth: np.ndarray, in_view: np.ndarray) -> np.ndarray:
+    """Joints (V, P, J) hidden by their own body: elbows, wrists, knees and ankles inside the box of the torso
+    joints and behind them, and the nose behind the neck.
+
+    pixels (V, P, J, 2), depth (V, P, J) mm, in_view (V, P, J) bool.
+    """
+    torso = pixels[:, :, _TORSO]  # (V, P, 6, 2)
+    lo, hi = torso.min(axis=2), torso.max(axis=2)  # (V, P, 2)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * np.array([0.8, 1.0])  # the torso is narrower than its box
+    limbs = pixels[:, :, _LIMB_ENDS]  # (V, P, 8, 2)
+    inside = np.all(np.abs(limbs - mid[:, :, None]) <= half[:, :, None], axis=-1)  # (V, P, 8)
+    behind = depth[:, :, _LIMB_ENDS] > depth[:, :, _TORSO].mean(axis=2, keepdims=True) + _SELF_DEPTH_MARGIN
+    hidden = np.zeros(in_view.shape, dtype=bool)
+    hidden[:, :, _LIMB_ENDS] = inside & behind
+    hidden[:, :, J["nose"]] = depth[:, :, J["nose"]] > depth[:, :, J["neck"]] + _NOSE_DEPTH_MARGIN
+    return hidden & in_view
+
+
 def corrupt(
     rng: np.random.Generator,
     corruption: Corruption,
@@ -124,17 +155,19 @@ def corrupt(
     heatmap px."""
     c = corruption
     V, P, NJ = in_view.shape
-    hidden = (
-        hidden_joints(pixels, depth, in_view, occluder_width=c.occluder_width) if P > 1 else in_view & False
-    )
+    by_others = np.zeros(in_view.shape, dtype=bool)
+    if P > 1:
+        by_others = hidden_joints(pixels, depth, in_view, occluder_width=c.occluder_width)
+    by_self = self_hidden_joints(pixels, depth, in_view)
     # Scores: a per-person level in each view, varied per joint.
     lo, hi = c.score_range
     score = 0.5 * (rng.uniform(lo, hi, (V, P, 1)) + rng.uniform(lo, hi, (V, P, NJ)))
     score = np.where(in_view, score, 0.0)
-    if c.occlusion:
+    effective = (by_others & c.occlusion) | (by_self & c.self_occlusion)
+    if effective.any():
         drop = rng.random((V, P, NJ)) < c.occluded_drop
         weaken = rng.uniform(*c.occluded_weaken, (V, P, NJ))
-        score = np.where(hidden, np.where(drop, 0.0, score * weaken), score)
+        score = np.where(effective, np.where(drop, 0.0, score * weaken), score)
     if c.joint_dropout > 0:
         score = np.where(rng.random((V, P, NJ)) < c.joint_dropout, 0.0, score)
     if c.view_dropout > 0:
@@ -164,6 +197,7 @@ def corrupt(
     keypoints = np.concatenate([xy, score[..., None]], axis=-1)
     false_blobs = _false_blobs(rng, c, pixels, in_view, image_sizes=image_sizes, heatmap_scale=heatmap_scale)
     sigma = np.asarray(rng.uniform(*c.sigma_range, V))
+    hidden = by_others | by_self
     return Detections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden)
 
 

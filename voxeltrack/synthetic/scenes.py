@@ -29,8 +29,9 @@ _BONE_B = np.array([b for _, b in BONES])
 @dataclass(frozen=True)
 class Scene:
     """One synthetic frame. ``poses`` (P, 15, 3) world mm; ``heatmaps`` (V, 15, h, w) in [0, 1], float32;
-    ``pixels`` (V, P, 15, 2) the true projections in each camera's image pixels; ``visible`` (V, P, 15) in the
-    image and not behind a nearer person."""
+    ``pixels`` (V, P, 15, 2) the true projections in each camera's image pixels; ``in_view`` (V, P, 15) in
+    front of the camera and inside its image; ``visible`` (V, P, 15) in view and not hidden behind a nearer
+    person or the person's own body (``corruption.hidden_joints``, ``self_hidden_joints``)."""
 
     poses: np.ndarray  # (P, J, 3) world mm
     heatmaps: torch.Tensor  # (V, J, h, w)
@@ -38,6 +39,7 @@ class Scene:
     space: Space
     pixels: np.ndarray  # (V, P, J, 2)
     visible: np.ndarray  # (V, P, J) bool
+    in_view: np.ndarray  # (V, P, J) bool
 
 
 @dataclass(frozen=True)
@@ -200,4 +202,5 @@ def make_scene(
         space=space,
         pixels=pixels,
         visible=in_view & ~detections.hidden,
+        in_view=in_view,
     )
