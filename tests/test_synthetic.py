@@ -180,7 +180,7 @@ def test_real_rigs_load_with_cameras_above_the_floor():
         assert all(c.optical_axis[2] < 0.3 for c in cams)  # nobody films the ceiling
 
 
-def test_clean_scene_heatmap_peaks_match_projections():
+def test_clean_scene_heatmap_peaks_match_projections_with_per_camera_widths():
     rig = _two_camera_rig()
     scene = make_scene(
         np.random.default_rng(8),
@@ -216,6 +216,9 @@ def test_clean_scene_heatmap_peaks_match_projections():
                     ]
                 )
                 np.testing.assert_allclose(peak, uv[p, j], atol=0.02)
+                # The log of a Gaussian has second difference -1 / sigma^2: widths follow each camera's size.
+                width = np.sqrt(-1 / np.array([lx[0] - 2 * lx[1] + lx[2], ly[0] - 2 * ly[1] + ly[2]]))
+                np.testing.assert_allclose(width, sigma, rtol=1e-3)
                 checked += 1
     assert checked >= 30
 
