@@ -27,6 +27,7 @@ _FLOOR_BELOW_MM = 125.0  # feet sit on the floor; the space starts a little belo
 _HEIGHT_MM = 2500.0  # floor to ceiling of the space: a standing person with raised hands
 _PROBE_HEIGHTS_MM = (300.0, 1000.0, 1600.0)  # ankles, hips, head: a floor cell counts if any is seen
 _GRID_MM = 250.0
+_MIN_RAY_ANGLE_DEG = 30.0
 _MAX_SIDE_MM = 40_000.0  # beyond this the "overlap" is two cameras looking along each other at the horizon
 # Cameras that film people stand metres apart: a median distance from the rig's centroid under 0.5 m is a rig
 # in cm or m read as mm (a 5 m rig in cm reads as 0.5 m), over 1 km one in mm read as metres.
@@ -55,8 +56,9 @@ def fit_space(
     """The capture space a rig covers, and a one-line report of what was chosen and why.
 
     The floor area is where at least ``max(2, ceil(V / 2))`` cameras see a person (probed at ankle, hip and
-    head height), padded by 0.5 m and rounded outwards to 0.5 m; the height runs from just below the floor to
-    2.5 m above it. ``up`` is "+z", "-y", ... or a vector; by default guessed from how the cameras are held.
+    head height), two of them from directions at least 30 degrees apart so that depth is defined; padded by
+    0.5 m and rounded outwards to 0.5 m. The height runs from just below the floor to 2.5 m above it.
+    ``up`` is "+z", "-y", ... or a vector; by default guessed from how the cameras are held.
     """
     if len(cameras) < 2:
         raise ValueError(f"fitting a capture space needs at least 2 cameras, got {len(cameras)}")
@@ -84,9 +86,8 @@ def fit_space(
     seen = np.ones(len(cells), dtype=bool)
     for height in _PROBE_HEIGHTS_MM:
         points_s = np.concatenate([cells, np.full((len(cells), 1), floor + height)], axis=1)
-        points_w = torch.from_numpy(points_s @ R.T)  # (N, 3) world mm
-        count = sum(visible(cam, points_w).numpy().astype(int) for cam in cameras)
-        seen &= count >= need
+        points_w = points_s @ R.T  # (N, 3) world mm
+        seen &= _triangulable(cameras, points_w, need)
     if not seen.any():
         raise ValueError(
             f"no floor area is seen by {need} of the {len(cameras)} cameras with up {_axis_name(up_vec)}: "
@@ -110,11 +111,27 @@ def fit_space(
     report = (
         f"capture space fitted from {len(cameras)} cameras: {size[0] / 1000:.1f} x {size[1] / 1000:.1f} x "
         f"{size[2] / 1000:.1f} m around ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) m, up {_axis_name(up_vec)}, "
-        f"{floor_note}, floor area seen by >= {need} cameras"
+        f"{floor_note}, floor area seen by >= {need} cameras (two >= {_MIN_RAY_ANGLE_DEG:.0f} deg apart)"
         + (f", capped at {_MAX_SIDE_MM / 1000:.0f} m a side" if capped else "")
         + f"; {space.shape[0]}x{space.shape[1]}x{space.shape[2]} voxels of {voxel_mm:g} mm"
     )
     return space, report
+
+
+def _triangulable(cameras: Sequence[Camera], points_world: np.ndarray, need: int) -> np.ndarray:
+    """Whether each point (N, 3) is seen by ``need`` cameras, two of which view it from directions at least
+    ``_MIN_RAY_ANGLE_DEG`` apart (two nearly parallel rays fix no depth: that is where the far ends of two
+    neighbouring cameras' views overlap)."""
+    seen = np.stack([visible(cam, torch.from_numpy(points_world)).numpy() for cam in cameras])  # (V, N)
+    rays = np.stack([cam.center for cam in cameras])[:, None, :] - points_world[None]  # (V, N, 3)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    wide = np.zeros(len(points_world), dtype=bool)
+    cos_max = np.cos(np.radians(_MIN_RAY_ANGLE_DEG))
+    for i in range(len(cameras)):
+        for j in range(i + 1, len(cameras)):
+            both = seen[i] & seen[j]
+            wide |= both & (np.einsum("nk,nk->n", rays[i], rays[j]) < cos_max)
+    return wide & (seen.sum(axis=0) >= need)
 
 
 def check_rig(

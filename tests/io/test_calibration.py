@@ -228,6 +228,9 @@ def test_bad_fields_name_the_camera(tmp_path):
     data["1"]["T"] = [1, 2]
     (tmp_path / "c.json").write_text(json.dumps(data))
     assert "camera '1': T has 2 numbers, expected 3" in _error(tmp_path / "c.json")
+    del data["1"]["fx"]
+    (tmp_path / "c.json").write_text(json.dumps({"sequence": data}))  # wrapped, too
+    assert "camera '1': missing field 'fx'" in _error(tmp_path / "c.json")
 
 
 def test_asking_for_a_missing_camera_lists_the_cameras(tmp_path):

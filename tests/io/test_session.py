@@ -110,6 +110,12 @@ def test_empty_or_one_camera_sessions_are_refused(tmp_path):
     assert "need at least 2 cameras" in _error(tmp_path)
 
 
+def test_a_session_one_folder_down_is_pointed_at(tmp_path):
+    _session(tmp_path / "upload" / "my_session")
+    message = _error(tmp_path / "upload")
+    assert "no calibration (but my_session/ has one: is that the session folder?)" in message
+
+
 def test_bad_session_json_and_detections_are_named(tmp_path):
     root = _session(tmp_path)
     (root / "session.json").write_text('{"frame_rate": -1}')

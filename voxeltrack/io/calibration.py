@@ -129,6 +129,7 @@ def save_calibration(path: str | Path, cameras: Iterable[Camera], *, format: str
     VoxelPose JSON has no image size field: a reader infers it from the principal point.
     """
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     cams = list(cameras)
     if format == "voxelpose":
         text = json.dumps({c.name: formats.voxelpose_entry(c) for c in cams}, indent=2)
@@ -195,26 +196,19 @@ def _detect(path: Path) -> tuple[str, Any]:
 
 
 def _json_format(data: Any) -> str | None:
+    """The JSON format ``data`` is meant to be. Decided by the fields that mark a format, so that a camera
+    lacking a required field is reported as such rather than as an unknown format."""
     if isinstance(data, Mapping) and isinstance(data.get("cameras"), list):
         entries = [c for c in data["cameras"] if isinstance(c, Mapping)]
-        if entries and all("K" in c and "R" in c and "t" in c for c in entries):
+        if any("K" in c and ("R" in c or "t" in c) for c in entries):
             return "panoptic"
     if not isinstance(data, Mapping) or not data:
         return None
     values = list(data.values())
-    if all(isinstance(v, Mapping) and "RT" in v and "K" in v for v in values):
+    if all(isinstance(v, Mapping) for v in values) and any("RT" in v for v in values):
         return "4d-association"
-    if all(formats.looks_voxelpose(v) for v in values):
+    if formats.voxelpose_entries(data) is not None:
         return "voxelpose"
-    if len(data) == 1:
-        inner = values[0]
-        inner_values = list(inner.values()) if isinstance(inner, Mapping) else inner
-        if (
-            isinstance(inner_values, list)
-            and inner_values
-            and all(formats.looks_voxelpose(v) for v in inner_values)
-        ):
-            return "voxelpose"
     return None
 
 

@@ -139,21 +139,35 @@ def _distortion(path: Path, where: str, value: Any) -> np.ndarray:
 # --- VoxelPose JSON -----------------------------------------------------------------------------------------
 
 
-def looks_voxelpose(entry: Any) -> bool:
-    return isinstance(entry, Mapping) and all(k in entry for k in ("R", "T", "fx", "fy", "cx", "cy"))
+_VOXELPOSE_KEYS = ("R", "T", "fx", "fy", "cx", "cy")
+
+
+def _voxelpose_like(entry: Any) -> bool:
+    return isinstance(entry, Mapping) and "R" in entry and "T" in entry
+
+
+def voxelpose_entries(data: Mapping[str, Any]) -> list[tuple[str, Any]] | None:
+    """(name, entry) pairs of a VoxelPose file, plain ``{name: {...}}`` or wrapped in one outer key whose
+    value is such a dict or a list (then named "0", "1", ...); None when ``data`` is not VoxelPose at all."""
+    values = list(data.values())
+    if all(isinstance(v, Mapping) for v in values) and any(_voxelpose_like(v) for v in values):
+        return [(str(k), v) for k, v in data.items()]
+    if len(data) == 1:
+        inner = values[0]
+        if isinstance(inner, Mapping):
+            return voxelpose_entries(inner) if inner else None
+        if isinstance(inner, list) and inner and any(_voxelpose_like(v) for v in inner):
+            return [(str(i), v) for i, v in enumerate(inner)]
+    return None
 
 
 def read_voxelpose(path: Path, data: Mapping[str, Any]) -> list[ReadCamera]:
-    entries: Mapping[str, Any] | list[Any] = data
-    if not all(looks_voxelpose(v) for v in data.values()):  # wrapped: {"sequence": {...} or [...]}
-        entries = next(iter(data.values()))
-    items = (
-        list(entries.items())
-        if isinstance(entries, Mapping)
-        else [(str(i), e) for i, e in enumerate(entries)]
-    )
     cams = []
-    for name, e in items:
+    for name, e in voxelpose_entries(data) or []:
+        if not isinstance(e, Mapping):
+            raise VoxelTrackError(path, f"camera {name!r} is not an object")
+        for key in _VOXELPOSE_KEYS:
+            _field(path, name, e, key)
         where = f"camera {name!r}"
         R = _numbers(path, f"{where}: R", e["R"], 9).reshape(3, 3)
         T = _numbers(path, f"{where}: T", e["T"], 3)  # camera centre, mm
@@ -217,8 +231,10 @@ def read_4d_association(path: Path, data: Mapping[str, Any]) -> list[ReadCamera]
     cams = []
     for name, e in data.items():
         where = f"camera {name!r}"
-        K = _numbers(path, f"{where}: K", e["K"], 9)
-        RT = _numbers(path, f"{where}: RT", e["RT"], 12).reshape(3, 4)  # [R | t], t in metres
+        K = _numbers(path, f"{where}: K", _field(path, name, e, "K"), 9)
+        RT = _numbers(path, f"{where}: RT", _field(path, name, e, "RT"), 12).reshape(
+            3, 4
+        )  # [R | t], t in metres
         size = None
         if "imgSize" in e:
             s = _numbers(path, f"{where}: imgSize", e["imgSize"], 2)

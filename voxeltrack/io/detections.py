@@ -149,6 +149,7 @@ def save_detections(path: str | Path, detections: Detections) -> None:
         "image_size": list(detections.image_size),
         "frames": frames,
     }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_text(Path(path), json.dumps(doc, separators=(",", ":")))
 
 

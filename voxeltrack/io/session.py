@@ -3,7 +3,8 @@
 ::
 
     SESSION/
-      session.json          optional: name, frame_rate, first_frame, space {center, size} (mm)
+      session.json          optional: name, frame_rate, first_frame, space {center, size} (mm; center in
+                            world coordinates, size along the space's floor x, y and up axes)
       calibration.json      any JSON calibration format; without it: intri.yml + extri.yml, one *.toml or one
                             *.qca.txt (in SESSION/ or SESSION/calibration/)
       videos/<camera>.<ext>
@@ -77,7 +78,10 @@ def load_session(path: str | Path, *, voxel_mm: float = VOXEL_MM) -> Session:
     meta = _read_session_json(root / "session.json", warnings)
     calib_path = find_calibration(root)
     if calib_path is None:
-        raise VoxelTrackError(root, f"empty session: no calibration; expected {ACCEPTED_CALIBRATIONS}")
+        nested = [d for d in _visible_entries(root) if d.is_dir() and find_calibration(d) is not None]
+        # An archive that unpacks to one folder holding the session is the usual upload mistake: say so.
+        hint = f" (but {nested[0].name}/ has one: is that the session folder?)" if len(nested) == 1 else ""
+        raise VoxelTrackError(root, f"empty session: no calibration{hint}; expected {ACCEPTED_CALIBRATIONS}")
     calibration = load_calibration(calib_path)
 
     videos = _videos(root / "videos")
