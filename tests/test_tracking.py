@@ -1,0 +1,141 @@
+"""Tracking: costs, the gate, the track life cycle, appearance updates, and what Links records."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from voxeltrack.occlusion import Occlusion
+from voxeltrack.poses import Poses3D
+from voxeltrack.sequences import template_pose
+from voxeltrack.tracking import Tracker, TrackerConfig, track_sequence
+
+
+def _poses(*xy: tuple[float, float]) -> Poses3D:
+    joints = np.stack([template_pose() + np.array([x, y, 0.0]) for x, y in xy]).reshape(-1, 15, 3)
+    return Poses3D(joints=joints, scores=np.ones(len(xy)))
+
+
+def _unit(*values: float) -> np.ndarray:
+    v = np.array(values, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def test_separated_walkers_keep_their_ids():
+    frames = [_poses((100.0 * t, 0.0), (0.0, 2000.0 - 80.0 * t), (-3000.0, 50.0 * t)) for t in range(20)]
+    links = track_sequence(frames)
+    assert links[0].created == (1, 2, 3)
+    for link in links:
+        assert link.ids.tolist() == [1, 2, 3]
+    assert all(len(link.matched) == 3 and not link.created for link in links[1:])
+
+
+def test_gate_rejects_a_jump_and_starts_a_new_track():
+    tracker = Tracker(TrackerConfig(gate_mm=500.0))
+    tracker.update(0, _poses((0.0, 0.0)))
+    links = tracker.update(1, _poses((900.0, 0.0)))
+    assert links.rejected == ((1, 0),) and links.created == (2,)
+    assert links.ids.tolist() == [2]
+    assert not links.gate[0, 0] and links.location_distance[0, 0] == pytest.approx(900.0)
+
+
+def test_gate_grows_with_the_frames_a_track_went_unseen():
+    tracker = Tracker(TrackerConfig(gate_mm=500.0, gate_growth_mm=100.0))
+    tracker.update(0, _poses((0.0, 0.0)))
+    links = tracker.update(5, _poses((800.0, 0.0)))  # unseen for 4 frames: gate 500 + 4 * 100
+    assert links.gate_mm.tolist() == [900.0]
+    assert links.ids.tolist() == [1]
+
+
+def test_track_retired_after_max_missed_and_ids_never_reused():
+    tracker = Tracker(TrackerConfig(max_missed=3))
+    tracker.update(0, _poses((0.0, 0.0)))
+    for frame in (1, 2, 3):
+        assert tracker.update(frame, Poses3D.empty()).retired == ()
+    assert tracker.update(4, Poses3D.empty()).retired == (1,)
+    links = tracker.update(5, _poses((0.0, 0.0)))
+    assert links.track_ids.tolist() == [] and links.ids.tolist() == [2]
+
+
+def test_track_missed_for_max_missed_frames_can_still_be_matched():
+    tracker = Tracker(TrackerConfig(max_missed=3))
+    tracker.update(0, _poses((0.0, 0.0)))
+    links = tracker.update(4, _poses((50.0, 0.0)))  # unmatched in frames 1-3: exactly max_missed
+    assert links.ids.tolist() == [1]
+
+
+def test_location_cost_is_normalised_per_track():
+    tracker = Tracker()
+    tracker.update(0, _poses((0.0, 0.0), (3000.0, 0.0)))
+    links = tracker.update(1, _poses((100.0, 0.0), (3100.0, 0.0)))
+    np.testing.assert_allclose(links.location_cost.max(axis=1), 1.0)
+    np.testing.assert_allclose(
+        links.location_cost, links.location_distance / links.location_distance.max(1)[:, None]
+    )
+
+
+def test_appearance_decides_between_equally_near_poses():
+    a, b = _unit(1, 0, 0, 0), _unit(0, 1, 0, 0)
+    tracker = Tracker(TrackerConfig(gate_mm=800.0))
+    tracker.update(0, _poses((0.0, -200.0), (0.0, 200.0)), np.stack([a, b]))
+    # Both next poses are equidistant from both tracks; their features say who is who.
+    links = tracker.update(1, _poses((300.0, 0.0), (-300.0, 0.0)), np.stack([b, a]))
+    assert links.ids.tolist() == [2, 1]
+    assert links.appearance_cost[0, 1] == pytest.approx(0.0, abs=1e-6)
+    location_only = Tracker(TrackerConfig(use_appearance=False, gate_mm=800.0))
+    location_only.update(0, _poses((0.0, -200.0), (0.0, 200.0)))
+    assert location_only.update(1, _poses((300.0, 0.0), (-300.0, 0.0))).appearance_cost is None
+
+
+def test_matched_track_feature_is_blended_with_momentum():
+    a, b = _unit(1, 0, 0), _unit(0, 1, 0)
+    tracker = Tracker(TrackerConfig(momentum=0.9))
+    tracker.update(0, _poses((0.0, 0.0)), a[None])
+    tracker.update(1, _poses((10.0, 0.0)), b[None])
+    expected = 0.9 * a + 0.1 * b
+    np.testing.assert_allclose(tracker.active[0].feature, expected / np.linalg.norm(expected), atol=1e-6)
+
+
+def test_pose_without_feature_falls_back_to_location():
+    a = _unit(1, 0, 0)
+    tracker = Tracker(TrackerConfig(use_location=False))
+    tracker.update(0, _poses((0.0, 0.0), (2000.0, 0.0)), np.stack([a, _unit(0, 1, 0)]))
+    links = tracker.update(1, _poses((2050.0, 0.0), (20.0, 0.0)), np.stack([np.zeros(3), a]))
+    assert np.isnan(links.appearance_cost[:, 0]).all()
+    assert links.ids.tolist() == [2, 1]
+
+
+def test_occlusion_weights_pick_the_views_fused():
+    own, other = _unit(1, 0, 0), _unit(0, 1, 0)
+    view_features = np.stack([own, other, other])[None]  # (1, 3, 3): two views show someone else
+    occ = Occlusion(
+        weights=np.array([[1.0, 0.0, 0.0]]), visible_fraction=np.array([[1.0, 0.2, 0.1]]),
+        boxes=np.zeros((1, 3, 4)), depth=np.ones((1, 3)), image_sizes=((8, 8),) * 3, scale=1.0,
+    )  # fmt: skip
+    with_mask = Tracker(TrackerConfig(use_occlusion=True))
+    with_mask.update(0, _poses((0.0, 0.0)), view_features=view_features, occlusion=occ)
+    np.testing.assert_allclose(with_mask.active[0].feature, own, atol=1e-6)
+    without = Tracker(TrackerConfig(use_occlusion=False))
+    links = without.update(0, _poses((0.0, 0.0)), view_features=view_features, occlusion=occ)
+    assert without.active[0].feature @ other > without.active[0].feature @ own
+    assert links.view_weights.tolist() == [[1.0, 1.0, 1.0]]
+
+
+def test_links_to_json_is_strict_json():
+    tracker = Tracker()
+    tracker.update(0, _poses((0.0, 0.0)), np.array([[1.0, 0.0]]))
+    links = tracker.update(1, _poses((30.0, 0.0), (4000.0, 0.0)), np.array([[1.0, 0.0], [0.0, 0.0]]))
+    doc = json.loads(json.dumps(links.to_json(), allow_nan=False))
+    assert doc["ids"] == [1, 2] and doc["matched"] == [[1, 0]] and doc["created"] == [2]
+    assert doc["appearance_cost"][0][1] is None and doc["has_feature"] == [True, False]
+
+
+def test_frames_must_increase_and_config_needs_a_cue():
+    tracker = Tracker()
+    tracker.update(3, _poses((0.0, 0.0)))
+    with pytest.raises(ValueError, match="frames must increase"):
+        tracker.update(3, _poses((0.0, 0.0)))
+    with pytest.raises(ValueError, match="at least one cue"):
+        TrackerConfig(use_appearance=False, use_location=False)

@@ -1,0 +1,321 @@
+"""Online linking of 3D poses into tracks: costs, assignment with a spatial gate, the track life cycle.
+
+The paper's tracker (section "Tracking Framework"), frame by frame:
+
+- Costs between the active tracks (rows) and this frame's poses (columns). Location: the euclidean distance of
+  the track's last pose to each pose, mean over the 15 joints, mm, divided per track by its largest distance
+  to this frame's poses (the paper's per-tracklet normalisation: 0 = where the track was, 1 = the farthest
+  pose). Appearance: cosine distance ``1 - cos`` between the track's Re-ID feature and the pose's fused
+  feature. Final cost: the mean of the two (location alone where a feature is missing on either side).
+- Hungarian assignment (scipy's ``linear_sum_assignment``). Pairs beyond the gate get a large finite cost
+  (scipy raises on infeasible ``inf`` matrices) and are dropped afterwards: "rejected by the gate". The gate
+  is a mean-joint distance that grows with the frames the track went unseen, since its person kept walking.
+- Unmatched poses start new tracks (ids 1, 2, ... never reused). A track unmatched for more than
+  ``max_missed`` frames is retired for good. A matched track's feature becomes ``momentum * old + (1 -
+  momentum) * new``, renormalised (FairMOT's linear blending).
+
+``Links`` records everything a decision used, so the app can show why two poses were (not) linked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .appearance import fuse
+from .occlusion import Occlusion, _nan_to_none
+from .poses import Poses3D
+
+# Cost of a pair outside the gate: larger than any sum of real costs (each is at most 1.5), yet finite.
+_FORBIDDEN = 1e6
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of the tracker. Distances in mm (mean over joints), frames as counted by the caller.
+
+    ``gate_mm``: largest distance at which a track last seen in the previous frame may take a pose. People
+    walk at most ~2 m/s and the estimate's joints move ~20 mm frame to frame, so at 25-60 fps the true pose is
+    within ~100 mm; 500 mm leaves room for bad joints while refusing the far side of the room.
+    ``gate_growth_mm``: added per further frame a track went unseen (100 mm per frame ~ 2.5 m/s at 25 fps).
+    ``max_missed``: a track unmatched for more than this many frames is retired (the paper's 30).
+    ``momentum``: weight of the old feature in the track's appearance update (FairMOT's 0.9).
+    ``use_appearance`` / ``use_location``: which cues enter the cost. Without location, a pair whose
+    appearance is unknown (no feature on either side) still falls back to its location cost.
+    ``use_occlusion``: fuse per-view features with the occlusion weights; otherwise with equal weights over
+    the views that see the root (the paper's "just adding them").
+    """
+
+    gate_mm: float = 500.0
+    gate_growth_mm: float = 100.0
+    max_missed: int = 30
+    momentum: float = 0.9
+    use_appearance: bool = True
+    use_occlusion: bool = True
+    use_location: bool = True
+
+    def __post_init__(self) -> None:
+        if not (self.use_appearance or self.use_location):
+            raise ValueError("the tracker needs at least one cue: use_appearance or use_location")
+        if self.gate_mm <= 0 or self.gate_growth_mm < 0:
+            raise ValueError(
+                f"gate_mm must be > 0 and gate_growth_mm >= 0, got {self.gate_mm}, {self.gate_growth_mm}"
+            )
+        if self.max_missed < 0:
+            raise ValueError(f"max_missed must be >= 0, got {self.max_missed}")
+        if not 0.0 <= self.momentum <= 1.0:
+            raise ValueError(f"momentum must be in [0, 1], got {self.momentum}")
+
+
+@dataclass(frozen=True)
+class Links:
+    """How one frame's poses were linked. Rows: the tracks that were candidates (``track_ids``, T); columns:
+    the frame's poses (P). Distances in mm, costs unitless.
+
+    ``ids`` (P,): the track id each pose got. ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the
+    per-track normalised distance, ``appearance_cost`` (T, P) cosine distance (NaN where a feature is missing;
+    None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
+    the pair was allowed, ``gate_mm`` (T,) each track's gate. ``matched`` / ``rejected``: (track id, pose
+    index) pairs the assignment kept / proposed beyond the gate; ``created`` / ``retired``: track ids.
+    ``view_weights`` (P, V): the per-view weights the poses' features were fused with (None when fused
+    elsewhere or not used); ``has_feature`` (P,): whether the pose had an appearance feature.
+    """
+
+    frame: int
+    ids: np.ndarray  # (P,) int
+    track_ids: np.ndarray  # (T,) int
+    location_distance: np.ndarray  # (T, P) mm
+    location_cost: np.ndarray  # (T, P)
+    appearance_cost: np.ndarray | None  # (T, P)
+    cost: np.ndarray  # (T, P)
+    gate: np.ndarray  # (T, P) bool
+    gate_mm: np.ndarray  # (T,) mm
+    matched: tuple[tuple[int, int], ...]
+    created: tuple[int, ...]
+    rejected: tuple[tuple[int, int], ...]
+    retired: tuple[int, ...]
+    view_weights: np.ndarray | None  # (P, V)
+    has_feature: np.ndarray  # (P,) bool
+
+    def to_json(self) -> dict:
+        """A JSON-able dict (arrays as nested lists, NaN -> None)."""
+
+        def arr(a: np.ndarray | None):
+            if a is None:
+                return None
+            a = np.asarray(a)
+            if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+                return a.tolist()
+            return _nan_to_none(a, 4)
+
+        return {
+            "frame": int(self.frame),
+            "ids": arr(self.ids),
+            "track_ids": arr(self.track_ids),
+            "location_distance_mm": arr(self.location_distance),
+            "location_cost": arr(self.location_cost),
+            "appearance_cost": arr(self.appearance_cost),
+            "cost": arr(self.cost),
+            "gate": arr(self.gate),
+            "gate_mm": arr(self.gate_mm),
+            "matched": [list(m) for m in self.matched],
+            "created": list(self.created),
+            "rejected": [list(r) for r in self.rejected],
+            "retired": list(self.retired),
+            "view_weights": arr(self.view_weights),
+            "has_feature": arr(self.has_feature),
+        }
+
+
+@dataclass
+class Track:
+    """One tracklet's state: its id, last pose (15, 3) world mm and frame, Re-ID feature (d,) or None."""
+
+    id: int
+    pose: np.ndarray  # (J, 3) world mm
+    last_frame: int
+    feature: np.ndarray | None = None  # (d,) unit
+    history: list[int] = field(default_factory=list)  # frames it was matched in
+
+
+class Tracker:
+    """Links poses frame by frame (see the module doc). One instance per sequence; frames must increase."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self.active: list[Track] = []
+        self.retired: list[Track] = []
+        self._next_id = 1
+        self._last_frame: int | None = None
+
+    def update(
+        self,
+        frame: int,
+        poses: Poses3D,
+        features: np.ndarray | None = None,
+        *,
+        view_features: np.ndarray | None = None,
+        occlusion: Occlusion | None = None,
+    ) -> Links:
+        """Link this frame's poses to the tracks.
+
+        ``features`` (P, d): fused Re-ID features (a zero row: none for that pose). Or ``view_features``
+        (P, V, d) sampled per view, fused here with ``occlusion.weights`` when ``config.use_occlusion`` (and
+        with equal weights otherwise).
+        """
+        cfg = self.config
+        if self._last_frame is not None and frame <= self._last_frame:
+            raise ValueError(f"frames must increase: got frame {frame} after {self._last_frame}")
+        self._last_frame = frame
+        P = len(poses)
+        fused, view_weights = self._features(P, features, view_features, occlusion)
+        has_feature = np.zeros(P, dtype=bool) if fused is None else np.linalg.norm(fused, axis=1) > 0.5
+
+        tracks = self.active
+        T = len(tracks)
+        track_ids = np.array([t.id for t in tracks], dtype=np.int64)
+        if T and P:
+            last = np.stack([t.pose for t in tracks])  # (T, J, 3)
+            distance = np.linalg.norm(last[:, None] - poses.joints[None], axis=-1).mean(axis=-1)  # (T, P) mm
+        else:
+            distance = np.zeros((T, P))
+        row_max = distance.max(axis=1, keepdims=True) if P else np.ones((T, 1))
+        location_cost = distance / np.where(row_max > 0, row_max, 1.0)  # (T, P) in [0, 1]
+        gap = np.array([frame - t.last_frame for t in tracks], dtype=np.float64)  # (T,) >= 1
+        gate_mm = cfg.gate_mm + cfg.gate_growth_mm * np.maximum(gap - 1, 0)
+        gate = distance <= gate_mm[:, None]  # (T, P)
+
+        appearance_cost = None
+        if cfg.use_appearance:
+            appearance_cost = np.full((T, P), np.nan)
+            known = [(i, t.feature) for i, t in enumerate(tracks) if t.feature is not None]
+            with_feature = [i for i, _ in known]
+            if fused is not None and known:
+                track_features = np.stack([f for _, f in known])  # (T', d)
+                cos = track_features @ fused.T  # (T', P)
+                appearance_cost[with_feature] = np.where(has_feature, np.clip(1.0 - cos, 0.0, 2.0), np.nan)
+        if appearance_cost is None:
+            cost = location_cost.copy()
+        elif cfg.use_location:
+            cost = np.where(np.isnan(appearance_cost), location_cost, (appearance_cost + location_cost) / 2)
+        else:
+            cost = np.where(np.isnan(appearance_cost), location_cost, appearance_cost)
+
+        matched: list[tuple[int, int]] = []
+        rejected: list[tuple[int, int]] = []
+        ids = np.zeros(P, dtype=np.int64)
+        matched_rows = np.zeros(T, dtype=bool)
+        if T and P:
+            rows, cols = linear_sum_assignment(np.where(gate, cost, _FORBIDDEN))
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                track = tracks[r]
+                if not gate[r, c]:
+                    rejected.append((track.id, c))
+                    continue
+                matched.append((track.id, c))
+                matched_rows[r] = True
+                ids[c] = track.id
+                track.pose = poses.joints[c].copy()
+                track.last_frame = frame
+                track.history.append(frame)
+                if fused is not None and has_feature[c]:
+                    track.feature = _blend(track.feature, fused[c], cfg.momentum)
+
+        retired: list[int] = []
+        still_active: list[Track] = []
+        for r, track in enumerate(tracks):
+            if not matched_rows[r] and frame - track.last_frame > cfg.max_missed:
+                retired.append(track.id)
+                self.retired.append(track)
+            else:
+                still_active.append(track)
+        created: list[int] = []
+        for c in np.flatnonzero(ids == 0).tolist():
+            feature = fused[c].copy() if fused is not None and has_feature[c] else None
+            track = Track(id=self._next_id, pose=poses.joints[c].copy(), last_frame=frame, feature=feature)
+            track.history.append(frame)
+            self._next_id += 1
+            still_active.append(track)
+            created.append(track.id)
+            ids[c] = track.id
+        self.active = still_active
+
+        return Links(
+            frame=int(frame),
+            ids=ids,
+            track_ids=track_ids,
+            location_distance=distance,
+            location_cost=location_cost,
+            appearance_cost=appearance_cost,
+            cost=cost,
+            gate=gate,
+            gate_mm=gate_mm,
+            matched=tuple(matched),
+            created=tuple(created),
+            rejected=tuple(rejected),
+            retired=tuple(retired),
+            view_weights=view_weights,
+            has_feature=has_feature,
+        )
+
+    def _features(
+        self,
+        P: int,
+        features: np.ndarray | None,
+        view_features: np.ndarray | None,
+        occlusion: Occlusion | None,
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The fused features (P, d) this frame uses and the per-view weights they came from."""
+        if not self.config.use_appearance:
+            return None, None
+        if features is not None and view_features is not None:
+            raise ValueError("give either fused features or per-view features, not both")
+        if view_features is not None:
+            view_features = np.asarray(view_features, dtype=np.float32)
+            if view_features.shape[0] != P:
+                raise ValueError(f"{view_features.shape[0]} per-view features for {P} poses")
+            if self.config.use_occlusion and occlusion is not None:
+                if occlusion.weights.shape != view_features.shape[:2]:
+                    raise ValueError(
+                        f"occlusion weights {occlusion.weights.shape} do not match features "
+                        f"{view_features.shape[:2]}"
+                    )
+                weights = occlusion.weights
+            else:
+                weights = np.ones(view_features.shape[:2])
+            return fuse(view_features, weights), weights
+        if features is None:
+            return None, None
+        features = np.asarray(features, dtype=np.float32)
+        if features.ndim != 2 or features.shape[0] != P:
+            raise ValueError(f"features must be (P, d) with P = {P}, got {features.shape}")
+        return features, None
+
+
+def _blend(old: np.ndarray | None, new: np.ndarray, momentum: float) -> np.ndarray:
+    """FairMOT's linear blending of a track's feature, renormalised to unit length."""
+    if old is None:
+        return new.copy()
+    mixed = momentum * old + (1.0 - momentum) * new
+    norm = np.linalg.norm(mixed)
+    return mixed / norm if norm > 1e-8 else new.copy()
+
+
+def track_sequence(
+    frames: Sequence[Poses3D],
+    features: Sequence[np.ndarray | None] | None = None,
+    config: TrackerConfig | None = None,
+    *,
+    first_frame: int = 0,
+) -> list[Links]:
+    """Track a sequence: ``frames[i]`` is frame ``first_frame + i``, ``features[i]`` its fused (P, d)."""
+    if features is not None and len(features) != len(frames):
+        raise ValueError(f"{len(features)} feature sets for {len(frames)} frames")
+    tracker = Tracker(config)
+    return [
+        tracker.update(first_frame + i, poses, None if features is None else features[i])
+        for i, poses in enumerate(frames)
+    ]
