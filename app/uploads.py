@@ -140,7 +140,7 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                 rel = member_path(info.filename)
                 if rel is None or info.is_dir():
                     continue
-                if mode and not stat.S_ISREG(mode):
+                if stat.S_IFMT(mode) and not stat.S_ISREG(mode):  # no type bits: a plain file
                     raise UploadError(f"archive member {info.filename!r} is not a regular file")
                 budget.add_file()
                 with zf.open(info) as src:

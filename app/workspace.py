@@ -48,6 +48,9 @@ class Workspace:
         self.root = Path(root).resolve()
         self.root.mkdir(parents=True, exist_ok=True)
         self.incoming = self.root / INCOMING
+        # Leftovers of uploads that a crash interrupted: nothing else writes here.
+        shutil.rmtree(self.incoming, ignore_errors=True)
+        self.incoming.mkdir()
         self._lock = threading.Lock()
         self._sessions: dict[str, _Cached] = {}
         self._results: dict[str, _Cached] = {}

@@ -1,0 +1,34 @@
+"""Stand-ins for ``voxeltrack.pipeline.run_session`` (same signature) used to exercise the job machinery:
+one that writes a results store quickly, one slow enough to cancel, one that fails on bad input."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from app.synthetic_session import SyntheticScene, make_scene, write_results
+from voxeltrack.errors import VoxelTrackError
+
+
+def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    scene = make_scene(views=len(session.cameras), people=2, frames=session.num_frames)
+    scene = SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
+    for t in range(session.num_frames):
+        if progress is not None:
+            progress("frames", t + 1, session.num_frames)
+    write_results(out_dir, scene, session=session.name, voxels=200)
+    return out_dir / "tracks.json"
+
+
+def slow(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    for t in range(600):
+        if should_stop is not None and should_stop():
+            raise KeyboardInterrupt  # the pipeline stops however it likes; the worker reports "cancelled"
+        if progress is not None:
+            progress("frames", t, 600)
+        time.sleep(0.05)
+    return quick(session, out_dir, progress=progress, should_stop=should_stop)
+
+
+def broken(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    raise VoxelTrackError(session.root / "detections" / "0.json", "frame 2: 'people' must be a list")
