@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -368,7 +368,7 @@ def detections_from_arrays(
     return Detections(camera=camera, image_size=(int(image_size[0]), int(image_size[1])), frames=frames)
 
 
-__all__: Sequence[str] = (
+__all__ = [
     "Detections",
     "FrameDetections",
     "load_detections",
@@ -376,4 +376,4 @@ __all__: Sequence[str] = (
     "load_openpose_folder",
     "load_coco_results",
     "detections_from_arrays",
-)
+]
