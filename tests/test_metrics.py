@@ -84,7 +84,8 @@ def test_paper15_head_rule_puts_head_above_the_neck():
     neck, nose = pose[J["neck"]], pose[J["nose"]]
     np.testing.assert_allclose(shelf[12], (neck + nose) / 2)
     np.testing.assert_allclose(shelf[13], neck + np.array([0.9375, 0.9375, 1.5]) * (nose - neck))
-    np.testing.assert_allclose(shelf[[0, 5, 6, 11]], pose[[J["r_ankle"], J["l_ankle"], J["r_wrist"], J["l_wrist"]]])
+    limbs = [J["r_ankle"], J["l_ankle"], J["r_wrist"], J["l_wrist"]]
+    np.testing.assert_allclose(shelf[[0, 5, 6, 11]], pose[limbs])
 
 
 def test_absent_actor_is_nan_and_frames_without_predictions_score_zero():
@@ -132,7 +133,8 @@ def test_ap_thresholds_and_frames_without_truth():
     preds = [_people(0.0) + 60.0 / np.sqrt(3), _people(500.0)]  # 60 mm off; a frame with no truth is skipped
     result = ap_mpjpe(preds, [np.array([0.9]), np.array([0.99])], gt)
     assert result.ap[25] == 0.0 and result.ap[50] == 0.0
-    assert result.ap[75] == pytest.approx(1.0, abs=1e-4) and result.recall[150] == pytest.approx(1.0, abs=1e-4)
+    assert result.ap[75] == pytest.approx(1.0, abs=1e-4)
+    assert result.recall[150] == pytest.approx(1.0, abs=1e-4)
     assert result.mpjpe == pytest.approx(60.0)
 
 
