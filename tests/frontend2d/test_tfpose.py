@@ -10,8 +10,14 @@ import torch
 
 from voxeltrack.errors import VoxelTrackError
 from voxeltrack.frontend2d.fetch import fetch_package_members
-from voxeltrack.frontend2d.frontend import find_peaks, heatmap_size, render_peaks
-from voxeltrack.frontend2d.tfpose import TfPoseFrontEnd, coco_peaks, ensure_tfpose_model, network_input_size
+from voxeltrack.frontend2d.frontend import find_peaks, heatmap_size
+from voxeltrack.frontend2d.tfpose import (
+    TfPoseFrontEnd,
+    coco_peaks,
+    ensure_tfpose_model,
+    network_input_size,
+    parts_to_heatmaps,
+)
 from voxeltrack.skeleton import J
 
 
@@ -47,15 +53,32 @@ def test_coco_peaks_map_coarse_pixels_to_image_pixels_by_the_tiling_convention()
     assert all(p.shape == (0, 3) for i, p in enumerate(peaks) if i != 1)
 
 
-def test_render_peaks_draws_max_combined_gaussians_of_the_given_amplitude():
-    maps = render_peaks(
-        [np.array([[10.0, 8.0, 0.7], [11.0, 8.0, 0.9]]), np.zeros((0, 3))], (32, 24), sigma=2.0
-    )
-    assert maps.shape == (2, 24, 32)
-    assert float(maps[0, 8, 11]) == pytest.approx(0.9, abs=1e-6)
-    assert float(maps[0, 8, 10]) == pytest.approx(max(0.7, 0.9 * np.exp(-1 / 8)), abs=1e-6)
-    assert float(maps[1].max()) == 0.0
-    assert float(maps[0, 8, 25]) < 1e-3
+def test_peaks_mode_redraws_each_part_as_a_sigma_2_blob_with_the_gained_score():
+    parts = np.zeros((18, 46, 82), np.float32)
+    parts[1] = _gaussian((46, 82), 30.0, 20.0, 1.0, 0.6)  # neck
+    parts[8] = _gaussian((46, 82), 50.0, 30.0, 1.0, 0.9)  # r_hip
+    heatmaps = parts_to_heatmaps(parts, image_size=(1920, 1080), size=(480, 270), gain=1.25)
+    assert heatmaps.shape == (15, 270, 480)
+    neck = heatmaps[J["neck"]]
+    y, x = divmod(int(neck.argmax()), 480)
+    # coarse pixel (30, 20) -> image pixel (30.5 * 1920 / 82 - 0.5, ...) -> quarter pixel (u + 0.5) / 4 - 0.5
+    assert abs(x - ((30.5 * 1920 / 82) / 4 - 0.5)) <= 1 and abs(y - ((20.5 * 1080 / 46) / 4 - 0.5)) <= 1
+    assert float(neck.max()) == pytest.approx(0.75, abs=0.03)
+    # a 2-pixel sigma: 2 pixels away the blob has fallen to about exp(-1/2) of its peak
+    ratio = float(neck[y, x + 2] + neck[y, x - 2]) / 2 / float(neck[y, x])
+    assert ratio == pytest.approx(np.exp(-0.5), abs=0.06)
+    # 1.25 * 0.9 clipped to 1, seen at the pixel centre nearest the sub-pixel peak
+    assert float(heatmaps[J["r_hip"]].max()) == pytest.approx(1.0, abs=0.05)
+    assert torch.equal(heatmaps[J["mid_hip"]], heatmaps[J["r_hip"]])  # the root rule, with no l_hip
+    assert float(heatmaps[J["l_wrist"]].max()) == 0.0
+
+
+def test_upsampled_mode_keeps_the_network_maps_clipped_to_unit_range():
+    parts = np.zeros((18, 46, 82), np.float32)
+    parts[0] = _gaussian((46, 82), 30.0, 20.0, 1.5, 1.2)  # nose, above 1
+    heatmaps = parts_to_heatmaps(parts, image_size=(1920, 1080), size=(480, 270), mode="upsampled")
+    assert float(heatmaps[J["nose"]].max()) == 1.0 and float(heatmaps.min()) >= 0.0
+    assert float(heatmaps[J["neck"]].max()) == 0.0
 
 
 def test_network_input_size_keeps_aspect_with_sides_multiple_of_8():
@@ -132,7 +155,8 @@ def test_views_of_unequal_size_share_one_heatmap_shape(front_end, panoptic_frame
     images, cameras = panoptic_frame
     small = cv2.resize(images[1], (960, 540), interpolation=cv2.INTER_AREA)
     out = front_end.process([images[0], small], [cameras[0], cameras[1].scaled((960, 540))])
-    assert out.heatmaps.shape == (2, 15, 270, 480) and out.features is None
+    assert out.heatmaps.shape == (2, 15, 270, 480)
+    assert out.features is not None and out.features.shape == (2, 128, 135, 240)
 
 
 def test_unchanged_views_are_skipped_with_an_identical_result(tfpose_model, panoptic_frame):

@@ -26,9 +26,9 @@ import torch
 import torch.nn.functional as F
 
 from ..camera import Camera
-from ..skeleton import NUM_JOINTS, J
+from ..heatmaps import heatmap_size_for
+from ..skeleton import J
 
-HEATMAP_STRIDE = 4  # image pixels per heatmap pixel, as in the paper (800x608 -> 200x152)
 SYNTHETIC_SIGMA = 2.0  # heatmap pixels, the width the 3D networks were trained on
 
 
@@ -52,10 +52,16 @@ class FrontEnd(Protocol):
 
 
 def heatmap_size(image_sizes: Sequence[tuple[int, int]]) -> tuple[int, int]:
-    """Common heatmap (w, h) for views of sizes (W, H): the largest 1/4 size among them."""
-    w = max(max(1, round(W / HEATMAP_STRIDE)) for W, _ in image_sizes)
-    h = max(max(1, round(H / HEATMAP_STRIDE)) for _, H in image_sizes)
-    return w, h
+    """Common heatmap (w, h) for views of sizes (W, H): the largest 1/4 size (``heatmap_size_for``)."""
+    sizes = [heatmap_size_for(size) for size in image_sizes]
+    return max(w for w, _ in sizes), max(h for _, h in sizes)
+
+
+def view_sigma(image_size: tuple[int, int], size: tuple[int, int], sigma: float = SYNTHETIC_SIGMA) -> float:
+    """``sigma`` in pixels of the common heatmap ``size`` for a blob ``sigma`` wide in the view's own 1/4
+    pixels (along x, as the pipeline renders detections: the 3D networks saw that width in every view).
+    """
+    return sigma * size[0] / heatmap_size_for(image_size)[0]
 
 
 def check_views(images: Sequence[np.ndarray], cameras: Sequence[Camera]) -> None:
@@ -106,29 +112,6 @@ def find_peaks(heatmaps: np.ndarray, *, threshold: float, smooth_sigma: float = 
     return peaks
 
 
-def render_peaks(
-    peaks: Sequence[np.ndarray], size: tuple[int, int], *, sigma: float = SYNTHETIC_SIGMA
-) -> torch.Tensor:
-    """Max-combined Gaussians, one channel per entry of ``peaks`` ((N, 3): x, y, amplitude in map pixels).
-
-    ``size`` is (w, h); returns (C, h, w) float32. The same picture a synthetic heatmap generator draws.
-    """
-    w, h = size
-    out = np.zeros((len(peaks), h, w), np.float32)
-    radius = int(np.ceil(3 * sigma))
-    for c, channel_peaks in enumerate(peaks):
-        for x, y, amplitude in channel_peaks:
-            x0, x1 = max(0, int(np.floor(x)) - radius), min(w, int(np.floor(x)) + radius + 2)
-            y0, y1 = max(0, int(np.floor(y)) - radius), min(h, int(np.floor(y)) + radius + 2)
-            if x0 >= x1 or y0 >= y1:
-                continue
-            gx = np.exp(-((np.arange(x0, x1) - x) ** 2) / (2 * sigma**2))
-            gy = np.exp(-((np.arange(y0, y1) - y) ** 2) / (2 * sigma**2))
-            patch = (amplitude * gy[:, None] * gx[None, :]).astype(np.float32)
-            np.maximum(out[c, y0:y1, x0:x1], patch, out=out[c, y0:y1, x0:x1])
-    return torch.from_numpy(out)
-
-
 def resample_maps(maps: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Bilinear resize of (..., C, h, w) maps to ``size`` (w, h), keeping the tiling (align_corners=False)."""
     w, h = size
@@ -140,13 +123,21 @@ def resample_maps(maps: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return out.reshape(*lead, maps.shape[-3], h, w)
 
 
-def empty_heatmaps(views: int, size: tuple[int, int]) -> torch.Tensor:
-    """All-zero (V, 15, h, w) heatmaps for ``size`` (w, h)."""
-    return torch.zeros(views, NUM_JOINTS, size[1], size[0])
-
-
 def _parabola_offset(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     curvature = a - 2 * b + c
     with np.errstate(divide="ignore", invalid="ignore"):
         offset = np.where(curvature < -1e-9, 0.5 * (a - c) / curvature, 0.0)
     return np.clip(offset, -0.5, 0.5)
+
+
+def sample_maps(maps: torch.Tensor, pixels: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+    """Bilinear samples of maps (C, h, w) tiling an image of ``image_size`` (W, H) at image pixels (N, 2).
+
+    Returns (N, C). Points outside the image get the border value (``padding_mode="border"``), so a person
+    whose root is just off-image still gets the nearest evidence; check visibility first where it matters.
+    """
+    W, H = image_size
+    scale = torch.tensor([2.0 / W, 2.0 / H], dtype=maps.dtype)
+    grid = ((pixels.to(maps.dtype) + 0.5) * scale - 1.0).reshape(1, 1, -1, 2)  # camera.normalized_pixels
+    samples = F.grid_sample(maps[None], grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return samples[0, :, 0].T
