@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ..errors import VoxelTrackError
 
+POSE2SIM_REQUIREMENT = "pose2sim==0.10.49"  # pinned: the demo files of a later release may change
 POSE2SIM_DEMO_MEMBERS: dict[str, str] = {
     **{f"videos/cam0{i}.mp4": f"Pose2Sim/Demo_MultiPerson/videos/cam0{i}.mp4" for i in range(1, 5)},
     "calibration/Calib.qca.txt": "Pose2Sim/Demo_MultiPerson/calibration/Calib.qca.txt",
@@ -76,7 +77,7 @@ def ensure_pose2sim_demo(cache_dir: str | Path | None = None) -> Path:
     """
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     dest = root / "demos" / "pose2sim_multiperson"
-    fetch_package_members("pose2sim", POSE2SIM_DEMO_MEMBERS, dest)
+    fetch_package_members(POSE2SIM_REQUIREMENT, POSE2SIM_DEMO_MEMBERS, dest)
     return dest
 
 

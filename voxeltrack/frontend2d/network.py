@@ -79,7 +79,8 @@ class Network2D(nn.Module):
         output = self.heatmap_head[-1]
         assert isinstance(output, nn.Conv2d)
         nn.init.zeros_(output.weight)
-        nn.init.zeros_(output.bias)
+        if output.bias is not None:
+            nn.init.zeros_(output.bias)
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         levels = self.backbone(images)  # strides 4, 8, 16, 32
