@@ -58,9 +58,7 @@ def test_submanifold_conv_equals_dense_conv_on_active_sites(dtype, tol, cin, cou
 def test_neighbour_table_correct_at_volume_borders():
     shape = (3, 2, 4)
     # every voxel active, in a shuffled order, so borders and corners are all exercised
-    all_coords = torch.stack(torch.meshgrid(*[torch.arange(s) for s in shape], indexing="ij"), -1).reshape(
-        -1, 3
-    )
+    all_coords = torch.stack(torch.meshgrid(*[torch.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
     coords = all_coords[torch.randperm(len(all_coords), generator=torch.Generator().manual_seed(0))]
     offsets = kernel_offsets(3)
     N = len(coords)
@@ -91,9 +89,7 @@ def test_neighbour_table_of_empty_site_set():
     coords = torch.zeros((0, 3), dtype=torch.int64)
     for method in ("grid", "sorted"):
         assert neighbour_table(coords, (4, 4, 4), 3, method=method).shape == (0, 27)
-    out = submanifold_conv3d(
-        torch.zeros((0, 2)), torch.zeros((0, 27), dtype=torch.int64), torch.zeros(3, 2, 3, 3, 3)
-    )
+    out = submanifold_conv3d(torch.zeros((0, 2)), torch.zeros((0, 27), dtype=torch.int64), torch.zeros(3, 2, 3, 3, 3))
     assert out.shape == (0, 3)
 
 
@@ -104,9 +100,7 @@ def test_submanifold_conv_gradcheck():
     features = vol.features.clone().requires_grad_()
     weight = torch.randn((3, 2, 3, 3, 3), generator=g, dtype=torch.float64, requires_grad=True)
     bias = torch.randn((3,), generator=g, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(
-        lambda f, w, b: submanifold_conv3d(f, table, w, b), (features, weight, bias)
-    )
+    assert torch.autograd.gradcheck(lambda f, w, b: submanifold_conv3d(f, table, w, b), (features, weight, bias))
 
 
 def test_sparse_gradients_equal_dense_gradients():
@@ -206,3 +200,16 @@ def test_downsample_mean_averages_active_sites_and_upsample_copies_parents():
     assert sparse_upsample(pooled, parent).tolist() == [[2.0, 1.0], [2.0, 1.0], [5.0, 6.0], [-7.0, 8.0]]
     _, pooled_max, _ = sparse_downsample(coords, features, 2, shape=(4, 4, 4), reduce="max")
     assert pooled_max.tolist() == [[3.0, 4.0], [5.0, 6.0], [-7.0, 8.0]]  # negatives kept: active sites only
+
+
+def test_batch_by_stacking_along_x_with_a_gap_equals_per_sample_convolution():
+    a = _random_sparse((4, 5, 3), 2, occupancy=0.6, seed=21)
+    b = _random_sparse((4, 5, 3), 2, occupancy=0.6, seed=22)
+    weight = torch.randn((3, 2, 3, 3, 3), dtype=torch.float64)
+    reach = 1
+    shift = torch.tensor([4 + reach, 0, 0])
+    coords = torch.cat([a.coords, b.coords + shift])
+    table = neighbour_table(coords, (2 * (4 + reach), 5, 3), 3)
+    out = submanifold_conv3d(torch.cat([a.features, b.features]), table, weight)
+    each = [submanifold_conv3d(v.features, neighbour_table(v.coords, v.shape, 3), weight) for v in (a, b)]
+    assert torch.allclose(out, torch.cat(each), atol=1e-12)

@@ -14,9 +14,7 @@ import torch.nn as nn
 from .sparse import SparseVolume, SubMConv3d, neighbour_table, submanifold_conv3d
 
 
-def clustered_coords(
-    shape: tuple[int, int, int], occupancy: float, *, people: int = 10, seed: int = 0
-) -> torch.Tensor:
+def clustered_coords(shape: tuple[int, int, int], occupancy: float, *, people: int = 10, seed: int = 0) -> torch.Tensor:
     """Active voxels (N, 3) int64 of a volume like a real one: blobs around ``people`` standing bodies.
 
     Each body is a chain of joint blobs from the floor to head height (z up, the volume's last axis); the
@@ -152,9 +150,7 @@ def main(*, threads: int = 2, reps: int = 5) -> None:
     """Print table-build and layer times: sparse formulations against dense Conv3d, 160x160x64, k = 3."""
     torch.set_num_threads(threads)
     shape = (160, 160, 64)
-    print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, volume {shape}, k=3, median of {reps}"
-    )
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, volume {shape}, k=3, {reps} reps")
     print(f"{'occupancy':>9} {'N':>6} {'Cin>Cout':>8}  {'what':<47} {'min ms':>8} {'med ms':>8}")
     for occ in (0.02, 0.05):
         coords = clustered_coords(shape, occ)

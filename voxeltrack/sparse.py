@@ -17,6 +17,9 @@ row of the neighbour in ``coords`` or ``N`` (one past the end) where the neighbo
 volume. ``N`` points at a zero row appended to the features, which turns the convolution into one gather and
 one matmul with no masking.
 
+A batch of volumes needs no code either: shift sample b's coords by ``b * (X + dilation * (k // 2))`` along
+x and build one table in the stacked shape (B * (X + reach), Y, Z); the gap keeps samples apart.
+
 Sparse batch normalisation needs no code: it is ``nn.BatchNorm1d(C)`` applied to ``features`` (N, C), since
 the statistics are over active sites only, and so are ReLU and other pointwise layers.
 """
@@ -95,12 +98,8 @@ class SparseVolume:
 
 def _check_coords(coords: torch.Tensor, shape: tuple[int, ...]) -> None:
     if coords.ndim != 2 or coords.shape[1] != 3 or coords.dtype != torch.int64:
-        raise SparseInputError(
-            f"coords must be an (N, 3) int64 tensor, got {tuple(coords.shape)} {coords.dtype}"
-        )
-    if coords.shape[0] and (
-        bool((coords < 0).any()) or bool((coords >= torch.tensor(shape, dtype=torch.int64)).any())
-    ):
+        raise SparseInputError(f"coords must be an (N, 3) int64 tensor, got {tuple(coords.shape)} {coords.dtype}")
+    if coords.shape[0] and (bool((coords < 0).any()) or bool((coords >= torch.tensor(shape, dtype=torch.int64)).any())):
         raise SparseInputError(f"coords outside the volume of shape {tuple(shape)}")
 
 
@@ -178,8 +177,7 @@ def submanifold_conv3d(
     K = kx * ky * kz
     if wc != Cin or not kx == ky == kz:
         raise SparseInputError(
-            f"weight {tuple(weight.shape)} does not fit features with {Cin} channels "
-            "(need Cout, Cin, k, k, k)"
+            f"weight {tuple(weight.shape)} does not fit features with {Cin} channels (need Cout, Cin, k, k, k)"
         )
     if table.shape != (N, K):
         raise SparseInputError(f"table {tuple(table.shape)} does not fit {N} sites and a {kx}^3 kernel")
@@ -356,14 +354,10 @@ def sparse_downsample(
         raise SparseInputError(f"factor must be positive, got {factor}")
     _check_coords(coords, shape)
     if features.ndim != 2 or features.shape[0] != coords.shape[0]:
-        raise SparseInputError(
-            f"features must be (N, C) with N = {coords.shape[0]}, got {tuple(features.shape)}"
-        )
+        raise SparseInputError(f"features must be (N, C) with N = {coords.shape[0]}, got {tuple(features.shape)}")
     _, Y, Z = downsampled_shape(shape, factor)
     strides = torch.tensor([Y * Z, Z, 1], dtype=torch.int64)
-    keys, parent = torch.unique(
-        torch.div(coords, factor, rounding_mode="floor") @ strides, return_inverse=True
-    )
+    keys, parent = torch.unique(torch.div(coords, factor, rounding_mode="floor") @ strides, return_inverse=True)
     coarse = torch.stack([keys // (Y * Z), (keys // Z) % Y, keys % Z], dim=1)  # (M, 3)
     index = parent[:, None].expand(-1, features.shape[1])  # (N, C)
     pooled = features.new_zeros((keys.shape[0], features.shape[1])).scatter_reduce(
