@@ -164,3 +164,13 @@ def test_tracks_from_json_accepts_what_tracks_to_json_gives():
     tracks = make_tracks()
     back = tracks_from_json(json.loads(json.dumps(tracks_to_json(tracks))))
     assert [ft.ids.tolist() for ft in back] == [ft.ids.tolist() for ft in tracks]
+
+
+def test_replace_frames_refuses_a_frame_of_another_number_and_keeps_queries_right():
+    tracks = make_tracks()
+    with pytest.raises(ValueError, match="frame 1 cannot be replaced by frame 4"):
+        tracks.replace_frames({1: tracks.frames[4]})
+    moved = tracks.replace_frames({4: tracks.frames[4].with_ids(np.array([1, 2, 9]))})
+    assert moved.frames_of(9).tolist() == [4] and moved.frames_of(5).tolist() == [3, 5]
+    assert moved.ids.tolist() == [1, 2, 5, 9] and moved.next_id() == 10
+    assert moved.frame_numbers.tolist() == tracks.frame_numbers.tolist()

@@ -50,9 +50,7 @@ def relabel(
     return _map_ids(tracks, hits, lambda ids: np.where(ids == track_id, new_id, ids))
 
 
-def swap(
-    tracks: Tracks, id_a: int, id_b: int, *, from_frame: int | None = None, to_frame: int | None = None
-) -> Tracks:
+def swap(tracks: Tracks, id_a: int, id_b: int, *, from_frame: int | None = None, to_frame: int | None = None) -> Tracks:
     """Exchange the ids ``id_a`` and ``id_b`` in frames ``from_frame`` to ``to_frame``."""
     _check_range(from_frame, to_frame)
     _check_id(id_a)
@@ -60,13 +58,10 @@ def swap(
     if id_a == id_b:
         raise EditError(f"swap: both ids are {id_a}")
     hits = sorted(
-        set(_frames_with(tracks, id_a, from_frame, to_frame))
-        | set(_frames_with(tracks, id_b, from_frame, to_frame))
+        set(_frames_with(tracks, id_a, from_frame, to_frame)) | set(_frames_with(tracks, id_b, from_frame, to_frame))
     )
     if not hits:
-        raise EditError(
-            f"swap: neither track {id_a} nor track {id_b} appears {_describe(from_frame, to_frame)}"
-        )
+        raise EditError(f"swap: neither track {id_a} nor track {id_b} appears {_describe(from_frame, to_frame)}")
     return _map_ids(tracks, hits, lambda ids: np.where(ids == id_a, id_b, np.where(ids == id_b, id_a, ids)))
 
 
@@ -86,8 +81,7 @@ def merge(tracks: Tracks, keep_id: int, other_id: int) -> Tracks:
     both = [tracks.frames[i].frame for i in other_hits if np.any(tracks.frames[i].ids == keep_id)]
     if both:
         raise EditError(
-            f"merge {other_id} into {keep_id}: both tracks appear in {_list_frames(both)},"
-            " so they are two people"
+            f"merge {other_id} into {keep_id}: both tracks appear in {_list_frames(both)}, so they are two people"
         )
     return _map_ids(tracks, other_hits, lambda ids: np.where(ids == other_id, keep_id, ids))
 
@@ -112,9 +106,7 @@ def split(tracks: Tracks, track_id: int, at_frame: int, *, new_id: int | None = 
     return relabel(tracks, track_id, new_id, from_frame=at_frame)
 
 
-def delete(
-    tracks: Tracks, track_id: int, *, from_frame: int | None = None, to_frame: int | None = None
-) -> Tracks:
+def delete(tracks: Tracks, track_id: int, *, from_frame: int | None = None, to_frame: int | None = None) -> Tracks:
     """Remove the people of track ``track_id`` from frames ``from_frame`` to ``to_frame``."""
     _check_range(from_frame, to_frame)
     hits = _frames_with(tracks, track_id, from_frame, to_frame)
@@ -254,9 +246,7 @@ def edit_from_json(doc: Any) -> Edit:
         elif isinstance(value, int) and not isinstance(value, bool):
             values[name] = value
         else:
-            raise EditError(
-                f"{op}: {name!r} must be an integer{' or null' if optional else ''}, got {value!r}"
-            )
+            raise EditError(f"{op}: {name!r} must be an integer{' or null' if optional else ''}, got {value!r}")
     return cls(**values)
 
 
@@ -265,7 +255,9 @@ def edit_from_json(doc: Any) -> Edit:
 
 def _frames_with(tracks: Tracks, track_id: int, from_frame: int | None, to_frame: int | None) -> list[int]:
     """Indices into ``tracks.frames``, within the range, of the frames where ``track_id`` appears."""
-    return [i for i in tracks.span(from_frame, to_frame) if np.any(tracks.frames[i].ids == track_id)]
+    span = tracks.span(from_frame, to_frame)
+    rows = tracks.rows_of(track_id)
+    return rows[(rows >= span.start) & (rows < span.stop)].tolist()
 
 
 def _map_ids(tracks: Tracks, indices: list[int], fn: Callable[[np.ndarray], np.ndarray]) -> Tracks:

@@ -68,7 +68,7 @@ class FrameTracks:
             raise ValueError(
                 f"frame {self.frame}: {ids.shape[0]} ids, {scores.shape[0]} scores, {joints.shape[0]} poses"
             )
-        if np.unique(ids).size != ids.size:
+        if len(set(ids.tolist())) != ids.size:  # a set: far cheaper than np.unique for a few people
             values, counts = np.unique(ids, return_counts=True)
             raise ValueError(f"frame {self.frame}: id {int(values[counts > 1][0])} is given to two people")
 
@@ -164,9 +164,7 @@ class Tracks:
     @cached_property
     def ids(self) -> np.ndarray:
         """Every track id that appears in some frame, sorted. (N,) int64"""
-        if not self.frames:
-            return np.zeros(0, np.int64)
-        ids = np.unique(np.concatenate([ft.ids for ft in self.frames]))
+        ids = np.unique(self._people_index[1])
         ids.flags.writeable = False
         return ids
 
@@ -200,17 +198,18 @@ class Tracks:
 
     def frames_of(self, track_id: int) -> np.ndarray:
         """Frame numbers (T,) where ``track_id`` appears, increasing."""
-        return np.array([ft.frame for ft in self.frames if np.any(ft.ids == track_id)], dtype=np.int64)
+        return self.frame_numbers[self.rows_of(track_id)]
 
     def trajectory(self, track_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(frames (T,), joints (T, J, 3) world mm, scores (T,))`` of one track, where it appears."""
         frames, joints, scores = [], [], []
-        for ft in self.frames:
+        for i in self.rows_of(track_id).tolist():
+            ft = self.frames[i]
             row = ft.index_of(track_id)
-            if row is not None:
-                frames.append(ft.frame)
-                joints.append(ft.joints[row])
-                scores.append(ft.scores[row])
+            assert row is not None
+            frames.append(ft.frame)
+            joints.append(ft.joints[row])
+            scores.append(ft.scores[row])
         J = self.num_joints
         return (
             np.array(frames, dtype=np.int64),
@@ -223,9 +222,34 @@ class Tracks:
         if not changed:
             return self
         frames = list(self.frames)
+        J = self.num_joints
         for i, ft in changed.items():
+            if ft.frame != frames[i].frame or (len(ft) and ft.num_joints != J):
+                raise ValueError(
+                    f"frame {frames[i].frame} cannot be replaced by frame {ft.frame}"
+                    f" with {ft.num_joints} joints (tracks of {J})"
+                )
             frames[i] = ft
-        return Tracks(tuple(frames), self.joint_names)
+        # Only the changed frames need checking: skip __post_init__'s pass over the whole session (an edit
+        # then costs in proportion to the frames it touches) and keep the frame numbers, which are unchanged.
+        out = object.__new__(Tracks)
+        object.__setattr__(out, "frames", tuple(frames))
+        object.__setattr__(out, "joint_names", self.joint_names)
+        object.__setattr__(out, "units", self.units)
+        out.__dict__["frame_numbers"] = self.frame_numbers
+        return out
+
+    def rows_of(self, track_id: int) -> np.ndarray:
+        """Indices into ``frames`` (increasing) of the frames where ``track_id`` appears."""
+        frame_index, ids = self._people_index
+        return np.unique(frame_index[ids == track_id])
+
+    @cached_property
+    def _people_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frame index (N,), id (N,)) of every person of every frame, for whole-session id queries."""
+        counts = np.array([ft.ids.shape[0] for ft in self.frames], dtype=np.int64)
+        ids = np.concatenate([ft.ids for ft in self.frames]) if self.frames else np.zeros(0, np.int64)
+        return np.repeat(np.arange(len(self.frames)), counts), ids
 
     def with_frames(self, frame_numbers: Iterable[int]) -> Tracks:
         """A copy holding exactly ``frame_numbers`` (sorted): frames it lacks are added empty, frames not
@@ -255,8 +279,7 @@ def tracks_to_json(tracks: Tracks) -> dict[str, Any]:
         joints = np.round(ft.joints, _MM_DECIMALS).tolist()
         scores = np.round(ft.scores, _SCORE_DECIMALS).tolist()
         people = [
-            {"id": int(i), "score": s, "joints": j}
-            for i, s, j in zip(ft.ids.tolist(), scores, joints, strict=True)
+            {"id": int(i), "score": s, "joints": j} for i, s, j in zip(ft.ids.tolist(), scores, joints, strict=True)
         ]
         frames.append({"frame": ft.frame, "people": people})
     return {"format": FORMAT, "units": "mm", "joints": list(tracks.joint_names), "frames": frames}
@@ -296,33 +319,14 @@ def tracks_from_json(doc: Any, *, source: str | Path = "tracks.json") -> Tracks:
         people = entry.get("people", [])
         if not isinstance(people, list):
             raise fail(f"frame {f}: 'people' must be a list")
-        ids, scores, joints = [], [], []
-        for p, person in enumerate(people):
-            if not isinstance(person, dict):
-                raise fail(f"frame {f}, person {p}: must be an object with id, score and joints")
-            if not _is_int(person.get("id")):
-                raise fail(f"frame {f}, person {p}: 'id' must be an integer, got {person.get('id')!r}")
-            score = person.get("score")
-            if not _is_number(score):
-                raise fail(f"frame {f}, person {p}: 'score' must be a number, got {score!r}")
-            xyz = person.get("joints")
-            try:
-                arr = np.asarray(xyz, dtype=np.float64)
-            except (TypeError, ValueError):
-                arr = np.zeros(0)
-            if arr.shape != (J, 3):
-                raise fail(f"frame {f}, person {p}: 'joints' must be {J} [x, y, z] triples")
-            if not np.all(np.isfinite(arr)):
-                raise fail(f"frame {f}, person {p}: 'joints' holds a non-finite coordinate")
-            ids.append(int(person["id"]))
-            scores.append(float(person["score"]))
-            joints.append(arr)
-        if len(set(ids)) != len(ids):
-            dup = next(i for i in ids if ids.count(i) > 1)
-            raise fail(f"frame {f}: id {dup} is given to two people")
-        frames.append(
-            FrameTracks(f, np.array(ids, np.int64), np.array(scores), np.array(joints).reshape(-1, J, 3))
-        )
+        parsed = _people_fast(people, J)
+        if parsed is None:  # something is wrong: find it, person by person, for the message
+            raise fail(_people_problem(f, people, J))
+        ids, scores, joints = parsed
+        if len(set(ids.tolist())) != ids.size:  # a set: far cheaper than np.unique for a few people
+            values, counts = np.unique(ids, return_counts=True)
+            raise fail(f"frame {f}: id {int(values[counts > 1][0])} is given to two people")
+        frames.append(FrameTracks(f, ids, scores, joints))
     return Tracks(tuple(frames), tuple(names))
 
 
@@ -349,6 +353,48 @@ def write_tracks(path: str | Path, tracks: Tracks) -> None:
         for k, frame in enumerate(doc["frames"]):
             f.write(("\n" if k == 0 else ",\n") + json.dumps(frame, separators=(",", ":"), allow_nan=False))
         f.write("\n]}\n")
+
+
+def _people_fast(people: list[Any], J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """ids (P,), scores (P,), joints (P, J, 3) of a frame's people, or None if anything is off. Checks the
+    whole frame at once: per-person checks cost most of the reading time of a long session."""
+    try:
+        ids = [p["id"] for p in people]
+        scores = [p["score"] for p in people]
+        joints = np.array([p["joints"] for p in people], dtype=np.float64)
+    except (TypeError, KeyError, ValueError):
+        return None
+    if not all(type(i) is int for i in ids) or not all(_is_number(s) for s in scores):
+        return None
+    joints = joints.reshape(-1, J, 3) if joints.size == 0 else joints
+    if joints.shape != (len(people), J, 3) or not np.all(np.isfinite(joints)):
+        return None
+    arrays = (np.array(ids, dtype=np.int64), np.array(scores, dtype=np.float64), joints)
+    for a in arrays:
+        a.flags.writeable = False  # fresh arrays: FrameTracks may keep them without a copy
+    return arrays
+
+
+def _people_problem(f: int, people: Any, J: int) -> str:
+    if not isinstance(people, list):
+        return f"frame {f}: 'people' must be a list"
+    for p, person in enumerate(people):
+        where = f"frame {f}, person {p}"
+        if not isinstance(person, dict):
+            return f"{where}: must be an object with id, score and joints"
+        if not _is_int(person.get("id")):
+            return f"{where}: 'id' must be an integer, got {person.get('id')!r}"
+        if not _is_number(person.get("score")):
+            return f"{where}: 'score' must be a number, got {person.get('score')!r}"
+        try:
+            arr = np.asarray(person.get("joints"), dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = np.zeros(0)
+        if arr.shape != (J, 3):
+            return f"{where}: 'joints' must be {J} [x, y, z] triples"
+        if not np.all(np.isfinite(arr)):
+            return f"{where}: 'joints' holds a non-finite coordinate"
+    return f"frame {f}: 'people' is malformed"
 
 
 def _is_int(value: Any) -> bool:
