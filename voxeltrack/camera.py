@@ -134,15 +134,15 @@ def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
     return (pixels + 0.5) * scale - 1.0
 
 
-def to_heatmap_pixels(pixels: torch.Tensor | np.ndarray, image_size: tuple[int, int], heatmap_size: tuple[int, int]):
+def to_heatmap_pixels(
+    pixels: torch.Tensor | np.ndarray, image_size: tuple[int, int], heatmap_size: tuple[int, int]
+):
     """Image pixels (..., 2) -> heatmap pixels for a heatmap of (w, h) tiling an image of (W, H)."""
     sx = heatmap_size[0] / image_size[0]
     sy = heatmap_size[1] / image_size[1]
-    u = (pixels[..., 0] + 0.5) * sx - 0.5
-    v = (pixels[..., 1] + 0.5) * sy - 0.5
     if isinstance(pixels, torch.Tensor):
-        return torch.stack([u, v], dim=-1)
-    return np.stack([u, v], axis=-1)
+        return torch.stack([(pixels[..., 0] + 0.5) * sx - 0.5, (pixels[..., 1] + 0.5) * sy - 0.5], dim=-1)
+    return np.stack([(pixels[..., 0] + 0.5) * sx - 0.5, (pixels[..., 1] + 0.5) * sy - 0.5], axis=-1)
 
 
 def look_at(

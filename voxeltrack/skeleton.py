@@ -52,8 +52,10 @@ BONES: tuple[tuple[int, int], ...] = tuple(
 
 # Index permutation that mirrors a pose left <-> right (used for flips and for simulated left/right swaps).
 FLIP: tuple[int, ...] = tuple(
-    J[name.replace("l_", "r_", 1)] if name.startswith("l_")
-    else J[name.replace("r_", "l_", 1)] if name.startswith("r_")
+    J[name.replace("l_", "r_", 1)]
+    if name.startswith("l_")
+    else J[name.replace("r_", "l_", 1)]
+    if name.startswith("r_")
     else J[name]
     for name in JOINTS
 )
@@ -61,17 +63,70 @@ FLIP: tuple[int, ...] = tuple(
 LAYOUT_JOINTS: dict[str, tuple[str, ...]] = {
     "panoptic15": JOINTS,
     "coco17": (
-        "nose", "l_eye", "r_eye", "l_ear", "r_ear", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow",
-        "l_wrist", "r_wrist", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle",
+        "nose",
+        "l_eye",
+        "r_eye",
+        "l_ear",
+        "r_ear",
+        "l_shoulder",
+        "r_shoulder",
+        "l_elbow",
+        "r_elbow",
+        "l_wrist",
+        "r_wrist",
+        "l_hip",
+        "r_hip",
+        "l_knee",
+        "r_knee",
+        "l_ankle",
+        "r_ankle",
     ),
     "coco18": (
-        "nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow", "l_wrist", "r_hip",
-        "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "r_eye", "l_eye", "r_ear", "l_ear",
+        "nose",
+        "neck",
+        "r_shoulder",
+        "r_elbow",
+        "r_wrist",
+        "l_shoulder",
+        "l_elbow",
+        "l_wrist",
+        "r_hip",
+        "r_knee",
+        "r_ankle",
+        "l_hip",
+        "l_knee",
+        "l_ankle",
+        "r_eye",
+        "l_eye",
+        "r_ear",
+        "l_ear",
     ),
     "body25": (
-        "nose", "neck", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow", "l_wrist", "mid_hip",
-        "r_hip", "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "r_eye", "l_eye", "r_ear", "l_ear",
-        "l_big_toe", "l_small_toe", "l_heel", "r_big_toe", "r_small_toe", "r_heel",
+        "nose",
+        "neck",
+        "r_shoulder",
+        "r_elbow",
+        "r_wrist",
+        "l_shoulder",
+        "l_elbow",
+        "l_wrist",
+        "mid_hip",
+        "r_hip",
+        "r_knee",
+        "r_ankle",
+        "l_hip",
+        "l_knee",
+        "l_ankle",
+        "r_eye",
+        "l_eye",
+        "r_ear",
+        "l_ear",
+        "l_big_toe",
+        "l_small_toe",
+        "l_heel",
+        "r_big_toe",
+        "r_small_toe",
+        "r_heel",
     ),
 }
 LAYOUTS = tuple(LAYOUT_JOINTS)
@@ -86,7 +141,7 @@ def layout_sources(layout: str) -> tuple[tuple[int, ...], ...]:
         raise ValueError(f"unknown joint layout {layout!r}; valid layouts: {', '.join(LAYOUTS)}")
     names = LAYOUT_JOINTS[layout]
     index = {n: i for i, n in enumerate(names)}
-    sources = []
+    sources: list[tuple[int, ...]] = []
     for joint in JOINTS:
         if joint in index:
             sources.append((index[joint],))

@@ -40,7 +40,9 @@ class Space:
         object.__setattr__(self, "center", np.asarray(self.center, dtype=np.float64).reshape(3))
         object.__setattr__(self, "size", np.asarray(self.size, dtype=np.float64).reshape(3))
         object.__setattr__(self, "shape", tuple(int(s) for s in self.shape))
-        object.__setattr__(self, "R_world_space", np.asarray(self.R_world_space, dtype=np.float64).reshape(3, 3))
+        object.__setattr__(
+            self, "R_world_space", np.asarray(self.R_world_space, dtype=np.float64).reshape(3, 3)
+        )
 
     @property
     def voxel_size(self) -> np.ndarray:
@@ -54,7 +56,8 @@ class Space:
     @classmethod
     def with_voxel_size(cls, center, size, voxel_mm: float, *, R_world_space=None) -> Space:
         """A space whose shape is the size divided by ``voxel_mm`` (size rounded up to whole voxels)."""
-        shape = tuple(int(np.ceil(s / voxel_mm - 1e-9)) for s in np.asarray(size, dtype=np.float64))
+        nx, ny, nz = (int(np.ceil(s / voxel_mm - 1e-9)) for s in np.asarray(size, dtype=np.float64))
+        shape = (nx, ny, nz)
         rot = np.eye(3) if R_world_space is None else R_world_space
         return cls(center=center, size=np.asarray(shape) * voxel_mm, shape=shape, R_world_space=rot)
 
@@ -79,7 +82,9 @@ class Space:
         lo = -self.size / 2
         vs = self.voxel_size
         if isinstance(index, torch.Tensor):
-            p = (index + 0.5) * torch.as_tensor(vs, dtype=index.dtype) + torch.as_tensor(lo, dtype=index.dtype)
+            p = (index + 0.5) * torch.as_tensor(vs, dtype=index.dtype) + torch.as_tensor(
+                lo, dtype=index.dtype
+            )
         else:
             p = (index + 0.5) * vs + lo
         return self.space_to_world(p)
@@ -123,7 +128,9 @@ class SamplingGrid:
 
 def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> SamplingGrid:
     """Sampling locations of world points (N, 3) mm in every view."""
-    points = points_world.reshape(-1, 3).to(torch.float64)
+    points = points_world.reshape(-1, 3)
+    if points.dtype != torch.float64:
+        points = points.float()
     grids, seen = [], []
     for cam in cameras:
         pixels, _ = project(cam, points)

@@ -1,0 +1,67 @@
+import cv2
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from voxeltrack.camera import Camera, look_at, normalized_pixels, project, to_heatmap_pixels, visible
+
+
+def _camera(dist=(0.0, 0.0, 0.0, 0.0, 0.0)) -> Camera:
+    cam = look_at(
+        "c",
+        np.array([4000.0, -3000.0, 2500.0]),
+        np.array([0.0, 0.0, 900.0]),
+        focal=1000.0,
+        image_size=(1032, 776),
+    )
+    K = cam.K.copy()
+    K[0, 1] = 0.0
+    return Camera(name="c", K=K, R=cam.R, t=cam.t, image_size=cam.image_size, dist=np.array(dist))
+
+
+def test_project_matches_opencv_with_distortion():
+    cam = _camera(dist=(-0.21, 0.08, 0.0012, -0.0007, -0.01))
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-2000, -2000, 0], [2000, 2000, 2000], (200, 3))
+    ours, depth = project(cam, torch.from_numpy(points))
+    rvec, _ = cv2.Rodrigues(cam.R)
+    theirs, _ = cv2.projectPoints(points, rvec, cam.t, cam.K, cam.dist)
+    assert np.allclose(ours.numpy(), theirs[:, 0], atol=1e-6)
+    assert np.all(depth.numpy() > 0)
+
+
+def test_camera_centre_and_axis():
+    cam = _camera()
+    assert np.allclose(cam.center, [4000.0, -3000.0, 2500.0])
+    axis = np.array([0.0, 0.0, 900.0]) - cam.center
+    assert np.allclose(cam.optical_axis, axis / np.linalg.norm(axis))
+
+
+def test_points_behind_the_camera_are_not_visible():
+    cam = _camera()
+    behind = torch.from_numpy(cam.center + 1000 * -cam.optical_axis)[None]
+    front = torch.tensor([[0.0, 0.0, 900.0]], dtype=torch.float64)
+    assert not bool(visible(cam, behind)[0])
+    assert bool(visible(cam, front)[0])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(100, 3000), st.integers(100, 3000), st.floats(0.3, 3.0))
+def test_scaled_camera_projects_to_scaled_pixels(w, h, s):
+    cam = Camera(
+        name="c",
+        K=np.array([[800.0, 0, w / 2], [0, 820.0, h / 2], [0, 0, 1]]),
+        R=np.eye(3),
+        t=np.array([0.0, 0.0, 3000.0]),
+        image_size=(w, h),
+    )
+    new = (max(1, round(w * s)), max(1, round(h * s)))
+    small = cam.scaled(new)
+    pts = torch.tensor([[100.0, -50.0, 200.0], [-300.0, 120.0, 0.0]], dtype=torch.float64)
+    a, _ = project(cam, pts)
+    b, _ = project(small, pts)
+    expected = to_heatmap_pixels(a, cam.image_size, new)  # the same pixel-centre mapping as heatmaps use
+    assert torch.allclose(b, expected, atol=1e-6)
+    # and grid_sample coordinates do not depend on the resolution at all
+    assert torch.allclose(normalized_pixels(cam, a), normalized_pixels(small, b), atol=1e-9)

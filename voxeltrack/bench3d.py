@@ -1,0 +1,195 @@
+"""Benchmark of the 3D stage: accuracy on a held-out synthetic set and where the time goes (the paper's Table 4).
+
+Evaluation scenes come from a seed and rigs never used in training (random rigs drawn from a separate seed
+stream, and the pizza demo rig where ../shared is present), with the default detector corruption. Accuracy uses
+the VoxelPose Panoptic protocol (``metrics.ap_mpjpe``) over people whose root at least two views see.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import torch
+
+from .camera import Camera
+from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
+from .metrics import ap_mpjpe
+from .skeleton import ROOT
+from .synthetic import Corruption, Scene, floor_space, make_scene, random_rig, sample_poses
+from .volume import Space
+
+# Seeds far from training's (0 and up): a held-out stream of rigs and scenes.
+EVAL_SEED = 1_000_003
+
+
+@dataclass(frozen=True)
+class EvalSet:
+    name: str
+    cameras: tuple[Camera, ...]
+    space: Space
+    scenes: tuple[Scene, ...]
+
+
+def held_out_set(
+    *,
+    num_frames: int = 30,
+    num_people: int = 4,
+    num_cameras: int = 5,
+    space_size: Sequence[float] = (10000.0, 10000.0, 4000.0),
+    seed: int = EVAL_SEED,
+    corruption: Corruption | None = None,
+) -> EvalSet:
+    """Scenes of ``num_people`` people on a random rig of ``num_cameras`` drawn from the held-out seed."""
+    rng = np.random.default_rng(seed)
+    cameras = tuple(random_rig(rng, space_size=space_size, num_cameras=num_cameras))
+    space = floor_space(space_size)
+    poses = sample_poses(rng, num_frames * num_people)
+    scenes = tuple(
+        make_scene(
+            rng,
+            cameras,
+            space,
+            num_people=num_people,
+            corruption=corruption or Corruption.default(),
+            poses=poses[i * num_people : (i + 1) * num_people],
+        )
+        for i in range(num_frames)
+    )
+    return EvalSet(f"random rig (seed {seed}), {num_cameras} views", cameras, space, scenes)
+
+
+def rig_set(
+    name: str,
+    cameras: Sequence[Camera],
+    space: Space,
+    *,
+    num_frames: int = 30,
+    num_people: int = 4,
+    seed: int = EVAL_SEED,
+) -> EvalSet:
+    rng = np.random.default_rng(seed)
+    poses = sample_poses(rng, num_frames * num_people)
+    scenes = tuple(
+        make_scene(
+            rng,
+            cameras,
+            space,
+            num_people=num_people,
+            corruption=Corruption.default(),
+            poses=poses[i * num_people : (i + 1) * num_people],
+        )
+        for i in range(num_frames)
+    )
+    return EvalSet(name, tuple(cameras), space, scenes)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    ap: dict[int, float]
+    mpjpe: float
+    recall_500: float
+    ms: dict[str, float]  # median per frame per stage
+    arn_ms_per_person: float
+    peak_rss_mb: float
+
+
+def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
+    rig = estimator.rig(data.cameras, data.space)
+    preds, scores, gts = [], [], []
+    timings: dict[str, list[float]] = {}
+    per_person: list[float] = []
+    estimator.estimate(rig, apply_root_rule(data.scenes[0].heatmaps.clone()))  # warm-up
+    for scene in data.scenes:
+        heatmaps = apply_root_rule(scene.heatmaps.clone())
+        est = estimator.estimate(rig, heatmaps)
+        preds.append(est.poses.joints)
+        scores.append(est.poses.scores)
+        seen = scene.visible[:, :, ROOT].sum(0) >= 2
+        gts.append(scene.poses[seen])
+        for k, v in est.timings_ms.items():
+            timings.setdefault(k, []).append(v)
+        if len(est.poses):
+            per_person.append(est.timings_ms["arn"] / len(est.poses))
+    result = ap_mpjpe(preds, scores, gts)
+    ms = {k: float(np.median(v)) for k, v in timings.items()}
+    ms["total"] = float(np.median(np.sum([timings[k] for k in timings], axis=0)))
+    return EvalResult(
+        ap={k: 100 * v for k, v in result.ap.items()},
+        mpjpe=result.mpjpe,
+        recall_500=100 * result.recall_500,
+        ms=ms,
+        arn_ms_per_person=float(np.median(per_person)) if per_person else float("nan"),
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    )
+
+
+def table(rows: list[tuple[str, EvalResult]]) -> str:
+    head = (
+        f"{'configuration':<44} {'AP25':>6} {'AP50':>6} {'AP100':>6} {'MPJPE':>8} {'rec500':>7} "
+        f"{'volume':>7} {'JEN':>7} {'peaks':>6} {'ARN':>7} {'ARN/p':>6} {'total':>7} {'RSS MB':>7}"
+    )
+    lines = [head, "-" * len(head)]
+    for name, r in rows:
+        lines.append(
+            f"{name:<44} {r.ap[25]:6.2f} {r.ap[50]:6.2f} {r.ap[100]:6.2f} {r.mpjpe:6.2f}mm {r.recall_500:7.2f} "
+            f"{r.ms['volume']:7.1f} {r.ms['jen']:7.1f} {r.ms['peaks']:6.1f} {r.ms['arn']:7.1f} "
+            f"{r.arn_ms_per_person:6.1f} {r.ms['total']:7.1f} {r.peak_rss_mb:7.0f}"
+        )
+    lines.append("times: median ms per frame on this CPU; ARN/p: ARN ms per detected person")
+    return "\n".join(lines)
+
+
+def run(
+    estimator: PoseEstimator,
+    *,
+    num_frames: int = 30,
+    court: bool = True,
+    resolutions: bool = True,
+    threads: int = 2,
+) -> str:
+    """The benchmark table: the default coarse-to-fine configuration, the paper's volume resolutions with
+    dense and sparse JEN, and a 30 m x 17 m court with 8 cameras and 10 people."""
+    torch.set_num_threads(threads)
+    room = held_out_set(num_frames=num_frames)
+    base = estimator.config
+    rows: list[tuple[str, EvalResult]] = []
+
+    def with_config(cfg: EstimatorConfig) -> PoseEstimator:
+        return PoseEstimator(estimator.jen, estimator.arn, cfg)
+
+    modes: tuple[Literal["sparse", "dense"], ...] = ("sparse", "dense")
+    for mode in modes:
+        cfg = replace(base, jen_mode=mode)
+        label = f"room 10x10x4 m, 5 views, 4 people, JEN {mode} @{base.root_voxel_mm:.0f}"
+        rows.append((label, evaluate(with_config(cfg), room)))
+    if resolutions:
+        for shape in ((160, 160, 64), (120, 120, 48), (80, 80, 32)):
+            voxel = 10000.0 / shape[0]
+            for mode in modes:
+                cfg = replace(base, jen_mode=mode, root_voxel_mm=voxel, pool=max(1, round(voxel / 62.5)))
+                few = replace(room, scenes=room.scenes[: max(3, num_frames // 5)])
+                label = f"room, JEN {mode} at {shape[0]}x{shape[1]}x{shape[2]}"
+                rows.append((label, evaluate(with_config(cfg), few)))
+    if court:
+        court_set = held_out_set(
+            num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)
+        )
+        rows.append(("court 30x17x4 m, 8 views, 10 people, JEN sparse", evaluate(estimator, court_set)))
+    return table(rows)
+
+
+def time_only(estimator: PoseEstimator, data: EvalSet, repeats: int = 3) -> dict[str, float]:
+    rig = estimator.rig(data.cameras, data.space)
+    hm = [apply_root_rule(s.heatmaps.clone()) for s in data.scenes]
+    out: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for h in hm:
+            t = time.perf_counter()
+            estimator.estimate(rig, h)
+            out.setdefault("total", []).append((time.perf_counter() - t) * 1000)
+    return {k: float(np.median(v)) for k, v in out.items()}

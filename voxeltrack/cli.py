@@ -1,0 +1,236 @@
+"""The ``voxeltrack`` command: run, export, eval, bench, train, serve, demo.
+
+Each subcommand is a small function; bad input ends in one line on stderr naming the file and the problem, and
+a non-zero exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import VoxelTrackError
+
+
+class _Bar:
+    """A progress bar on stderr (tqdm when the stream is a terminal, plain lines otherwise)."""
+
+    def __init__(self, desc: str) -> None:
+        self.desc = desc
+        self.bar: Any = None
+        self.last = -1
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if sys.stderr.isatty():
+            from tqdm import tqdm
+
+            if self.bar is None:
+                self.bar = tqdm(total=total, desc=self.desc, unit="frame")
+            self.bar.update(done - self.bar.n)
+        else:
+            pct = int(100 * done / max(total, 1))
+            if pct // 10 != self.last // 10 or done == total:
+                print(f"{self.desc}: {stage} {done}/{total}", file=sys.stderr, flush=True)
+                self.last = pct
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .io.session import load_session
+    from .pipeline import PipelineConfig, run_session
+
+    session = load_session(args.session)
+    out = Path(args.out) if args.out else Path(args.session) / "results"
+    print(session.space_report or f"capture space: {session.space_source}", file=sys.stderr)
+    for w in session.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    bar = _Bar(session.name)
+    try:
+        path = run_session(
+            session, out, config=PipelineConfig(weights=args.weights, threads=args.threads), progress=bar
+        )
+    finally:
+        bar.close()
+    print(path / "tracks.json")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .io import export
+    from .io.journal import Journal
+    from .tracks import read_tracks, write_tracks
+
+    session = Path(args.session)
+    results = Path(args.results) if args.results else session / "results"
+    tracks = read_tracks(results / "tracks.json")
+    journal = session / "edits.jsonl"
+    if journal.exists() and not args.uncorrected:
+        tracks = Journal(journal).apply(tracks)
+    out = Path(args.out)
+    if args.format == "json":
+        write_tracks(out, tracks)
+    elif args.format == "csv":
+        export.write_csv(out, tracks)
+    elif args.format == "trc":
+        rate = args.frame_rate or _session_frame_rate(session)
+        export.write_trc(out, tracks, frame_rate=rate)
+    else:
+        export.write_easymocap(out, tracks)
+    print(out)
+    return 0
+
+
+def _session_frame_rate(session: Path) -> float:
+    import json
+
+    try:
+        return float(json.loads((session / "session.json").read_text()).get("frame_rate", 25.0))
+    except (OSError, ValueError):
+        return 25.0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate_files
+
+    print(evaluate_files(Path(args.tracks), Path(args.ground_truth), protocol=args.protocol))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what in ("3d", "all"):
+        from .bench3d import run
+        from .estimate import PoseEstimator
+        from .train import load_weights
+
+        jen, arn, _ = load_weights(args.weights)
+        print(run(PoseEstimator(jen, arn), num_frames=args.frames, threads=args.threads))
+    if args.what in ("tracking", "all"):
+        from .bench_tracking import main as tracking_main
+
+        tracking_main()
+    if args.what in ("sparse", "all"):
+        from .bench_sparse import main as sparse_main
+
+        sparse_main()
+    if args.what in ("frontend", "all"):
+        from .bench_frontend import main as frontend_main
+
+        frontend_main()
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .training_run import train_default
+
+    train_default(
+        out=Path(args.out),
+        steps=args.steps,
+        shared=Path(args.shared) if args.shared else None,
+        seed=args.seed,
+    )
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from app.main import serve
+
+    serve(args.host, args.port, args.sessions, viser_port=args.viser_port)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from app.demo import prepare_demo_sessions
+
+    sessions = Path(args.sessions)
+    for line in prepare_demo_sessions(sessions, synthetic_only=args.synthetic_only):
+        print(line, file=sys.stderr)
+    if args.no_serve:
+        return 0
+    from app.main import serve
+
+    serve(args.host, args.port, sessions, viser_port=args.viser_port)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="voxeltrack", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="estimate and track a session; writes DIR/tracks.json")
+    r.add_argument("session")
+    r.add_argument("--out", help="output folder (default: SESSION/results)")
+    r.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
+    r.add_argument("--threads", type=int, default=2)
+    r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("export", help="export (corrected) tracks")
+    e.add_argument("session")
+    e.add_argument("--format", choices=("json", "csv", "trc", "keypoints3d"), default="json")
+    e.add_argument("--out", required=True, help="a file (json, csv) or a folder (trc, keypoints3d)")
+    e.add_argument("--results", help="results folder (default: SESSION/results)")
+    e.add_argument("--uncorrected", action="store_true", help="ignore the session's edit journal")
+    e.add_argument("--frame-rate", type=float, default=None)
+    e.set_defaults(func=cmd_export)
+
+    v = sub.add_parser("eval", help="metrics of a tracks.json against ground truth")
+    v.add_argument("tracks")
+    v.add_argument("ground_truth")
+    v.add_argument("--protocol", choices=("shelf", "panoptic"), default="panoptic")
+    v.set_defaults(func=cmd_eval)
+
+    b = sub.add_parser("bench", help="benchmark tables")
+    b.add_argument("what", choices=("3d", "tracking", "sparse", "frontend", "all"), nargs="?", default="3d")
+    b.add_argument("--frames", type=int, default=30)
+    b.add_argument("--threads", type=int, default=2)
+    b.add_argument("--weights", type=Path, default=None)
+    b.set_defaults(func=cmd_bench)
+
+    t = sub.add_parser("train", help="train the 3D networks on synthetic data")
+    t.add_argument("--out", default=str(Path(__file__).parent / "weights" / "voxeltrack3d.pt"))
+    t.add_argument("--steps", type=int, default=4000)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--shared", default=None, help="folder with data/calibrations (real rigs to train on)")
+    t.set_defaults(func=cmd_train)
+
+    for name, helptext in (
+        ("serve", "start the web app"),
+        ("demo", "prepare demo sessions and start the app"),
+    ):
+        s = sub.add_parser(name, help=helptext)
+        s.add_argument("--host", default="127.0.0.1")
+        s.add_argument("--port", type=int, default=8000)
+        s.add_argument("--viser-port", type=int, default=8080)
+        s.add_argument("--sessions", default="sessions")
+        if name == "demo":
+            s.add_argument("--synthetic-only", action="store_true", help="skip the downloaded video demo")
+            s.add_argument("--no-serve", action="store_true", help="prepare the sessions and exit")
+            s.set_defaults(func=cmd_demo)
+        else:
+            s.set_defaults(func=cmd_serve)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    try:
+        return int(args.func(args) or 0)
+    except VoxelTrackError as error:
+        print(f"voxeltrack: {error}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as error:
+        print(f"voxeltrack: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("voxeltrack: interrupted; previous results left as they were", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""A synthetic session on disk: people walking, crossing and meeting, seen by a camera ring, with corrupted
+2D detections in the native format (CONTRACT.md sections 1-2) and their ground truth beside them.
+
+It needs no download, so it is the demo that always works, and the end-to-end tests' fixture.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .camera import project
+from .io.calibration import save_calibration
+from .io.detections import Detections, FrameDetections, save_detections
+from .sequences import SequenceConfig, make_sequence
+from .skeleton import NUM_JOINTS
+from .synthetic import Corruption, corrupt, sample_poses
+from .synthetic.rigs import RigArrays
+from .tracks import FrameTracks, Tracks, write_tracks
+
+
+def write_synthetic_session(
+    folder: str | Path,
+    *,
+    num_frames: int = 60,
+    num_people: int = 4,
+    num_cameras: int = 5,
+    seed: int = 0,
+    corruption: Corruption | None = None,
+) -> Path:
+    """Write SESSION/{session.json, calibration.json, detections/<cam>.json, ground_truth.json}; returns it.
+
+    The people's motion comes from ``sequences.make_sequence`` (smooth walks, meetings, crossings); their bodies
+    are the pose sampler's, so limbs move as well. ground_truth.json is a tracks.json of the true poses
+    (ids = person index + 1) of the people inside the space.
+    """
+    folder = Path(folder)
+    config = SequenceConfig(num_people=num_people, num_frames=num_frames, num_cameras=num_cameras)
+    seq = make_sequence(config, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    corruption = corruption or Corruption.default()
+    # Replace the sequence's rigid template by sampled bodies (one per person, kept for the whole clip) placed
+    # at the sequence's roots and headings: poses vary between people, motion stays the sequence's.
+    bodies = sample_poses(rng, num_people, activities="standing")
+    positions = seq.positions  # (T, N, J, 3)
+    root = positions[:, :, 2:3, :]  # mid_hip is joint 2
+    heading = positions[:, :, 9, :2] - positions[:, :, 3, :2]  # r_shoulder - l_shoulder
+    angle = np.arctan2(heading[..., 1], heading[..., 0])  # (T, N)
+    body_heading = np.arctan2(bodies[:, 9, 1] - bodies[:, 3, 1], bodies[:, 9, 0] - bodies[:, 3, 0])  # (N,)
+    rot = angle - body_heading[None]
+    c, s = np.cos(rot), np.sin(rot)
+    b = bodies[None]  # (1, N, J, 3), root-centred in x, y; feet near z = 0
+    x = c[..., None] * b[..., 0] - s[..., None] * b[..., 1]
+    y = s[..., None] * b[..., 0] + c[..., None] * b[..., 1]
+    world = np.stack([x + root[..., 0], y + root[..., 1], np.broadcast_to(b[..., 2], x.shape)], axis=-1)
+
+    cameras = seq.cameras
+    rig = RigArrays.of(cameras)
+    image_sizes = rig.image_size
+    per_cam: list[dict[int, FrameDetections]] = [{} for _ in cameras]
+    gt_frames = []
+    for t in range(num_frames):
+        inside = np.flatnonzero(seq.inside[t])
+        pts = torch.from_numpy(world[t, inside].reshape(-1, 3))
+        projected = [project(cam, pts) for cam in cameras]
+        pixels = (
+            torch.stack([p for p, _ in projected]).numpy().reshape(len(cameras), len(inside), NUM_JOINTS, 2)
+        )
+        depth = torch.stack([d for _, d in projected]).numpy().reshape(len(cameras), len(inside), NUM_JOINTS)
+        _, _, in_view = rig.project(world[t, inside].reshape(-1, 3))
+        in_view = in_view.reshape(len(cameras), len(inside), NUM_JOINTS)
+        det = corrupt(
+            rng,
+            corruption,
+            pixels,
+            depth,
+            in_view,
+            image_sizes=image_sizes,
+            heatmap_scale=np.full((len(cameras), 2), 4.0),
+        )
+        for v in range(len(cameras)):
+            kp = det.keypoints[v]  # (P, J, 3)
+            people = kp[(kp[..., 2] > 0).sum(-1) >= 3]  # a detector reports people with a few joints
+            per_cam[v][t] = FrameDetections(people=people)
+        gt_frames.append(FrameTracks(t, inside + 1, np.ones(len(inside)), world[t, inside]))
+
+    folder.mkdir(parents=True, exist_ok=True)
+    save_calibration(folder / "calibration.json", cameras, format="voxelpose")
+    (folder / "detections").mkdir(exist_ok=True)
+    for v, cam in enumerate(cameras):
+        save_detections(
+            folder / "detections" / f"{cam.name}.json", Detections(cam.name, cam.image_size, per_cam[v])
+        )
+    half = config.space_mm / 2
+    session = {
+        "name": folder.name,
+        "frame_rate": config.fps,
+        "first_frame": 0,
+        "space": {"center": [0.0, 0.0, 1000.0], "size": [2 * half + 1000.0, 2 * half + 1000.0, 2000.0]},
+    }
+    (folder / "session.json").write_text(json.dumps(session, indent=1) + "\n")
+    write_tracks(folder / "ground_truth.json", Tracks(tuple(gt_frames)))
+    return folder

@@ -1,0 +1,239 @@
+"""3D pose estimation for one frame: heatmaps -> root volume -> JEN -> root peaks -> ARN -> poses.
+
+Coarse to fine, so that cost follows the people and the views rather than the volume of the space:
+
+- Root volume: the capture space at ``root_voxel_mm`` (200 mm). Heatmaps are first max-pooled by ``pool`` so a
+  joint's blob is about a voxel wide at that scale. One channel (the max over joints) is back-projected at every
+  voxel (sampling locations computed once per rig); only voxels that pass the threshold get all 15 channels.
+  JEN (sparse by default) runs on those active voxels; 3D NMS on its root channel gives the people.
+- Per person, ARN's 2 m cube at 125 mm and per-joint 250 mm windows at 31.25 mm (see ``arn.py``) are sampled
+  from the heatmaps directly at their own points: nothing is ever computed at 62.5 mm or finer over the whole
+  space.
+
+Root rule, for every input (synthetic training included): the root (mid-hip) channel of the input heatmaps is the
+max of the two hip channels (``apply_root_rule``); detectors without a mid-hip need nothing else, and the 3D
+networks learn to put the root between the hips.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .arn import ARN, ARNConfig, cube_offsets, resample_into_windows
+from .camera import Camera, normalized_pixels, project, visible
+from .jen import JEN
+from .peaks import PeakConfig, find_peaks
+from .poses import Poses3D
+from .skeleton import NUM_JOINTS, ROOT, J
+from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    root_voxel_mm: float = 200.0
+    pool: int = 4  # max-pool factor of the heatmaps used for the root volume and the cubes
+    min_views: int = 2
+    threshold: float = ACTIVE_THRESHOLD
+    jen_mode: Literal["sparse", "dense"] = "sparse"
+    peaks: PeakConfig = field(default_factory=PeakConfig)
+    arn: ARNConfig = field(default_factory=ARNConfig)
+
+
+def apply_root_rule(heatmaps: torch.Tensor) -> torch.Tensor:
+    """In place: the root channel of (V, J, h, w) heatmaps becomes the max of the hip channels. Returns it."""
+    torch.maximum(heatmaps[:, J["l_hip"]], heatmaps[:, J["r_hip"]], out=heatmaps[:, ROOT])
+    return heatmaps
+
+
+@dataclass(frozen=True)
+class Rig:
+    """What a rig needs once, not per frame: the root volume's space and its sampling locations."""
+
+    cameras: tuple[Camera, ...]
+    space: Space  # the capture space
+    root_space: Space  # the same box at root_voxel_mm
+    root_grid: SamplingGrid  # all root-volume voxel centres, (V, N, 2)
+
+
+def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig) -> Rig:
+    root_space = Space.with_voxel_size(
+        space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space
+    )
+    grid = sampling_grid(cameras, root_space.voxel_centers(torch.float64).reshape(-1, 3))
+    return Rig(cameras=tuple(cameras), space=space, root_space=root_space, root_grid=grid)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One frame's estimate and the intermediates the viewer shows. World mm throughout."""
+
+    poses: Poses3D
+    root_peaks: np.ndarray  # (K, 3) world mm, every NMS peak above the threshold (K = len(poses))
+    root_scores: np.ndarray  # (K,)
+    voxel_coords: np.ndarray  # (A, 3) int, indices into root_space of the active voxels
+    voxel_values: np.ndarray  # (A,) max over joints of the (thresholded) feature
+    voxel_joint: np.ndarray  # (A,) argmax joint
+    root_space: Space
+    timings_ms: dict[str, float]
+
+
+def root_volume(rig: Rig, pooled: torch.Tensor, config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from pooled heatmaps."""
+    any_joint = pooled.amax(dim=1, keepdim=True)  # (V, 1, h, w)
+    # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold.
+    any_feat = backproject(any_joint, rig.root_grid, min_views=config.min_views, threshold=config.threshold)
+    candidates = torch.nonzero(any_feat[:, 0] > 0).squeeze(1)  # (A0,)
+    sub = SamplingGrid(grid=rig.root_grid.grid[:, candidates], seen=rig.root_grid.seen[:, candidates])
+    feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
+    keep = feats.amax(dim=1) > 0
+    linear = candidates[keep]
+    X, Y, Z = rig.root_space.shape
+    coords = torch.stack([linear // (Y * Z), (linear // Z) % Y, linear % Z], dim=-1)
+    return coords, feats[keep]
+
+
+def sample_cubes(
+    cameras: Sequence[Camera],
+    pooled: torch.Tensor,
+    centers: torch.Tensor,
+    space: Space,
+    config: EstimatorConfig,
+) -> torch.Tensor:
+    """ARN step-1 input: cubes (P, J, n, n, n) of features around ``centers`` (P, 3) world mm."""
+    c = config.arn
+    n = c.cube_voxels
+    # float32 is ample here: 1e-7 relative of a few metres is far below a pixel.
+    offsets = cube_offsets(c.cube_mm, n)  # (n^3, 3) space frame
+    R = torch.as_tensor(space.R_world_space, dtype=torch.float32)
+    points = centers.float()[:, None, :] + offsets @ R.T  # (P, n^3, 3) world
+    grid = sampling_grid(cameras, points.reshape(-1, 3))
+    feats = backproject(pooled, grid, min_views=config.min_views, threshold=config.threshold)  # (P n^3, J)
+    P = centers.shape[0]
+    return feats.reshape(P, n, n, n, -1).permute(0, 4, 1, 2, 3).contiguous()
+
+
+def sample_windows(
+    cameras: Sequence[Camera], heatmaps: torch.Tensor, points: torch.Tensor, min_views: int
+) -> torch.Tensor:
+    """Each joint's own channel at its window points: points (P, J, M, 3) world -> (P, J, M), mean over views."""
+    P, Jn, M = points.shape[:3]
+    flat = points.permute(1, 0, 2, 3).reshape(Jn, P * M, 3).float()  # joint-major
+    total = torch.zeros(Jn, P * M)
+    count = torch.zeros(Jn, P * M)
+    for v, cam in enumerate(cameras):
+        pixels, _ = project(cam, flat)
+        grid = normalized_pixels(cam, pixels).to(torch.float32)[:, None]  # (J, 1, P M, 2)
+        seen = visible(cam, flat).to(torch.float32)  # (J, P M)
+        s = F.grid_sample(
+            heatmaps[v][:, None], grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        )
+        total += s[:, 0, 0] * seen
+        count += seen
+    mean = total / count.clamp(min=1) * (count >= min_views)
+    return mean.reshape(Jn, P, M).permute(1, 0, 2)
+
+
+def window_inputs(
+    arn: ARN,
+    cameras: Sequence[Camera],
+    heatmaps: torch.Tensor,
+    logits: torch.Tensor,
+    centers: torch.Tensor,
+    coarse_world: torch.Tensor,
+    space: Space,
+    min_views: int,
+) -> torch.Tensor:
+    """ARN step-2 input (P, J, 2, m, m, m): fine features and step-1 logits in windows at ``coarse_world``."""
+    c = arn.config
+    m = c.window_voxels
+    R = torch.as_tensor(space.R_world_space, dtype=torch.float32)
+    w_off = cube_offsets(c.window_mm, m)  # (M, 3) space frame
+    points = coarse_world[:, :, None, :].float() + (w_off @ R.T)[None, None]  # (P, J, M, 3)
+    fine = sample_windows(cameras, heatmaps, points, min_views)  # (P, J, M)
+    # Window points in step-1 cube index coordinates, to resample its logits there.
+    rel = (points - centers[:, None, None, :].float()) @ R  # space frame offsets from the cube centre
+    cube_index = (rel + c.cube_mm / 2) / (c.cube_mm / c.cube_voxels) - 0.5
+    prior = resample_into_windows(logits, cube_index)  # (P, J, M)
+    P, Jn = fine.shape[:2]
+    return torch.stack([fine, torch.sigmoid(prior)], dim=2).reshape(P, Jn, 2, m, m, m)
+
+
+class PoseEstimator:
+    """Runs the 3D stage with a JEN and an ARN on a rig; keeps no per-frame state."""
+
+    def __init__(self, jen: JEN, arn: ARN, config: EstimatorConfig | None = None) -> None:
+        self.jen = jen.eval()
+        self.arn = arn.eval()
+        self.config = config or EstimatorConfig()
+
+    def rig(self, cameras: Sequence[Camera], space: Space) -> Rig:
+        return make_rig(cameras, space, self.config)
+
+    @torch.inference_mode()
+    def estimate(self, rig: Rig, heatmaps: torch.Tensor) -> Estimate:
+        """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``."""
+        cfg = self.config
+        if heatmaps.shape[0] != len(rig.cameras) or heatmaps.shape[1] != NUM_JOINTS:
+            raise ValueError(
+                f"heatmaps of shape {tuple(heatmaps.shape)} for {len(rig.cameras)} cameras and {NUM_JOINTS} joints"
+            )
+        t = {"start": time.perf_counter()}
+
+        def mark(name: str) -> None:
+            t[name] = time.perf_counter()
+
+        pooled = F.max_pool2d(heatmaps, cfg.pool, cfg.pool, ceil_mode=True)
+        coords, feats = root_volume(rig, pooled, cfg)
+        mark("volume")
+        shape = rig.root_space.shape
+        if cfg.jen_mode == "sparse":
+            out = self.jen.forward_sparse(feats, coords, shape)
+            root_heat = torch.zeros(shape)
+            root_heat[coords[:, 0], coords[:, 1], coords[:, 2]] = out[:, ROOT]
+        else:
+            dense = torch.zeros(NUM_JOINTS, *shape)
+            dense[:, coords[:, 0], coords[:, 1], coords[:, 2]] = feats.T
+            root_heat = self.jen.forward_dense(dense[None])[0, ROOT]
+        mark("jen")
+        index, scores = find_peaks(root_heat, cfg.peaks)
+        centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
+        mark("peaks")
+        joints = self.joints_at(rig, heatmaps, pooled, centers)
+        mark("arn")
+
+        names = list(t)
+        timings = {n: (t[n] - t[p]) * 1000 for p, n in zip(names, names[1:], strict=False)}
+        values, joint = feats.max(dim=1) if feats.shape[0] else (feats.new_zeros(0), coords.new_zeros(0))
+        return Estimate(
+            poses=Poses3D(joints=joints.numpy().astype(np.float64), scores=scores.numpy()),
+            root_peaks=centers.numpy().astype(np.float64),
+            root_scores=scores.numpy(),
+            voxel_coords=coords.numpy(),
+            voxel_values=values.numpy(),
+            voxel_joint=joint.numpy(),
+            root_space=rig.root_space,
+            timings_ms=timings,
+        )
+
+    def joints_at(
+        self, rig: Rig, heatmaps: torch.Tensor, pooled: torch.Tensor, centers: torch.Tensor
+    ) -> torch.Tensor:
+        """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm."""
+        if centers.shape[0] == 0:
+            return torch.zeros(0, NUM_JOINTS, 3)
+        cfg = self.config
+        R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
+        cubes = sample_cubes(rig.cameras, pooled, centers, rig.space, cfg)
+        logits, offsets = self.arn.coarse(cubes)
+        coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
+        windows = window_inputs(
+            self.arn, rig.cameras, heatmaps, logits, centers, coarse, rig.space, cfg.min_views
+        )
+        return coarse + self.arn.fine(windows) @ R.T

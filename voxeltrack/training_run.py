@@ -1,0 +1,41 @@
+"""``voxeltrack train``: the exact recipe of the shipped 3D weights (see docs/training.md)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+from .synthetic import real_rigs, real_space
+from .train import TrainConfig, TrainState, save_weights, train
+
+# Real rigs the shipped weights saw; every other rig (random ones from held-out seeds, the pizza demo rig) is
+# held out for evaluation.
+TRAIN_RIGS = ("shelf", "campus", "panoptic")
+
+
+def default_shared() -> Path:
+    """The shared data folder beside the repository, if there is one."""
+    return Path(__file__).resolve().parents[2] / "shared"
+
+
+def train_default(*, out: Path, steps: int = 4000, shared: Path | None = None, seed: int = 0) -> Path:
+    torch.set_num_threads(2)
+    shared = shared or default_shared()
+    rigs = {name: (cams, real_space(name)) for name, cams in real_rigs(shared).items() if name in TRAIN_RIGS}
+    print(f"training on real rigs {sorted(rigs) or 'none'} and random rigs, {steps} steps", file=sys.stderr)
+    cfg = TrainConfig(steps=steps, seed=seed)
+
+    def report(state: TrainState) -> None:
+        if state.step % 50 == 0 or state.step == steps:
+            print(
+                f"step {state.step}/{steps}  JEN loss {state.jen_loss:.4f}  ARN error coarse "
+                f"{state.arn_coarse_mm:.1f} mm fine {state.arn_fine_mm:.1f} mm  ({state.seconds:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    jen, arn = train(rigs, cfg, progress=report)
+    save_weights(out, jen, arn, cfg, {"real_rigs": sorted(rigs), "steps": steps, "seed": seed})
+    return out
