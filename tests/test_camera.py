@@ -65,3 +65,18 @@ def test_scaled_camera_projects_to_scaled_pixels(w, h, s):
     assert torch.allclose(b, expected, atol=1e-6)
     # and grid_sample coordinates do not depend on the resolution at all
     assert torch.allclose(normalized_pixels(cam, a), normalized_pixels(small, b), atol=1e-9)
+
+
+def test_project_rig_equals_per_camera_projection():
+    from voxeltrack.camera import project_rig
+
+    cams = [_camera(dist=(-0.2, 0.05, 0.001, 0.0, 0.0)), _camera()]
+    rng = np.random.default_rng(1)
+    pts = torch.from_numpy(rng.uniform([-6000, -6000, -500], [6000, 6000, 3000], (500, 3)))
+    pixels, depth, seen = project_rig(cams, pts)
+    for v, cam in enumerate(cams):
+        p, d = project(cam, pts)
+        s = visible(cam, pts)
+        assert torch.equal(seen[v], s)
+        assert torch.allclose(pixels[v][s], p[s], atol=1e-6)
+        assert torch.allclose(depth[v], d)

@@ -66,10 +66,16 @@ def _conv(cin: int, cout: int, k: int = 3, dilation: int = 1) -> nn.Conv3d:
 
 
 class CubeNet(nn.Module):
-    """Step 1: (P, J, n, n, n) cube features -> (P, J, n, n, n) heatmap logits of the centred person."""
+    """Step 1: (P, J, n, n, n) cube features -> (P, J, n, n, n) heatmap logits of the centred person.
+
+    The logits start as ``prior_scale`` times the input itself (each joint's own channel already peaks at
+    that joint when one person is in view), and the network learns what to add: mostly, to suppress the
+    other people's joints. Training converges several times faster from there than from flat logits.
+    """
 
     def __init__(self, width: int = 16, joints: int = NUM_JOINTS) -> None:
         super().__init__()
+        self.prior_scale = nn.Parameter(torch.tensor(8.0))
         self.enc1 = nn.Sequential(_conv(joints, width), nn.ReLU(), _conv(width, width), nn.ReLU())
         self.enc2 = nn.Sequential(_conv(width, 2 * width), nn.ReLU(), _conv(2 * width, 2 * width), nn.ReLU())
         self.dec = nn.Sequential(_conv(3 * width, width), nn.ReLU(), nn.Conv3d(width, joints, 1))
@@ -78,20 +84,22 @@ class CubeNet(nn.Module):
         a = self.enc1(cubes)
         b = self.enc2(F.max_pool3d(a, 2))
         up = F.interpolate(b, scale_factor=2, mode="trilinear", align_corners=False)
-        return self.dec(torch.cat([a, up], dim=1))
+        return self.dec(torch.cat([a, up], dim=1)) + self.prior_scale * cubes
 
 
 class WindowNet(nn.Module):
-    """Step 2: (B, 2, m, m, m) per-joint windows -> (B, m, m, m) logits."""
+    """Step 2: (B, 2, m, m, m) per-joint windows -> (B, m, m, m) logits, starting, like ``CubeNet``, from
+    ``prior_scale`` times the joint's own fine heatmap (channel 0)."""
 
     def __init__(self, width: int = 8) -> None:
         super().__init__()
+        self.prior_scale = nn.Parameter(torch.tensor(8.0))
         self.body = nn.Sequential(
             _conv(2, width), nn.ReLU(), _conv(width, width, dilation=2), nn.ReLU(), _conv(width, 1)
         )
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
-        return self.body(windows)[:, 0]
+        return self.body(windows)[:, 0] + self.prior_scale * windows[:, 0]
 
 
 class ARN(nn.Module):

@@ -17,6 +17,7 @@ Conventions, written once for the whole project:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -127,6 +128,36 @@ def visible(camera: Camera, points_world: torch.Tensor, *, margin: float = 0.0) 
     return (depth > 1.0) & in_fov & inside
 
 
+def project_rig(
+    cameras: Sequence[Camera], points_world: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``project`` and ``visible`` for every camera at once: points (N, 3) world mm ->
+    (pixels (V, N, 2), depth (V, N) mm, seen (V, N) bool). One batched computation instead of 2V calls."""
+    dtype = points_world.dtype
+    R = torch.as_tensor(np.stack([c.R for c in cameras]), dtype=dtype)  # (V, 3, 3)
+    t = torch.as_tensor(np.stack([c.t for c in cameras]), dtype=dtype)  # (V, 3)
+    K = torch.as_tensor(np.stack([c.K for c in cameras]), dtype=dtype)  # (V, 3, 3)
+    dist = torch.as_tensor(np.stack([c.dist for c in cameras]), dtype=dtype)  # (V, 5)
+    size = torch.as_tensor([c.image_size for c in cameras], dtype=dtype)  # (V, 2)
+    cam = torch.einsum("vij,nj->vni", R, points_world) + t[:, None]  # (V, N, 3)
+    depth = cam[..., 2]
+    z = depth.clamp(min=1e-6)
+    x, y = cam[..., 0] / z, cam[..., 1] / z
+    in_fov = (x.abs() < _MAX_NORMALISED_RADIUS) & (y.abs() < _MAX_NORMALISED_RADIUS)
+    x = x.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
+    y = y.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
+    k1, k2, p1, p2, k3 = (dist[:, i, None] for i in range(5))
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
+    v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
+    pixels = torch.stack([u, v], dim=-1)
+    inside = (pixels >= -0.5).all(-1) & (pixels <= size[:, None] - 0.5).all(-1)
+    return pixels, depth, (depth > 1.0) & in_fov & inside
+
+
 def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
     """Pixels (..., 2) -> grid_sample coordinates in [-1, 1] for ``align_corners=False`` (see module doc)."""
     w, h = camera.image_size
@@ -134,9 +165,7 @@ def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
     return (pixels + 0.5) * scale - 1.0
 
 
-def to_heatmap_pixels(
-    pixels: torch.Tensor | np.ndarray, image_size: tuple[int, int], heatmap_size: tuple[int, int]
-):
+def to_heatmap_pixels(pixels: torch.Tensor | np.ndarray, image_size: tuple[int, int], heatmap_size: tuple[int, int]):
     """Image pixels (..., 2) -> heatmap pixels for a heatmap of (w, h) tiling an image of (W, H)."""
     sx = heatmap_size[0] / image_size[0]
     sy = heatmap_size[1] / image_size[1]

@@ -66,9 +66,7 @@ def write_synthetic_session(
         inside = np.flatnonzero(seq.inside[t])
         pts = torch.from_numpy(world[t, inside].reshape(-1, 3))
         projected = [project(cam, pts) for cam in cameras]
-        pixels = (
-            torch.stack([p for p, _ in projected]).numpy().reshape(len(cameras), len(inside), NUM_JOINTS, 2)
-        )
+        pixels = torch.stack([p for p, _ in projected]).numpy().reshape(len(cameras), len(inside), NUM_JOINTS, 2)
         depth = torch.stack([d for _, d in projected]).numpy().reshape(len(cameras), len(inside), NUM_JOINTS)
         _, _, in_view = rig.project(world[t, inside].reshape(-1, 3))
         in_view = in_view.reshape(len(cameras), len(inside), NUM_JOINTS)
@@ -91,9 +89,7 @@ def write_synthetic_session(
     save_calibration(folder / "calibration.json", cameras, format="voxelpose")
     (folder / "detections").mkdir(exist_ok=True)
     for v, cam in enumerate(cameras):
-        save_detections(
-            folder / "detections" / f"{cam.name}.json", Detections(cam.name, cam.image_size, per_cam[v])
-        )
+        save_detections(folder / "detections" / f"{cam.name}.json", Detections(cam.name, cam.image_size, per_cam[v]))
     half = config.space_mm / 2
     session = {
         "name": folder.name,
@@ -104,3 +100,66 @@ def write_synthetic_session(
     (folder / "session.json").write_text(json.dumps(session, indent=1) + "\n")
     write_tracks(folder / "ground_truth.json", Tracks(tuple(gt_frames)))
     return folder
+
+
+def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: int | None = None) -> Path:
+    """A session folder for the Pose2Sim multi-person demo (fetched by ``frontend2d.fetch``): its four videos
+    and its Qualisys calibration, copied in (hard links where possible)."""
+    import os
+    import shutil
+
+    folder, demo_dir = Path(folder), Path(demo_dir)
+    (folder / "videos").mkdir(parents=True, exist_ok=True)
+    for src in sorted((demo_dir / "videos").glob("cam*.mp4")):
+        dst = folder / "videos" / src.name
+        if not dst.exists():
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copyfile(src, dst)
+    calib = demo_dir / "calibration" / "Calib.qca.txt"
+    if not (folder / calib.name).exists():
+        shutil.copyfile(calib, folder / calib.name)
+    meta = {"name": "pose2sim-demo", "frame_rate": 60.0, "first_frame": 0}
+    (folder / "session.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return folder
+
+
+def prepare_demo_sessions(sessions_dir: str | Path, *, synthetic_only: bool = False, run: bool = True):
+    """Write the demo sessions into ``sessions_dir`` and run them (once: existing results are kept).
+
+    Yields one line per step for the caller to show.
+    """
+    from .frontend2d.fetch import ensure_pose2sim_demo
+    from .io.session import load_session
+    from .pipeline import run_session
+
+    sessions_dir = Path(sessions_dir)
+    targets = []
+    synthetic = sessions_dir / "synthetic-demo"
+    if not (synthetic / "calibration.json").exists():
+        write_synthetic_session(synthetic, num_frames=120, num_people=4, seed=7)
+        yield f"wrote {synthetic}"
+    targets.append(synthetic)
+    if not synthetic_only:
+        p2s = pose2sim_session(sessions_dir / "pose2sim-demo", ensure_pose2sim_demo())
+        yield f"prepared {p2s}"
+        targets.append(p2s)
+    if not run:
+        return
+    for folder in targets:
+        if (folder / "results" / "tracks.json").exists():
+            yield f"{folder.name}: results already there"
+            continue
+        session = load_session(folder)
+        yield f"running {folder.name} ({session.num_frames} frames, {len(session.cameras)} views)"
+        last = [-1]
+
+        def progress(stage: str, done: int, total: int, name: str = folder.name) -> None:
+            pct = 100 * done // max(total, 1)
+            if pct // 10 != last[0] // 10:
+                print(f"{name}: {done}/{total} frames", file=__import__("sys").stderr, flush=True)
+                last[0] = pct
+
+        run_session(session, folder / "results", progress=progress)
+        yield f"{folder.name}: done"

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, cube_offsets, resample_into_windows
-from .camera import Camera, normalized_pixels, project, visible
+from .camera import Camera, project_rig
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
@@ -125,17 +125,15 @@ def sample_windows(
     """Each joint's own channel at its window points: points (P, J, M, 3) world -> (P, J, M), mean over views."""
     P, Jn, M = points.shape[:3]
     flat = points.permute(1, 0, 2, 3).reshape(Jn, P * M, 3).float()  # joint-major
+    pixels, _, seen_all = project_rig(cameras, flat.reshape(-1, 3))  # (V, J P M, 2), (V, J P M)
+    size = torch.as_tensor([c.image_size for c in cameras], dtype=pixels.dtype)[:, None]
+    grids = ((pixels + 0.5) * (2.0 / size) - 1.0).reshape(len(cameras), Jn, 1, P * M, 2)
+    seen = seen_all.reshape(len(cameras), Jn, P * M).to(torch.float32)
     total = torch.zeros(Jn, P * M)
-    count = torch.zeros(Jn, P * M)
-    for v, cam in enumerate(cameras):
-        pixels, _ = project(cam, flat)
-        grid = normalized_pixels(cam, pixels).to(torch.float32)[:, None]  # (J, 1, P M, 2)
-        seen = visible(cam, flat).to(torch.float32)  # (J, P M)
-        s = F.grid_sample(
-            heatmaps[v][:, None], grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )
-        total += s[:, 0, 0] * seen
-        count += seen
+    for v in range(len(cameras)):
+        s = F.grid_sample(heatmaps[v][:, None], grids[v], mode="bilinear", padding_mode="zeros", align_corners=False)
+        total += s[:, 0, 0] * seen[v]
+    count = seen.sum(0)
     mean = total / count.clamp(min=1) * (count >= min_views)
     return mean.reshape(Jn, P, M).permute(1, 0, 2)
 
@@ -222,9 +220,7 @@ class PoseEstimator:
             timings_ms=timings,
         )
 
-    def joints_at(
-        self, rig: Rig, heatmaps: torch.Tensor, pooled: torch.Tensor, centers: torch.Tensor
-    ) -> torch.Tensor:
+    def joints_at(self, rig: Rig, heatmaps: torch.Tensor, pooled: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
         """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm."""
         if centers.shape[0] == 0:
             return torch.zeros(0, NUM_JOINTS, 3)
@@ -233,7 +229,5 @@ class PoseEstimator:
         cubes = sample_cubes(rig.cameras, pooled, centers, rig.space, cfg)
         logits, offsets = self.arn.coarse(cubes)
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
-        windows = window_inputs(
-            self.arn, rig.cameras, heatmaps, logits, centers, coarse, rig.space, cfg.min_views
-        )
+        windows = window_inputs(self.arn, rig.cameras, heatmaps, logits, centers, coarse, rig.space, cfg.min_views)
         return coarse + self.arn.fine(windows) @ R.T

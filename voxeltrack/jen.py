@@ -42,17 +42,18 @@ class JEN(nn.Module):
             SubMConv3d(chans[i], chans[i + 1], 3, dilation=d) for i, d in enumerate(c.dilations)
         )
         self.head = SubMConv3d(c.width, c.out_channels, 1)
+        # Output = network + skip * input: each joint's channel already marks where that joint may be; the
+        # network learns to sharpen it and remove ghosts (and, for the root, to move from the hips between them).
+        self.skip = nn.Parameter(torch.tensor(0.5))
 
     def forward_dense(self, volume: torch.Tensor) -> torch.Tensor:
         """volume (B, C, X, Y, Z) -> heatmaps (B, J, X, Y, Z)."""
         x = volume
         for layer, d in zip(self._convs(), self.config.dilations, strict=True):
             x = F.relu(F.conv3d(x, layer.weight, layer.bias, padding=d, dilation=d))
-        return F.conv3d(x, self.head.weight, self.head.bias)
+        return F.conv3d(x, self.head.weight, self.head.bias) + self.skip * volume
 
-    def forward_sparse(
-        self, features: torch.Tensor, coords: torch.Tensor, shape: tuple[int, int, int]
-    ) -> torch.Tensor:
+    def forward_sparse(self, features: torch.Tensor, coords: torch.Tensor, shape: tuple[int, int, int]) -> torch.Tensor:
         """features (N, C) at active voxels ``coords`` (N, 3) of a volume of ``shape`` -> heatmaps (N, J)."""
         tables: dict[int, torch.Tensor] = {}
         x = features
@@ -61,15 +62,14 @@ class JEN(nn.Module):
                 tables[d] = neighbour_table(coords, shape, 3, d)
             x = F.relu(layer(x, tables[d]))
         head = self.head.weight.reshape(self.head.weight.shape[0], -1)  # 1x1x1 kernel: a matmul
-        return torch.addmm(self.head.bias, x, head.T) if self.head.bias is not None else x @ head.T
+        out = torch.addmm(self.head.bias, x, head.T) if self.head.bias is not None else x @ head.T
+        return out + self.skip * features
 
     def _convs(self) -> list[SubMConv3d]:
         return [layer for layer in self.layers if isinstance(layer, SubMConv3d)]
 
 
-def gaussian_targets(
-    joints_index: torch.Tensor, coords: torch.Tensor, *, sigma_voxels: float
-) -> torch.Tensor:
+def gaussian_targets(joints_index: torch.Tensor, coords: torch.Tensor, *, sigma_voxels: float) -> torch.Tensor:
     """Target heatmaps at voxels ``coords`` (N, 3) for joints (P, J, 3) given in continuous voxel indices.
 
     Returns (N, J): for each joint type the max over people of exp(-d^2 / (2 sigma^2)), d in voxels.

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .camera import Camera, normalized_pixels, project, visible
+from .camera import Camera, project_rig
 
 # Features below this are set to zero: the paper's sparsity threshold.
 ACTIVE_THRESHOLD = 0.15
@@ -40,9 +40,7 @@ class Space:
         object.__setattr__(self, "center", np.asarray(self.center, dtype=np.float64).reshape(3))
         object.__setattr__(self, "size", np.asarray(self.size, dtype=np.float64).reshape(3))
         object.__setattr__(self, "shape", tuple(int(s) for s in self.shape))
-        object.__setattr__(
-            self, "R_world_space", np.asarray(self.R_world_space, dtype=np.float64).reshape(3, 3)
-        )
+        object.__setattr__(self, "R_world_space", np.asarray(self.R_world_space, dtype=np.float64).reshape(3, 3))
 
     @property
     def voxel_size(self) -> np.ndarray:
@@ -82,9 +80,7 @@ class Space:
         lo = -self.size / 2
         vs = self.voxel_size
         if isinstance(index, torch.Tensor):
-            p = (index + 0.5) * torch.as_tensor(vs, dtype=index.dtype) + torch.as_tensor(
-                lo, dtype=index.dtype
-            )
+            p = (index + 0.5) * torch.as_tensor(vs, dtype=index.dtype) + torch.as_tensor(lo, dtype=index.dtype)
         else:
             p = (index + 0.5) * vs + lo
         return self.space_to_world(p)
@@ -131,12 +127,10 @@ def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> Samp
     points = points_world.reshape(-1, 3)
     if points.dtype != torch.float64:
         points = points.float()
-    grids, seen = [], []
-    for cam in cameras:
-        pixels, _ = project(cam, points)
-        grids.append(normalized_pixels(cam, pixels).to(torch.float32))
-        seen.append(visible(cam, points))
-    return SamplingGrid(grid=torch.stack(grids), seen=torch.stack(seen))
+    pixels, _, seen = project_rig(cameras, points)  # (V, N, 2), (V, N)
+    size = torch.as_tensor([c.image_size for c in cameras], dtype=pixels.dtype)[:, None]  # (V, 1, 2)
+    grid = ((pixels + 0.5) * (2.0 / size) - 1.0).to(torch.float32)  # camera.normalized_pixels, all views
+    return SamplingGrid(grid=grid, seen=seen)
 
 
 def backproject(

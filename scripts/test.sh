@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Install everything the tests need, then lint, type-check and run the whole suite. CI runs exactly this.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/install.sh
+bash scripts/browser.sh
+bash scripts/fetch.sh
+.venv/bin/ruff check voxeltrack app tests
+.venv/bin/ruff format --check voxeltrack app tests
+.venv/bin/mypy
+export OMP_WAIT_POLICY=PASSIVE
+.venv/bin/pytest -q -p no:cacheprovider "$@"

@@ -1,0 +1,68 @@
+"""End to end through the 3D stage with the shipped weights, on synthetic scenes the training never saw."""
+
+import numpy as np
+import pytest
+import torch
+
+from voxeltrack.estimate import PoseEstimator, apply_root_rule
+from voxeltrack.skeleton import ROOT
+from voxeltrack.synthetic import Corruption, floor_space, make_scene, random_rig
+from voxeltrack.train import load_weights
+
+VOXEL_MM = 62.5
+
+
+@pytest.fixture(scope="module")
+def estimator() -> PoseEstimator:
+    jen, arn, _ = load_weights()
+    return PoseEstimator(jen, arn)
+
+
+def _scene(seed: int, people: int, corruption: Corruption):
+    rng = np.random.default_rng(seed)
+    cams = random_rig(rng, num_cameras=5)
+    space = floor_space()
+    return make_scene(rng, cams, space, num_people=people, corruption=corruption)
+
+
+def test_clean_scene_is_recovered_within_one_voxel(estimator):
+    scene = _scene(424242, 3, Corruption.clean())
+    rig = estimator.rig(scene.cameras, scene.space)
+    est = estimator.estimate(rig, apply_root_rule(scene.heatmaps.clone()))
+    seen = scene.visible[:, :, ROOT].sum(0) >= 2
+    gt = scene.poses[seen]
+    assert len(est.poses) >= len(gt)
+    for pose in gt:
+        errors = np.linalg.norm(est.poses.joints - pose[None], axis=-1).mean(-1)  # (P,)
+        assert errors.min() < VOXEL_MM, f"best match {errors.min():.1f} mm"
+
+
+def test_estimate_reports_intermediates(estimator):
+    scene = _scene(5150, 2, Corruption.default())
+    rig = estimator.rig(scene.cameras, scene.space)
+    est = estimator.estimate(rig, apply_root_rule(scene.heatmaps.clone()))
+    assert est.voxel_coords.shape[1] == 3 and len(est.voxel_coords) == len(est.voxel_values) > 0
+    assert np.all(est.voxel_values >= 0.15)
+    assert est.root_peaks.shape == (len(est.poses), 3)
+    assert set(est.timings_ms) == {"volume", "jen", "peaks", "arn"}
+
+
+def test_dense_and_sparse_jen_find_the_same_people(estimator):
+    from dataclasses import replace
+
+    scene = _scene(77, 3, Corruption.clean())
+    dense = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, jen_mode="dense"))
+    rig = estimator.rig(scene.cameras, scene.space)
+    hm = apply_root_rule(scene.heatmaps.clone())
+    a = estimator.estimate(rig, hm)
+    b = dense.estimate(rig, hm)
+    assert len(a.poses) == len(b.poses)
+    d = np.linalg.norm(a.root_peaks[:, None] - b.root_peaks[None], axis=-1).min(1)
+    assert np.all(d < 200.0)
+
+
+def test_no_heatmaps_no_people(estimator):
+    scene = _scene(1, 1, Corruption.clean())
+    rig = estimator.rig(scene.cameras, scene.space)
+    est = estimator.estimate(rig, torch.zeros_like(scene.heatmaps))
+    assert len(est.poses) == 0 and len(est.voxel_coords) == 0
