@@ -62,9 +62,7 @@ class ClientScene:
 
     def _build_gui(self) -> None:
         gui = self.client.gui
-        self.g_session = gui.add_dropdown(
-            "Session", options=self._session_options(), hint="sessions with results"
-        )
+        self.g_session = gui.add_dropdown("Session", options=self._session_options(), hint="sessions with results")
         self.g_session.on_update(lambda _: self._session_picked())
         with gui.add_folder("Frame"):
             self.g_frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
@@ -88,9 +86,7 @@ class ClientScene:
             self.g_other_id = gui.add_number("Other id", initial_value=0, min=0, step=1)
             self.g_swap = gui.add_button("Swap", hint="exchange the two ids from this frame on")
             self.g_merge = gui.add_button("Merge", hint="join the other track into the selected one")
-            self.g_split = gui.add_button(
-                "Split here", hint="the selected track takes a new id from this frame on"
-            )
+            self.g_split = gui.add_button("Split here", hint="the selected track takes a new id from this frame on")
             self.g_delete = gui.add_button("Delete", color="red", hint="remove the selected track")
         with gui.add_folder("History"):
             self.g_undo = gui.add_button("Undo")
@@ -108,13 +104,9 @@ class ClientScene:
             )
         )
         self.g_merge.on_click(
-            lambda _: self._edit(
-                lambda t: {"op": "merge", "keep_id": t, "other_id": int(self.g_other_id.value)}
-            )
+            lambda _: self._edit(lambda t: {"op": "merge", "keep_id": t, "other_id": int(self.g_other_id.value)})
         )
-        self.g_split.on_click(
-            lambda _: self._edit(lambda t: {"op": "split", "track_id": t, "at_frame": self.frame})
-        )
+        self.g_split.on_click(lambda _: self._edit(lambda t: {"op": "split", "track_id": t, "at_frame": self.frame}))
         self.g_delete.on_click(lambda _: self._edit(lambda t: {"op": "delete", "track_id": t}))
         self.g_undo.on_click(lambda _: self._history(self.state.corrections.undo))
         self.g_redo.on_click(lambda _: self._history(self.state.corrections.redo))
@@ -256,8 +248,9 @@ class ClientScene:
         w, d = sf.floor_size
         span = max(w, d)
         with contextlib.suppress(AssertionError):
-            self.client.camera.look_at = sf.center
-            self.client.camera.position = (0.0, -0.9 * span, 0.75 * span)
+            # Position first: setting the position carries the look-at point along with it.
+            self.client.camera.position = np.array([0.0, -0.9 * span, 0.75 * span])
+            self.client.camera.look_at = sf.center.astype(np.float64)
 
     def _draw(self, frame: int) -> None:
         name = self.session
@@ -294,9 +287,7 @@ class ClientScene:
             if sk.bones.shape[0]:
                 scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
             else:
-                scene.add_line_segments(
-                    "/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
-                )
+                scene.add_line_segments("/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False)
             for handle in self._labels:
                 handle.remove()
             self._labels = [
@@ -314,13 +305,11 @@ class ClientScene:
     def _draw_voxels(self, view, sf: SceneFrame, meta) -> None:
         mode = str(self.g_voxels.value)
         if mode == "off" or view.record.voxel_value.shape[0] == 0:
-            self.client.scene.add_point_cloud(
-                "/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False
-            )
+            self.client.scene.add_point_cloud("/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False)
             return
         joint = None if mode == "max" else JOINTS.index(mode)
         points, colors = voxel_cloud(view, sf, joint=joint, limit=self.state.settings.scene_max_voxels)
-        size = float(meta.space.voxel_size.min()) / 1000.0 * 0.8
+        size = float(meta.space.voxel_size.min()) / 1000.0 * 0.6  # gaps let the skeletons show through
         if points.shape[0] == 0:
             points, colors = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
         self.client.scene.add_point_cloud("/vt/voxels", points, colors, point_size=size, point_shape="square")
@@ -349,9 +338,7 @@ class ClientScene:
         for i in range(k):
             label = f"{view.record.root_scores[i]:.2f}"
             self._labels.append(
-                scene.add_label(
-                    f"/vt/peaks_label_{i}", label, position=positions[i], anchor="top-center", visible=show
-                )
+                scene.add_label(f"/vt/peaks_label_{i}", label, position=positions[i], anchor="top-center", visible=show)
             )
 
     def _draw_pictures(self, view, meta, frame: int) -> None:
@@ -367,9 +354,9 @@ class ClientScene:
             picture = None
             if has_pictures:
                 with contextlib.suppress(AppError):
-                    picture = self.state.frame_images.image(
-                        self.session, cam.name, frame, width=PICTURE_WIDTH
-                    )[..., ::-1]
+                    picture = self.state.frame_images.image(self.session, cam.name, frame, width=PICTURE_WIDTH)[
+                        ..., ::-1
+                    ]
             rgba = overlay_rgba(view, v, sizes, selected=self.selected)
             w, h = cam.image_size
             handle.image = blend(picture, rgba, (PICTURE_WIDTH, max(1, round(PICTURE_WIDTH * h / w))))
@@ -401,9 +388,7 @@ class ClientScene:
             frames = self.state.corrections.tracks(self.session).frames_of(track) if self.session else []
             span = f"frames {frames[0]}-{frames[-1]}, {len(frames)} in all" if len(frames) else "no frames"
             self.g_selection.content = f"**Track #{track}** ({span})"
-            self.g_new_id.value = (
-                int(self.state.corrections.tracks(self.session).next_id()) if self.session else 0
-            )
+            self.g_new_id.value = int(self.state.corrections.tracks(self.session).next_id()) if self.session else 0
         self.client.local_storage.set_item("voxeltrack.selected", "" if track is None else str(track))
 
     def _relabel(self, track: int) -> dict:
@@ -422,9 +407,7 @@ class ClientScene:
         self.g_status.content = f"Done: {edit['op']}."
         if edit["op"] == "relabel":
             self.selected = edit["new_id"]
-        elif edit["op"] == "delete" or (
-            self.selected is not None and not tracks.frames_of(self.selected).size
-        ):
+        elif edit["op"] == "delete" or (self.selected is not None and not tracks.frames_of(self.selected).size):
             self.selected = None
         self._after_change()
 

@@ -61,9 +61,7 @@ def tar_folder(folder: Path, mode: str = "w:gz") -> bytes:
 
 
 @pytest.fixture
-def session_with_results(
-    client: TestClient, sessions_dir: Path, session_folder: Path, scene: SyntheticScene
-) -> str:
+def session_with_results(client: TestClient, sessions_dir: Path, session_folder: Path, scene: SyntheticScene) -> str:
     """Session "demo" uploaded, with a results store as a run writes it (the synthetic ground truth)."""
     r = client.post(
         "/api/sessions?name=demo",

@@ -22,9 +22,7 @@ def test_frame_json_holds_poses_ids_projections_and_occlusion(
     joints = np.array(body["people"][1]["joints"])
     np.testing.assert_allclose(joints, scene.joints[2, 1], atol=0.01)
     pixels, _ = project(scene.cameras[2], torch.from_numpy(scene.joints[2, 1]))
-    np.testing.assert_allclose(
-        np.array(body["people"][1]["views"][2]["joints"], dtype=float), pixels.numpy(), atol=0.1
-    )
+    np.testing.assert_allclose(np.array(body["people"][1]["views"][2]["joints"], dtype=float), pixels.numpy(), atol=0.1)
     weights = [[v["weight"] for v in p["views"]] for p in body["people"]]
     np.testing.assert_allclose(weights, record.occlusion_weights, atol=1e-3)
     assert len(body["peaks"]) == 2

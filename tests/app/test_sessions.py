@@ -42,9 +42,7 @@ def test_upload_zip_creates_session_with_its_cameras(client, session_folder, ses
 
 @pytest.mark.parametrize("mode", ["w", "w:gz", "w:bz2"])
 def test_upload_tar_in_any_compression(client, session_folder, mode):
-    r = _upload(
-        client, "demo", tar_folder(session_folder, mode), {"content-type": "application/octet-stream"}
-    )
+    r = _upload(client, "demo", tar_folder(session_folder, mode), {"content-type": "application/octet-stream"})
     assert r.status_code == 201, r.text
     assert r.json()["cameras"] == ["0", "1", "2"]
 
@@ -131,9 +129,7 @@ def test_zip_with_paths_out_of_the_session_is_refused(client, session_folder, tm
 
 def test_zip_with_symlink_is_refused(client, session_folder, tmp_path):
     before = tree(tmp_path)
-    data = _evil_zip(
-        [("demo/calibration.json", _calibration(session_folder))], symlink="demo/detections/0.json"
-    )
+    data = _evil_zip([("demo/calibration.json", _calibration(session_folder))], symlink="demo/detections/0.json")
     _assert_refused_cleanly(client, _upload(client, "demo", data), 400, "symbolic link", tmp_path, before)
 
 
@@ -217,9 +213,7 @@ def test_zip_bomb_with_lying_headers_stops_at_the_limit(sessions_dir, session_fo
     with make_client(sessions_dir, max_unpacked_bytes=1 << 20) as client:
         before = tree(tmp_path)
         r = _upload(client, "demo", bytes(data))
-        assert r.status_code in (400, 413), (
-            r.text
-        )  # stopped by the counted copy (or zipfile's own size check)
+        assert r.status_code in (400, 413), r.text  # stopped by the counted copy (or zipfile's own size check)
         _assert_refused_cleanly(client, r, r.status_code, "", tmp_path, before)
 
 

@@ -1,0 +1,152 @@
+"""End to end in a real browser (headless Chromium driven by Playwright): upload a session through the page,
+run it, open the 3D scene, scrub, click a skeleton, relabel its track in the scene's panel, export, and check
+the export carries the edit; the scene's screenshot must not be blank.
+
+Needs Debian's chromium at /usr/bin/chromium (``.ci/browser-setup.sh``); skipped where it is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from voxeltrack.tracks import read_tracks
+
+from .conftest import zip_folder
+from .live_server import live_server
+
+CHROMIUM = os.environ.get("VOXELTRACK_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--enable-unsafe-swiftshader",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+# The real pipeline where it is installed; a stand-in that writes the same store otherwise.
+RUNNER = os.environ.get("VOXELTRACK_TEST_RUNNER", "tests.app.runners:quick")
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() or shutil.which(CHROMIUM) is None, reason="no chromium"),
+]
+
+
+def _get(url: str):
+    with urllib.request.urlopen(url, timeout=10) as r:
+        return json.load(r)
+
+
+def _until(predicate, *, timeout: float = 30.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _screen_point(client: dict, point_scene: np.ndarray) -> tuple[float, float]:
+    """Where a scene point (m) appears in the client's canvas (css px): viser's cameras use OpenCV's axes,
+    ``wxyz`` is R_world_camera and ``fov`` the vertical field of view."""
+    w, x, y, z = client["camera_wxyz"]
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    p = R.T @ (point_scene - np.asarray(client["camera_position"]))
+    width, height = client["image_size"]
+    f = (height / 2) / np.tan(client["camera_fov"] / 2)
+    return width / 2 + f * p[0] / p[2], height / 2 + f * p[1] / p[2]
+
+
+def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, session_folder: Path):
+    from playwright.sync_api import sync_playwright
+
+    from app.scene_draw import SceneFrame
+
+    archive = tmp_path / "demo.zip"
+    archive.write_bytes(zip_folder(session_folder))
+    with live_server(tmp_path / "sessions", runner=RUNNER) as (base, state), sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+        external: list[str] = []
+        page.on(
+            "request",
+            lambda r: (
+                None
+                if r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:"))
+                else external.append(r.url)
+            ),
+        )
+        page.goto(base + "/")
+        page.wait_for_selector("body[data-ready='1']")
+
+        # Upload through the form (the progress bar shows while it goes), then run.
+        page.fill("#upload-name", "demo")
+        page.set_input_files("#upload-archive", str(archive))
+        page.click("#upload-button")
+        page.wait_for_function("document.querySelector('#upload-message').textContent.startsWith('Uploaded')")
+        page.click("#run-start")
+        page.wait_for_selector("#views canvas", timeout=120_000)
+        assert page.text_content("#run-state").startswith(("done", "results"))
+
+        # The scene: this browser's client opens the uploaded session by itself.
+        view = state.scene.wait_for_client(timeout=60)
+        assert view is not None and view.session == "demo"
+        scene = page.frame_locator("#scene")
+        for _ in range(2):  # scrub: two steps forward in the scene's own panel
+            scene.get_by_role("button", name="Step", exact=True).click()
+        _until(lambda: view.frame == 2, what="the scene at frame 2")
+        page.wait_for_function("document.querySelector('#frame').value === '2'")  # the page follows
+
+        # Click a joint of track 1 (its mid-hip), where the client's camera shows it.
+        client = next(c for c in _get(base + "/api/viewer/clients") if c["client_id"] == view.client.client_id)
+        frame = _get(base + "/api/sessions/demo/frames/2?voxels=0")
+        person = next(q for q in frame["people"] if q["id"] == 1)
+        meta = state.workspace.results("demo").meta
+        hip = SceneFrame(meta.space).points(np.array(person["joints"][2]))
+        u, v = _screen_point(client, hip.astype(np.float64))
+        page.locator("#scene").click(position={"x": u, "y": v})
+        _until(lambda: view.selected == 1, what="track 1 selected by the click")
+        page.wait_for_function("document.querySelector('#selected-track').textContent === '#1'")
+
+        # Relabel it 7 from the scene's panel; the page's table follows.
+        scene.get_by_label("New id").fill("7")
+        scene.get_by_role("button", name="Relabel").click()
+        page.wait_for_selector("#tracks tbody tr[data-id='7']")
+
+        # Export tracks.json from the page: the file carries the edit.
+        with page.expect_download() as download:
+            page.click("#exports a[data-export='tracks.json']")
+        saved = tmp_path / "export.json"
+        download.value.save_as(saved)
+        tracks = read_tracks(saved)
+        assert 7 in tracks.ids and 1 not in tracks.ids and len(tracks) == 4
+
+        # The scene is drawn: its screenshot is far from one flat colour.
+        time.sleep(1.0)
+        shot = tmp_path / "scene.png"
+        page.locator("#scene").screenshot(path=str(shot))
+        image = cv2.imread(str(shot))
+        left = image[:, : image.shape[1] * 2 // 3]  # left of the GUI panel
+        assert left.std() > 10, f"scene screenshot looks blank (std {left.std():.1f})"
+        out = os.environ.get("VOXELTRACK_SCREENSHOT_DIR")
+        if out:
+            shutil.copy(shot, Path(out) / "scene.png")
+        assert external == [], external
+        browser.close()
