@@ -40,9 +40,7 @@ class State:
         try:
             record = results.frame(frame)
         except KeyError:
-            raise NotFound(
-                f"session {name!r} has no frame {frame} (frames 0 to {results.num_frames - 1})"
-            ) from None
+            raise NotFound(f"session {name!r} has no frame {frame} (frames 0 to {results.num_frames - 1})") from None
         tracks = self.corrections.tracks(name)
         i = tracks.position(frame)
         return frame_view(record, tracks.frames[i] if i is not None else None), results.meta

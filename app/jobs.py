@@ -87,9 +87,7 @@ def _worker_alive(pid: int | None) -> bool:
 class JobRunner:
     """Starts, watches and cancels runs; one per app."""
 
-    def __init__(
-        self, workspace: Workspace, *, runner: str, on_end: Callable[[str], None] | None = None
-    ) -> None:
+    def __init__(self, workspace: Workspace, *, runner: str, on_end: Callable[[str], None] | None = None) -> None:
         self.workspace = workspace
         self.runner = runner
         self.on_end = on_end  # called with the session's name when a run ended, however it ended
@@ -115,9 +113,7 @@ class JobRunner:
                     os.kill(job.pid, signal.SIGTERM)  # type: ignore[arg-type]
             write_job(
                 path,
-                replace(
-                    job, state="interrupted", finished=time.time(), error="the server stopped during the run"
-                ),
+                replace(job, state="interrupted", finished=time.time(), error="the server stopped during the run"),
             )
             found.append(name)
         return found

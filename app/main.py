@@ -85,11 +85,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # One line, like every other refusal; the structured errors follow for programs.
         first = exc.errors()[0] if exc.errors() else {}
         where = ".".join(str(p) for p in first.get("loc", ()) if p != "body")
-        line = (
-            f"{where}: {first.get('msg', 'invalid request')}"
-            if where
-            else first.get("msg", "invalid request")
-        )
+        line = f"{where}: {first.get('msg', 'invalid request')}" if where else first.get("msg", "invalid request")
         return JSONResponse({"detail": line, "errors": exc.errors()}, status_code=422)
 
     for module in (sessions, runs, frames, tracks, edits, exports, viewer):

@@ -71,11 +71,7 @@ def overlay_rgba(
     P, h, w = masks.shape
     out = np.zeros((h, w, 4), dtype=np.uint8)
     for p in range(P):
-        rgb = (
-            SELECTED_RGB
-            if selected is not None and int(view.ids[p]) == selected
-            else track_rgb(int(view.ids[p]))
-        )
+        rgb = SELECTED_RGB if selected is not None and int(view.ids[p]) == selected else track_rgb(int(view.ids[p]))
         out[masks[p], :3] = rgb
         out[masks[p], 3] = 110
     return out

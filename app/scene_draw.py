@@ -108,9 +108,7 @@ def skeletons(view: FrameView, frame: SceneFrame, *, selected: int | None) -> Sk
     a = np.array([b[0] for b in BONES])
     b = np.array([b[1] for b in BONES])
     bones = np.stack([points[:, a], points[:, b]], axis=2).reshape(-1, 2, 3)  # (P * B, 2, 3)
-    bone_colors = np.repeat(np.repeat(colors[:, None, None, :], len(BONES), axis=1), 2, axis=2).reshape(
-        -1, 2, 3
-    )
+    bone_colors = np.repeat(np.repeat(colors[:, None, None, :], len(BONES), axis=1), 2, axis=2).reshape(-1, 2, 3)
     top = points.max(axis=1) if P else np.zeros((0, 3), np.float32)
     heads = points.mean(axis=1) if P else np.zeros((0, 3), np.float32)
     heads[:, 2] = top[:, 2] + 0.18 if P else 0
@@ -134,9 +132,7 @@ def skeletons(view: FrameView, frame: SceneFrame, *, selected: int | None) -> Sk
 _TURBO = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1].copy()
 
 
-def voxel_cloud(
-    view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int
-) -> tuple[np.ndarray, np.ndarray]:
+def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int) -> tuple[np.ndarray, np.ndarray]:
     """Active voxels as points (N, 3) scene m and colours (N, 3) uint8 by value (0.15 .. 1 -> blue .. red).
 
     ``joint``: only the voxels whose strongest joint is this one (None: all, coloured by their maximum).

@@ -47,9 +47,7 @@ def make_scene(
         a = 2 * np.pi * v / views + 0.3
         center = np.array([5000 * np.cos(a), 5000 * np.sin(a), 2600.0])
         cameras.append(
-            look_at(
-                str(v), center, np.array([0.0, 0.0, 900.0]), focal=0.8 * image_size[0], image_size=image_size
-            )
+            look_at(str(v), center, np.array([0.0, 0.0, 900.0]), focal=0.8 * image_size[0], image_size=image_size)
         )
     base = sample_poses(rng, people, activities="standing")  # (P, 15, 3), root at the origin
     start = rng.uniform(-2200, 2200, size=(people, 2))
@@ -80,9 +78,7 @@ def write_session(folder: Path, scene: SyntheticScene) -> Path:
         }
     (folder / "calibration.json").write_text(json.dumps(calibration))
     space = {"center": scene.space.center.tolist(), "size": scene.space.size.tolist()}
-    (folder / "session.json").write_text(
-        json.dumps({"name": folder.name, "frame_rate": 25.0, "space": space})
-    )
+    (folder / "session.json").write_text(json.dumps({"name": folder.name, "frame_rate": 25.0, "space": space}))
     (folder / "detections").mkdir(exist_ok=True)
     for cam in scene.cameras:
         w, h = cam.image_size
@@ -110,9 +106,7 @@ def write_session(folder: Path, scene: SyntheticScene) -> Path:
     return folder
 
 
-def write_results(
-    out_dir: Path, scene: SyntheticScene, *, session: str, voxels: int = 2000, seed: int = 0
-) -> Path:
+def write_results(out_dir: Path, scene: SyntheticScene, *, session: str, voxels: int = 2000, seed: int = 0) -> Path:
     """A results store for the scene as a run would write it: ``voxels`` active voxels per frame."""
     from voxeltrack.io.results import FrameRecord, ResultsWriter, RunMeta
 

@@ -96,9 +96,7 @@ class _Budget:
     def add_bytes(self, n: int) -> None:
         self.bytes += n
         if self.bytes > self.limits.max_unpacked_bytes:
-            raise UploadError(
-                f"the upload unpacks to more than {self.limits.max_unpacked_bytes} bytes", status=413
-            )
+            raise UploadError(f"the upload unpacks to more than {self.limits.max_unpacked_bytes} bytes", status=413)
 
 
 def _copy_limited(src: IO[bytes], dest: Path, budget: _Budget) -> None:

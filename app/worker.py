@@ -53,9 +53,7 @@ def run(session_dir: Path, runner_spec: str) -> int:
 
     job_path = session_dir / JOB_FILE
     job = read_job(job_path) or Job(state="queued", created=time.time())
-    job = replace(
-        job, state="running", started=time.time(), pid=os.getpid(), stage="loading", done=0, total=0
-    )
+    job = replace(job, state="running", started=time.time(), pid=os.getpid(), stage="loading", done=0, total=0)
     write_job(job_path, job)
 
     stop = _Stop()

@@ -60,9 +60,7 @@ class Workspace:
     def names(self) -> list[str]:
         """The sessions, sorted by name."""
         return sorted(
-            p.name
-            for p in self.root.iterdir()
-            if p.is_dir() and not p.name.startswith(".") and _is_name(p.name)
+            p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".") and _is_name(p.name)
         )
 
     def path(self, name: str) -> Path:
@@ -152,9 +150,7 @@ class Workspace:
         target = self.root / name
         with self._lock:
             if target.exists():
-                raise Conflict(
-                    f"a session named {name!r} already exists: delete it first or choose another name"
-                )
+                raise Conflict(f"a session named {name!r} already exists: delete it first or choose another name")
             root.rename(target)
         self.forget(name)
         return target

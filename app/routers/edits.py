@@ -19,9 +19,7 @@ _REFUSALS: dict[int | str, dict] = {
 def history(state: AppState, name: str) -> HistoryOut:
     items = state.corrections.history(name)
     entries = [
-        HistoryEntry(
-            seq=i.seq, edit=edit_to_json(i.edit), description=i.description, time=i.time, undone=i.undone
-        )
+        HistoryEntry(seq=i.seq, edit=edit_to_json(i.edit), description=i.description, time=i.time, undone=i.undone)
         for i in items
     ]
     return HistoryOut(

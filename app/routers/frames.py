@@ -53,9 +53,7 @@ def view_image(
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}, **_REFUSALS},
 )
-def view_occlusion(
-    name: str, frame: int, camera: str, state: AppState, selected: int | None = None
-) -> Response:
+def view_occlusion(name: str, frame: int, camera: str, state: AppState, selected: int | None = None) -> Response:
     """Each person's visible mask in the view, in its track's colour (the selected track in yellow), at 1/8
     of the image's resolution: stretch it over the view."""
     view, meta = state.frame(name, frame)

@@ -127,9 +127,7 @@ async def upload_session(
         tree = work / "tree"
         tree.mkdir()
         if ctype == "multipart/form-data":
-            fields, files = await _receive_multipart(
-                request, work, options, settings.max_upload_bytes, limits
-            )
+            fields, files = await _receive_multipart(request, work, options, settings.max_upload_bytes, limits)
             name = fields.get("name") or name
             archives = [p for field, _, p in files if field == "archive"]
             plain = [(fname, p) for field, fname, p in files if field != "archive"]

@@ -19,9 +19,7 @@ router = APIRouter(tags=["viewer"])
 def _client_html() -> str:
     # The client must come from the installed viser: its websocket subprotocol names viser's version and
     # the server refuses any other.
-    return (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_text(
-        encoding="utf-8"
-    )
+    return (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_text(encoding="utf-8")
 
 
 @router.get("/viewer/", response_class=HTMLResponse, include_in_schema=False)
@@ -34,9 +32,7 @@ def viewer_page() -> HTMLResponse:
 @router.get("/api/viewer", response_model=ViewerOut)
 def viewer_info(request: Request, state: AppState) -> ViewerOut:
     scene = state.scene
-    return ViewerOut(
-        available=scene is not None, port=None if scene is None else scene.port, client_url="/viewer/"
-    )
+    return ViewerOut(available=scene is not None, port=None if scene is None else scene.port, client_url="/viewer/")
 
 
 @router.get("/api/viewer/clients", response_model=list[ViewerClientOut])
