@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from voxeltrack.tracks import read_tracks
+from voxeltrack.train import WEIGHTS_DIR
 
 from .conftest import zip_folder
 from .live_server import live_server
@@ -33,8 +34,9 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-# The real pipeline where it is installed; a stand-in that writes the same store otherwise.
-RUNNER = os.environ.get("VOXELTRACK_TEST_RUNNER", "tests.app.runners:quick")
+# The real pipeline once its trained weights are there; until then a stand-in that writes the same store.
+_PIPELINE = "voxeltrack.pipeline:run_session" if (WEIGHTS_DIR / "voxeltrack3d.pt").is_file() else None
+RUNNER = os.environ.get("VOXELTRACK_TEST_RUNNER") or _PIPELINE or "tests.app.runners:quick"
 
 pytestmark = [
     pytest.mark.browser,
@@ -109,26 +111,29 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         view = state.scene.wait_for_client(timeout=60)
         assert view is not None and view.session == "demo"
         scene = page.frame_locator("#scene")
+        # force=True: the scene renders with software WebGL, whose animation frames come too slowly under load
+        # for Playwright's "stable element" wait; the click is still a real pointer click at the button.
         for _ in range(2):  # scrub: two steps forward in the scene's own panel
-            scene.get_by_role("button", name="Step", exact=True).click()
+            scene.get_by_role("button", name="Step", exact=True).click(force=True)
         _until(lambda: view.frame == 2, what="the scene at frame 2")
         page.wait_for_function("document.querySelector('#frame').value === '2'")  # the page follows
 
-        # Click a joint of track 1 (its mid-hip), where the client's camera shows it.
+        # Click a joint (the mid-hip) of a tracked person, where the client's camera shows it.
         client = next(c for c in _get(base + "/api/viewer/clients") if c["client_id"] == view.client.client_id)
         frame = _get(base + "/api/sessions/demo/frames/2?voxels=0")
-        person = next(q for q in frame["people"] if q["id"] == 1)
+        person = next(q for q in frame["people"] if q["id"] >= 0)
+        target, new_id = person["id"], 700 + person["id"]
         meta = state.workspace.results("demo").meta
         hip = SceneFrame(meta.space).points(np.array(person["joints"][2]))
         u, v = _screen_point(client, hip.astype(np.float64))
         page.locator("#scene").click(position={"x": u, "y": v})
-        _until(lambda: view.selected == 1, what="track 1 selected by the click")
-        page.wait_for_function("document.querySelector('#selected-track').textContent === '#1'")
+        _until(lambda: view.selected == target, what=f"track {target} selected by the click")
+        page.wait_for_function(f"document.querySelector('#selected-track').textContent === '#{target}'")
 
-        # Relabel it 7 from the scene's panel; the page's table follows.
-        scene.get_by_label("New id").fill("7")
-        scene.get_by_role("button", name="Relabel").click()
-        page.wait_for_selector("#tracks tbody tr[data-id='7']")
+        # Relabel it from the scene's panel; the page's table follows.
+        scene.get_by_label("New id").fill(str(new_id))
+        scene.get_by_role("button", name="Relabel").click(force=True)
+        page.wait_for_selector(f"#tracks tbody tr[data-id='{new_id}']")
 
         # Export tracks.json from the page: the file carries the edit.
         with page.expect_download() as download:
@@ -136,7 +141,8 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         saved = tmp_path / "export.json"
         download.value.save_as(saved)
         tracks = read_tracks(saved)
-        assert 7 in tracks.ids and 1 not in tracks.ids and len(tracks) == 4
+        assert new_id in tracks.ids and target not in tracks.ids and len(tracks) == 4
+        assert 2 in tracks.frames_of(new_id)
 
         # The scene is drawn: its screenshot is far from one flat colour.
         time.sleep(1.0)

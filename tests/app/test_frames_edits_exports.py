@@ -134,9 +134,33 @@ def test_openapi_lists_every_route_with_models(client):
         "/api/sessions/{name}/edits",
         "/api/sessions/{name}/edits/undo",
         "/api/sessions/{name}/exports/tracks.json",
+        "/api/sessions/{name}/exports/tracks.csv",
+        "/api/sessions/{name}/exports/trc.zip",
+        "/api/sessions/{name}/exports/keypoints3d.zip",
         "/api/viewer",
     ):
         assert path in paths, path
     names = set(schema["components"]["schemas"])
     assert {"FrameOut", "SessionDetail", "JobOut", "HistoryOut", "RelabelIn", "SwapIn", "Problem"} <= names
     assert "multipart/form-data" in paths["/api/sessions"]["post"]["requestBody"]["content"]
+
+
+def test_csv_trc_and_keypoints3d_exports_carry_the_edit(client, session_with_results, sessions_dir, tmp_path):
+    import io
+    import zipfile
+
+    from voxeltrack.io.export import read_csv, read_easymocap, read_trc_folder
+
+    client.post("/api/sessions/demo/edits", json={"op": "relabel", "track_id": 1, "new_id": 42})
+    r = client.get("/api/sessions/demo/exports/tracks.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    (tmp_path / "t.csv").write_bytes(r.content)
+    assert set(read_csv(tmp_path / "t.csv").ids.tolist()) == {0, 42}
+    for kind, reader in (("trc.zip", read_trc_folder), ("keypoints3d.zip", read_easymocap)):
+        r = client.get(f"/api/sessions/demo/exports/{kind}")
+        assert r.status_code == 200 and r.headers["content-type"] == "application/zip", r.text
+        with zipfile.ZipFile(io.BytesIO(r.content)) as zf:
+            zf.extractall(tmp_path / kind)
+        (folder,) = (tmp_path / kind).iterdir()
+        assert set(reader(folder).ids.tolist()) == {0, 42}, kind
+    assert list((sessions_dir / ".incoming").iterdir()) == []  # the scratch folders are gone
