@@ -9,4 +9,4 @@ if ! command -v chromium >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq --no-install-recommends chromium >/dev/null
 fi
-chromium --version >/dev/null
+chromium --version >/dev/null 2>&1  # (the Debian wrapper prints a harmless shell warning on some machines)
