@@ -98,8 +98,12 @@ class EvalResult:
     peak_rss_mb: float
 
 
+def _heatmap_size(scene: Scene) -> tuple[int, int]:
+    return int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2])
+
+
 def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
-    rig = estimator.rig(data.cameras, data.space)
+    rig = estimator.rig(data.cameras, data.space, _heatmap_size(data.scenes[0]))
     preds, scores, gts = [], [], []
     timings: dict[str, list[float]] = {}
     per_person: list[float] = []
@@ -171,7 +175,7 @@ def run(
         for shape in ((160, 160, 64), (120, 120, 48), (80, 80, 32)):
             voxel = 10000.0 / shape[0]
             for mode in modes:
-                cfg = replace(base, jen_mode=mode, root_voxel_mm=voxel, pool=max(1, round(voxel / 62.5)))
+                cfg = replace(base, jen_mode=mode, root_voxel_mm=voxel)
                 few = replace(room, scenes=room.scenes[: max(3, num_frames // 5)])
                 label = f"room, JEN {mode} at {shape[0]}x{shape[1]}x{shape[2]}"
                 rows.append((label, evaluate(with_config(cfg), few)))
@@ -184,7 +188,7 @@ def run(
 
 
 def time_only(estimator: PoseEstimator, data: EvalSet, repeats: int = 3) -> dict[str, float]:
-    rig = estimator.rig(data.cameras, data.space)
+    rig = estimator.rig(data.cameras, data.space, _heatmap_size(data.scenes[0]))
     hm = [apply_root_rule(s.heatmaps.clone()) for s in data.scenes]
     out: dict[str, list[float]] = {}
     for _ in range(repeats):

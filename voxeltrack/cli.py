@@ -113,15 +113,27 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what in ("tracking", "all"):
         from .bench_tracking import main as tracking_main
 
-        tracking_main()
+        tracking_main([])
     if args.what in ("sparse", "all"):
         from .bench_sparse import main as sparse_main
 
-        sparse_main()
+        sparse_main(threads=args.threads)
     if args.what in ("frontend", "all"):
         from .bench_frontend import main as frontend_main
 
-        frontend_main()
+        frontend_main([])
+    if args.what in ("results", "all"):
+        from .bench_results import main as results_main
+
+        results_main()
+    if args.what in ("synthetic", "all"):
+        from .bench_synthetic import main as synthetic_main
+
+        synthetic_main()
+    if args.what in ("app", "all"):
+        from app.bench import main as app_main
+
+        app_main()
     return 0
 
 
@@ -204,7 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_eval)
 
     b = sub.add_parser("bench", help="benchmark tables")
-    b.add_argument("what", choices=("3d", "tracking", "sparse", "frontend", "all"), nargs="?", default="3d")
+    b.add_argument(
+        "what",
+        choices=("3d", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
+        nargs="?",
+        default="3d",
+    )
     b.add_argument("--frames", type=int, default=30)
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--weights", type=Path, default=None)

@@ -7,6 +7,7 @@ It needs no download, so it is the demo that always works, and the end-to-end te
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,20 @@ def write_synthetic_session(
     return folder
 
 
+class _TenPercent:
+    """Prints a run's progress every 10%."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.last = -1
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        pct = 100 * done // max(total, 1)
+        if pct // 10 != self.last // 10:
+            print(f"{self.name}: {done}/{total} frames", file=sys.stderr, flush=True)
+            self.last = pct
+
+
 def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: int | None = None) -> Path:
     """A session folder for the Pose2Sim multi-person demo (fetched by ``frontend2d.fetch``): its four videos
     and its Qualisys calibration, copied in (hard links where possible)."""
@@ -153,13 +168,6 @@ def prepare_demo_sessions(sessions_dir: str | Path, *, synthetic_only: bool = Fa
             continue
         session = load_session(folder)
         yield f"running {folder.name} ({session.num_frames} frames, {len(session.cameras)} views)"
-        last = [-1]
-
-        def progress(stage: str, done: int, total: int, name: str = folder.name) -> None:
-            pct = 100 * done // max(total, 1)
-            if pct // 10 != last[0] // 10:
-                print(f"{name}: {done}/{total} frames", file=__import__("sys").stderr, flush=True)
-                last[0] = pct
-
+        progress = _TenPercent(folder.name)
         run_session(session, folder / "results", progress=progress)
         yield f"{folder.name}: done"

@@ -2,9 +2,11 @@
 
 Coarse to fine, so that cost follows the people and the views rather than the volume of the space:
 
-- Root volume: the capture space at ``root_voxel_mm`` (200 mm). Heatmaps are first max-pooled by ``pool`` so a
-  joint's blob is about a voxel wide at that scale. One channel (the max over joints) is back-projected at every
-  voxel (sampling locations computed once per rig); only voxels that pass the threshold get all 15 channels.
+- Root volume: the capture space at ``root_voxel_mm`` (200 mm). Each view's heatmaps are first max-pooled by
+  a factor of its own (a voxel's projected size there, computed once per rig), so a joint's blob is about a
+  voxel wide at that scale in every view and sampling voxel centres cannot miss it. One channel (the max
+  over joints) is back-projected at every voxel (sampling locations computed once per rig); only voxels that
+  pass the threshold get all 15 channels.
   JEN (sparse by default) runs on those active voxels; 3D NMS on its root channel gives the people.
 - Per person, ARN's 2 m cube at 125 mm and per-joint 250 mm windows at 31.25 mm (see ``arn.py``) are sampled
   from the heatmaps directly at their own points: nothing is ever computed at 62.5 mm or finer over the whole
@@ -38,7 +40,7 @@ from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling
 @dataclass(frozen=True)
 class EstimatorConfig:
     root_voxel_mm: float = 200.0
-    pool: int = 4  # max-pool factor of the heatmaps used for the root volume and the cubes
+    max_pool: int = 32  # largest per-view max-pool factor (see ``pool_factors``)
     min_views: int = 2
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
@@ -60,14 +62,48 @@ class Rig:
     space: Space  # the capture space
     root_space: Space  # the same box at root_voxel_mm
     root_grid: SamplingGrid  # all root-volume voxel centres, (V, N, 2)
+    heatmap_size: tuple[int, int]  # (w, h) of the heatmaps this rig was set up for
+    root_pool: tuple[int, ...]  # per view: max-pool factor of the heatmaps for the root volume
+    cube_pool: tuple[int, ...]  # per view: the same for ARN's cubes
 
 
-def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig) -> Rig:
+def pool_factors(
+    cameras: Sequence[Camera], space: Space, heatmap_size: tuple[int, int], voxel_mm: float, max_pool: int
+) -> tuple[int, ...]:
+    """Per view, how many heatmap pixels a voxel of ``voxel_mm`` spans at the space's centre (>= 1).
+
+    Max-pooling a view's heatmaps by that factor makes a joint's blob about as wide as the spacing of the voxel
+    centres' projections, so bilinear sampling at the centres catches every blob whatever the camera's focal
+    length, distance and resolution.
+    """
+    out = []
+    for cam in cameras:
+        focal_hm = float(cam.K[0, 0]) * heatmap_size[0] / cam.image_size[0]
+        distance = float(np.linalg.norm(cam.center - space.center))
+        out.append(int(np.clip(round(focal_hm * voxel_mm / max(distance, 1.0)), 1, max_pool)))
+    return tuple(out)
+
+
+def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Tensor]:
+    """Each view's (J, h, w) heatmaps max-pooled by its factor (non-overlapping windows)."""
+    return [F.max_pool2d(h, k, k, ceil_mode=True) if k > 1 else h for h, k in zip(heatmaps, factors, strict=True)]
+
+
+def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, heatmap_size: tuple[int, int]) -> Rig:
     root_space = Space.with_voxel_size(
         space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space
     )
     grid = sampling_grid(cameras, root_space.voxel_centers(torch.float64).reshape(-1, 3))
-    return Rig(cameras=tuple(cameras), space=space, root_space=root_space, root_grid=grid)
+    cube_mm = config.arn.cube_mm / config.arn.cube_voxels
+    return Rig(
+        cameras=tuple(cameras),
+        space=space,
+        root_space=root_space,
+        root_grid=grid,
+        heatmap_size=heatmap_size,
+        root_pool=pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool),
+        cube_pool=pool_factors(cameras, space, heatmap_size, cube_mm, config.max_pool),
+    )
 
 
 @dataclass(frozen=True)
@@ -84,9 +120,9 @@ class Estimate:
     timings_ms: dict[str, float]
 
 
-def root_volume(rig: Rig, pooled: torch.Tensor, config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from pooled heatmaps."""
-    any_joint = pooled.amax(dim=1, keepdim=True)  # (V, 1, h, w)
+def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from per-view pooled heatmaps."""
+    any_joint = [p.amax(dim=0, keepdim=True) for p in pooled]  # V x (1, h_v, w_v)
     # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold.
     any_feat = backproject(any_joint, rig.root_grid, min_views=config.min_views, threshold=config.threshold)
     candidates = torch.nonzero(any_feat[:, 0] > 0).squeeze(1)  # (A0,)
@@ -101,7 +137,7 @@ def root_volume(rig: Rig, pooled: torch.Tensor, config: EstimatorConfig) -> tupl
 
 def sample_cubes(
     cameras: Sequence[Camera],
-    pooled: torch.Tensor,
+    pooled: Sequence[torch.Tensor],
     centers: torch.Tensor,
     space: Space,
     config: EstimatorConfig,
@@ -171,8 +207,9 @@ class PoseEstimator:
         self.arn = arn.eval()
         self.config = config or EstimatorConfig()
 
-    def rig(self, cameras: Sequence[Camera], space: Space) -> Rig:
-        return make_rig(cameras, space, self.config)
+    def rig(self, cameras: Sequence[Camera], space: Space, heatmap_size: tuple[int, int]) -> Rig:
+        """The per-rig set-up for heatmaps of ``heatmap_size`` (w, h)."""
+        return make_rig(cameras, space, self.config, heatmap_size)
 
     @torch.inference_mode()
     def estimate(self, rig: Rig, heatmaps: torch.Tensor) -> Estimate:
@@ -187,8 +224,9 @@ class PoseEstimator:
         def mark(name: str) -> None:
             t[name] = time.perf_counter()
 
-        pooled = F.max_pool2d(heatmaps, cfg.pool, cfg.pool, ceil_mode=True)
-        coords, feats = root_volume(rig, pooled, cfg)
+        if (heatmaps.shape[-1], heatmaps.shape[-2]) != rig.heatmap_size:
+            raise ValueError(f"heatmaps of size {tuple(heatmaps.shape[-2:])} for a rig set up for {rig.heatmap_size}")
+        coords, feats = root_volume(rig, pool_views(heatmaps, rig.root_pool), cfg)
         mark("volume")
         shape = rig.root_space.shape
         if cfg.jen_mode == "sparse":
@@ -203,7 +241,7 @@ class PoseEstimator:
         index, scores = find_peaks(root_heat, cfg.peaks)
         centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
         mark("peaks")
-        joints = self.joints_at(rig, heatmaps, pooled, centers)
+        joints = self.joints_at(rig, heatmaps, centers)
         mark("arn")
 
         names = list(t)
@@ -220,13 +258,13 @@ class PoseEstimator:
             timings_ms=timings,
         )
 
-    def joints_at(self, rig: Rig, heatmaps: torch.Tensor, pooled: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
+    def joints_at(self, rig: Rig, heatmaps: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
         """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm."""
         if centers.shape[0] == 0:
             return torch.zeros(0, NUM_JOINTS, 3)
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
-        cubes = sample_cubes(rig.cameras, pooled, centers, rig.space, cfg)
+        cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
         logits, offsets = self.arn.coarse(cubes)
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
         windows = window_inputs(self.arn, rig.cameras, heatmaps, logits, centers, coarse, rig.space, cfg.min_views)

@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from .appearance import sample_features
-from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
+from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule
 from .frontend2d.frontend import FrontEnd, heatmap_size
 from .heatmaps import render_candidates, render_keypoints
 from .io.results import FrameRecord, ResultsWriter, RunMeta
@@ -25,6 +25,7 @@ from .occlusion import occlusion
 from .skeleton import NUM_JOINTS, ROOT
 from .tracking import Tracker, TrackerConfig
 from .train import load_weights
+from .volume import Space
 
 Progress = Callable[[str, int, int], None]
 
@@ -67,9 +68,7 @@ def detection_heatmaps(session: Session) -> Iterator[FrameInput]:
                 continue
             maps = render_candidates(fd.candidates, image_size=cam.image_size, heatmap_size=size, sigma=sigma)
             if len(fd.people):
-                people = render_keypoints(
-                    fd.people, image_size=cam.image_size, heatmap_size=size, sigma=sigma
-                )
+                people = render_keypoints(fd.people, image_size=cam.image_size, heatmap_size=size, sigma=sigma)
                 maps = torch.maximum(maps, people)
             views.append(maps.clamp_(0, 1))
         yield FrameInput(frame, apply_root_rule(torch.stack(views)), None)
@@ -114,7 +113,6 @@ def run_session(
     cfg = config or PipelineConfig()
     torch.set_num_threads(cfg.threads)
     estimator = load_estimator(cfg)
-    rig = estimator.rig(session.cameras, session.space)
     tracker = Tracker(cfg.tracker)
     if session.detections is not None:
         inputs = detection_heatmaps(session)
@@ -125,7 +123,7 @@ def run_session(
     meta = RunMeta(
         session=session.name,
         cameras=session.cameras,
-        space=rig.root_space,
+        space=root_space_of(session, cfg.estimator),
         frame_rate=session.frame_rate,
         config={
             "source": source,
@@ -141,8 +139,11 @@ def run_session(
         },
     )
     total = session.num_frames
+    rig: Rig | None = None
     with ResultsWriter(out_dir, meta) as writer:
         for item in inputs:
+            if rig is None:  # set up once, for the heatmaps' size
+                rig = estimator.rig(session.cameras, session.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
             if should_stop is not None and should_stop():
                 raise Cancelled(f"run of {session.name} cancelled at frame {item.frame}")
             writer.write(process_frame(estimator, rig, tracker, item, cfg))
@@ -151,8 +152,14 @@ def run_session(
         return writer.finish()
 
 
+def root_space_of(session: Session, config: EstimatorConfig) -> Space:
+    """The root volume's space, whose voxel indices the results store uses."""
+    s = session.space
+    return Space.with_voxel_size(s.center, s.size, config.root_voxel_mm, R_world_space=s.R_world_space)
+
+
 def process_frame(
-    estimator: PoseEstimator, rig, tracker: Tracker, item: FrameInput, cfg: PipelineConfig
+    estimator: PoseEstimator, rig: Rig, tracker: Tracker, item: FrameInput, cfg: PipelineConfig
 ) -> FrameRecord:
     est = estimator.estimate(rig, item.heatmaps)
     keep = est.poses.scores >= cfg.min_score

@@ -25,7 +25,17 @@ import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, index_to_offset, soft_argmax3d
 from .camera import Camera
-from .estimate import EstimatorConfig, apply_root_rule, make_rig, root_volume, sample_cubes, window_inputs
+from .estimate import (
+    EstimatorConfig,
+    Rig,
+    apply_root_rule,
+    make_rig,
+    pool_views,
+    root_volume,
+    sample_cubes,
+    window_inputs,
+)
+from .heatmaps import heatmap_size_for
 from .jen import JEN, JENConfig, gaussian_targets
 from .skeleton import ROOT
 from .synthetic import Corruption, floor_space, make_scene, random_rig, sample_poses
@@ -63,7 +73,9 @@ class TrainState:
     seconds: float
 
 
-def jen_loss(jen: JEN, rig, pooled: torch.Tensor, poses: np.ndarray, cfg: TrainConfig) -> torch.Tensor | None:
+def jen_loss(
+    jen: JEN, rig: Rig, pooled: list[torch.Tensor], poses: np.ndarray, cfg: TrainConfig
+) -> torch.Tensor | None:
     coords, feats = root_volume(rig, pooled, cfg.estimator)
     if coords.shape[0] == 0:
         return None
@@ -80,7 +92,7 @@ def arn_loss(
     cameras: tuple[Camera, ...],
     space: Space,
     heatmaps: torch.Tensor,
-    pooled: torch.Tensor,
+    pooled: list[torch.Tensor],
     poses: np.ndarray,
     rng: np.random.Generator,
     cfg: TrainConfig,
@@ -97,9 +109,7 @@ def arn_loss(
     coarse = centers[:, None] + offsets @ R.T
     jitter = torch.from_numpy(rng.normal(0, cfg.window_noise_mm, coarse.shape)).float()
     window_centers = coarse.detach() + jitter
-    windows = window_inputs(
-        arn, cameras, heatmaps, logits, centers, window_centers, space, cfg.estimator.min_views
-    )
+    windows = window_inputs(arn, cameras, heatmaps, logits, centers, window_centers, space, cfg.estimator.min_views)
     fine_logits = arn.window(windows.flatten(0, 1)).reshape(*windows.shape[:2], *windows.shape[-3:])
     fine = window_centers + index_to_offset(soft_argmax3d(fine_logits), c.window_mm, c.window_voxels) @ R.T
     l_coarse = (coarse - gt).norm(dim=-1)
@@ -109,9 +119,7 @@ def arn_loss(
     # heatmaps into shape in far fewer steps than the soft-argmax's gradient alone.
     loss = (F.l1_loss(coarse, gt) + F.l1_loss(fine, gt)) / 100
     loss = loss + heatmap_ce(logits, (gt - centers[:, None]) @ R, c.cube_mm, c.cube_voxels, sigma_voxels=1.0)
-    loss = loss + heatmap_ce(
-        fine_logits, (gt - window_centers) @ R, c.window_mm, c.window_voxels, sigma_voxels=1.0
-    )
+    loss = loss + heatmap_ce(fine_logits, (gt - window_centers) @ R, c.window_mm, c.window_voxels, sigma_voxels=1.0)
     return loss, float(l_coarse.detach().mean()), float(l_fine.detach().mean())
 
 
@@ -150,7 +158,7 @@ def train(
         torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(cfg.steps, 1), eta_min=cfg.lr_final)
         for opt in (opt_jen, opt_arn)
     ]
-    rig_cache: dict[str, object] = {}
+    rig_cache: dict[str, Rig] = {}
     names = sorted(real_rigs)
     random_cams: list[Camera] = []
     random_space = floor_space()
@@ -167,7 +175,8 @@ def train(
                 rig_cache.pop("random", None)
             name, cameras, space = "random", random_cams, random_space
         if name not in rig_cache:
-            rig_cache[name] = make_rig(cameras, space, cfg.estimator)
+            size = heatmap_size_for(cameras[0].image_size)  # make_scene's shared heatmap size
+            rig_cache[name] = make_rig(cameras, space, cfg.estimator, size)
         rig = rig_cache[name]
         if step % 512 == 0:
             pose_bank = sample_poses(rng, 4096)
@@ -181,19 +190,20 @@ def train(
             poses=pose_bank[offset : offset + cfg.max_people],
         )
         heatmaps = apply_root_rule(scene.heatmaps)
-        pooled = F.max_pool2d(heatmaps, cfg.estimator.pool, cfg.estimator.pool, ceil_mode=True)
         seen_by = (scene.visible[:, :, ROOT]).sum(0)  # (P,) views that see each root
         visible_poses = scene.poses[seen_by >= 2]
         if len(visible_poses) > cfg.arn_people:  # ARN's cost grows with people; a few per scene suffice
             visible_poses = visible_poses[rng.choice(len(visible_poses), cfg.arn_people, replace=False)]
 
-        lj = jen_loss(jen, rig, pooled, scene.poses, cfg)
+        lj = jen_loss(jen, rig, pool_views(heatmaps, rig.root_pool), scene.poses, cfg)
         if lj is not None:
             opt_jen.zero_grad()
             lj.backward()
             opt_jen.step()
             ema["jen"] = 0.98 * ema["jen"] + 0.02 * float(lj.detach())
-        la = arn_loss(arn, tuple(cameras), space, heatmaps, pooled, visible_poses, rng, cfg)
+        la = arn_loss(
+            arn, tuple(cameras), space, heatmaps, pool_views(heatmaps, rig.cube_pool), visible_poses, rng, cfg
+        )
         if la is not None:
             opt_arn.zero_grad()
             la[0].backward()

@@ -134,7 +134,7 @@ def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> Samp
 
 
 def backproject(
-    heatmaps: torch.Tensor,
+    heatmaps: torch.Tensor | Sequence[torch.Tensor],
     sampling: SamplingGrid,
     *,
     min_views: int = 2,
@@ -142,16 +142,26 @@ def backproject(
 ) -> torch.Tensor:
     """Mean over the views that see each point of the heatmap values at its projection.
 
-    heatmaps (V, C, h, w) in [0, 1] -> features (N, C); values below ``threshold`` are zeroed.
+    heatmaps (V, C, h, w) in [0, 1], or one (C, h_v, w_v) per view when their sizes differ -> features (N, C);
+    values below ``threshold`` are zeroed.
     """
-    V, C = heatmaps.shape[:2]
+    V = len(heatmaps)
     if sampling.grid.shape[0] != V:
         raise ValueError(f"{V} heatmaps for a sampling grid of {sampling.grid.shape[0]} views")
-    sampled = F.grid_sample(
-        heatmaps, sampling.grid.unsqueeze(1), mode="bilinear", padding_mode="zeros", align_corners=False
-    )  # (V, C, 1, N)
-    seen = sampling.seen.to(heatmaps.dtype)  # (V, N)
-    total = (sampled[:, :, 0] * seen[:, None]).sum(0)  # (C, N)
+    grid = sampling.grid.unsqueeze(1)  # (V, 1, N, 2)
+    if isinstance(heatmaps, torch.Tensor):
+        sampled = F.grid_sample(heatmaps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[:, :, 0]
+    else:
+        sampled = torch.stack(
+            [
+                F.grid_sample(h[None], grid[v : v + 1], mode="bilinear", padding_mode="zeros", align_corners=False)[
+                    0, :, 0
+                ]
+                for v, h in enumerate(heatmaps)
+            ]
+        )  # (V, C, N)
+    seen = sampling.seen.to(sampled.dtype)  # (V, N)
+    total = (sampled * seen[:, None]).sum(0)  # (C, N)
     count = seen.sum(0)  # (N,)
     features = total / count.clamp(min=1)
     features = features * (count >= min_views)

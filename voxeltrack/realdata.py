@@ -1,0 +1,75 @@
+"""Sessions made from the real demo material in the shared data folder (../shared/data), for smoke runs and
+the overlays that show estimates landing on people: CMU Panoptic's five HD views and the pizza scene."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .io.calibration import load_calibration, save_calibration
+
+PANOPTIC_CAMERAS = ("00_03", "00_06", "00_12", "00_13", "00_23")
+# The pizza images were warped from 1920x1080: u512 = (u1080 - 960) * s + 480, v512 = (v1080 - 540) * s + 256.
+PIZZA_SCALE = 0.474074
+
+
+def panoptic_demo_session(data_dir: Path, out: Path) -> Path:
+    """images/<camera>/<frame>.jpg from panoptic_demo (4 frames, not consecutive) and its Panoptic JSON."""
+    src = Path(data_dir) / "panoptic_demo"
+    for cam in PANOPTIC_CAMERAS:
+        (out / "images" / cam).mkdir(parents=True, exist_ok=True)
+        for image in sorted((src / cam).glob("*.jpg")):
+            frame = int(image.stem.split("_")[-1])
+            dst = out / "images" / cam / f"{frame:08d}.jpg"
+            if not dst.exists():
+                shutil.copyfile(image, dst)
+    cams = load_calibration(src / "camera_parameters.json", cameras=list(PANOPTIC_CAMERAS)).cameras
+    save_calibration(out / "calibration.json", cams, format="4d-association")
+    (out / "session.json").write_text(json.dumps({"name": "panoptic-demo", "frame_rate": 1.0}) + "\n")
+    return out
+
+
+def pizza_demo_session(data_dir: Path, out: Path) -> Path:
+    """The pizza scene's 5 views (960x512, one frame) with the intrinsics moved onto the warped images."""
+    src = Path(data_dir) / "pizza_demo"
+    cams = []
+    s = PIZZA_SCALE
+    for cam in load_calibration(src / "calibration.json").cameras:
+        K = cam.K.copy()
+        K[0, 0] *= s
+        K[1, 1] *= s
+        K[0, 2] = (K[0, 2] - 960.0) * s + 480.0
+        K[1, 2] = (K[1, 2] - 540.0) * s + 256.0
+        cams.append(replace(cam, K=K, image_size=(960, 512)))
+    for cam in cams:
+        (out / "images" / cam.name).mkdir(parents=True, exist_ok=True)
+        image = src / "images" / f"view_{cam.name}.jpg"
+        shutil.copyfile(image, out / "images" / cam.name / "00000000.jpg")
+    save_calibration(out / "calibration.json", cams, format="4d-association")
+    (out / "session.json").write_text(json.dumps({"name": "pizza-demo", "frame_rate": 1.0}) + "\n")
+    return out
+
+
+def reprojection_errors(joints: np.ndarray, cameras, peaks_per_view: list[list[np.ndarray]], *, radius: float):
+    """Pixel distance from each projected joint to the nearest detected 2D peak of the same joint, per view,
+    for joints with a peak within ``radius`` px. ``peaks_per_view[v][j]`` (N, >=2) image pixels."""
+    import torch
+
+    from .camera import project
+
+    out = []
+    for v, cam in enumerate(cameras):
+        for pose in np.asarray(joints).reshape(-1, 15, 3):
+            px, depth = project(cam, torch.from_numpy(pose))
+            for j in range(15):
+                peaks = peaks_per_view[v][j]
+                if len(peaks) == 0 or float(depth[j]) <= 0:
+                    continue
+                d = np.linalg.norm(peaks[:, :2] - px[j].numpy()[None], axis=1).min()
+                if d <= radius:
+                    out.append(d)
+    return np.asarray(out)
