@@ -3,7 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-bash scripts/browser.sh
+bash .ci/browser-setup.sh
 bash scripts/fetch.sh
 .venv/bin/ruff check voxeltrack app tests
 .venv/bin/ruff format --check voxeltrack app tests
