@@ -11,6 +11,7 @@ import resource
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -184,6 +185,42 @@ def run(
             num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)
         )
         rows.append(("court 30x17x4 m, 8 views, 10 people, JEN sparse", evaluate(estimator, court_set)))
+    return table(rows)
+
+
+def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int = 20) -> str:
+    """Accuracy on the real rigs the weights were trained on and on real rigs held out of training, with the
+    same held-out scene seed: does the model carry over to a rig it has not seen?"""
+    from .realdata import pizza_demo_session
+    from .rig import fit_space
+    from .synthetic import real_rigs, real_space
+    from .training_run import TRAIN_RIGS
+
+    rows: list[tuple[str, EvalResult]] = []
+    for name, cams in real_rigs(data_dir.parent).items():
+        tag = "trained on" if name in TRAIN_RIGS else "held out"
+        rows.append(
+            (
+                f"{name} rig ({tag}), 4 people",
+                evaluate(estimator, rig_set(name, cams, real_space(name), num_frames=num_frames)),
+            )
+        )
+    if (data_dir / "pizza_demo").is_dir():
+        import tempfile
+
+        from .io.calibration import load_calibration
+
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = pizza_demo_session(data_dir, Path(tmp) / "pizza")
+            cams = load_calibration(folder / "calibration.json").cameras
+        space, _ = fit_space(cams)
+        rows.append(
+            (
+                "pizza rig (held out), 4 people",
+                evaluate(estimator, rig_set("pizza", cams, space, num_frames=num_frames)),
+            )
+        )
+    rows.append(("random rig (held out), 4 people", evaluate(estimator, held_out_set(num_frames=num_frames))))
     return table(rows)
 
 

@@ -109,7 +109,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .train import load_weights
 
         jen, arn, _ = load_weights(args.weights)
-        print(run(PoseEstimator(jen, arn), num_frames=args.frames, threads=args.threads))
+        estimator = PoseEstimator(jen, arn)
+        print(run(estimator, num_frames=args.frames, threads=args.threads))
+        from .training_run import default_shared
+
+        data = default_shared() / "data"
+        if data.is_dir():
+            from .bench3d import generalisation
+
+            print()
+            print(generalisation(estimator, data, num_frames=max(5, args.frames // 2)))
+    if args.what in ("real", "all"):
+        from .realdata import overlay_report, panoptic_demo_session, pizza_demo_session
+        from .training_run import default_shared
+
+        data = default_shared() / "data"
+        out = Path(args.out or "bench-real")
+        for name, make in (("panoptic", panoptic_demo_session), ("pizza", pizza_demo_session)):
+            if (data / f"{name}_demo").is_dir():
+                folder = make(data, out / f"{name}-session")
+                print(overlay_report(folder, out / f"{name}-overlays", weights=args.weights))
     if args.what in ("tracking", "all"):
         from .bench_tracking import main as tracking_main
 
@@ -218,13 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmark tables")
     b.add_argument(
         "what",
-        choices=("3d", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
+        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
         nargs="?",
         default="3d",
     )
     b.add_argument("--frames", type=int, default=30)
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--weights", type=Path, default=None)
+    b.add_argument("--out", default=None, help="where `bench real` writes its sessions and overlay PNGs")
     b.set_defaults(func=cmd_bench)
 
     t = sub.add_parser("train", help="train the 3D networks on synthetic data")

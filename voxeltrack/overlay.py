@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import torch
 
-from .camera import Camera, project
+from .camera import Camera, project, visible
 from .skeleton import BONES
 
 
@@ -27,8 +27,10 @@ def draw_skeletons(
     H, W = out.shape[:2]
     t = thickness or max(1, round(min(H, W) / 250))
     for pose, pid in zip(np.asarray(joints).reshape(-1, 15, 3), np.asarray(ids).reshape(-1), strict=True):
-        pixels, depth = project(camera, torch.from_numpy(np.asarray(pose, dtype=np.float64)))
-        px, ok = pixels.numpy(), depth.numpy() > 0
+        points = torch.from_numpy(np.asarray(pose, dtype=np.float64))
+        pixels, _ = project(camera, points)
+        # Joints far outside the image (or past where the lens model is trusted) are not drawn.
+        px, ok = pixels.numpy(), visible(camera, points, margin=0.25 * max(W, H)).numpy()
         colour = id_bgr(int(pid))
         for a, b in BONES:
             if ok[a] and ok[b]:

@@ -73,3 +73,54 @@ def reprojection_errors(joints: np.ndarray, cameras, peaks_per_view: list[list[n
                 if d <= radius:
                     out.append(d)
     return np.asarray(out)
+
+
+def overlay_report(session_dir: Path, out_dir: Path, *, weights: Path | None = None, min_score: float = 0.3) -> str:
+    """Run a real image session frame by frame through the 2D front end and the 3D stage; write one PNG per
+    view and frame with the projected skeletons, and report people found and the median reprojection error
+    of the projected joints to the 2D heatmap peaks (px, full image)."""
+    import cv2
+
+    from .estimate import PoseEstimator, apply_root_rule
+    from .frontend2d.frontend import find_peaks
+    from .frontend2d.tfpose import TfPoseFrontEnd
+    from .io.session import load_session
+    from .io.video import open_frames
+    from .overlay import draw_skeletons
+    from .train import load_weights
+
+    session = load_session(session_dir)
+    jen, arn, _ = load_weights(weights)
+    estimator = PoseEstimator(jen, arn)
+    frontend = TfPoseFrontEnd()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rig = None
+    lines, errors = [], []
+    with open_frames(session) as frames:
+        for frame, images in frames:
+            hm = apply_root_rule(frontend.process(images, session.cameras).heatmaps.clone())
+            w, h = hm.shape[-1], hm.shape[-2]
+            rig = rig or estimator.rig(session.cameras, session.space, (w, h))
+            est = estimator.estimate(rig, hm)
+            keep = est.poses.scores >= min_score
+            joints = est.poses.joints[keep]
+            ids = np.arange(1, len(joints) + 1)
+            peaks = []
+            for v, cam in enumerate(session.cameras):
+                W, H = cam.image_size
+                per_joint = find_peaks(hm[v].numpy(), threshold=0.3)
+                peaks.append([np.c_[(p[:, 0] + 0.5) * W / w - 0.5, (p[:, 1] + 0.5) * H / h - 0.5] for p in per_joint])
+                picture = draw_skeletons(images[v], cam, joints, ids)
+                cv2.imwrite(str(out_dir / f"frame{frame:04d}_{cam.name}.png"), picture)
+            err = reprojection_errors(joints, session.cameras, peaks, radius=0.05 * max(session.cameras[0].image_size))
+            errors.append(err)
+            lines.append(
+                f"frame {frame}: {len(joints)} people (scores {np.round(est.poses.scores[keep], 2).tolist()}), "
+                f"median reprojection error {np.median(err) if len(err) else float('nan'):.1f} px "
+                f"over {len(err)} joints"
+            )
+    all_err = np.concatenate(errors) if errors else np.zeros(0)
+    lines.append(
+        f"{session.name}: median reprojection error {np.median(all_err):.1f} px over {len(all_err)} joint views"
+    )
+    return "\n".join(lines)
