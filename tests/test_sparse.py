@@ -213,3 +213,10 @@ def test_batch_by_stacking_along_x_with_a_gap_equals_per_sample_convolution():
     out = submanifold_conv3d(torch.cat([a.features, b.features]), table, weight)
     each = [submanifold_conv3d(v.features, neighbour_table(v.coords, v.shape, 3), weight) for v in (a, b)]
     assert torch.allclose(out, torch.cat(each), atol=1e-12)
+
+
+def test_neighbour_table_rejects_repeated_sites():
+    coords = torch.tensor([[1, 2, 3], [0, 0, 0], [1, 2, 3]])
+    for method in ("grid", "sorted"):
+        with pytest.raises(SparseInputError, match="repeated"):
+            neighbour_table(coords, (4, 4, 4), method=method)

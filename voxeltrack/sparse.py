@@ -149,9 +149,14 @@ def neighbour_table(
         method = "grid" if X * Y * Z <= _GRID_MAX_VOXELS else "sorted"
     if method == "grid":
         lookup = torch.full((X * Y * Z,), N, dtype=torch.int64)
-        lookup[base] = torch.arange(N, dtype=torch.int64)
+        rows = torch.arange(N, dtype=torch.int64)
+        lookup[base] = rows
+        if not torch.equal(lookup[base], rows):
+            raise SparseInputError("coords has repeated voxels; each active site must appear once")
         return lookup.index_select(0, query.reshape(-1)).view(query.shape)
     keys, order = torch.sort(base)
+    if bool((keys[1:] == keys[:-1]).any()):
+        raise SparseInputError("coords has repeated voxels; each active site must appear once")
     pos = torch.searchsorted(keys, query).clamp_(max=max(N - 1, 0))  # (N, K)
     if N == 0:
         return query.new_zeros((0, offsets.shape[0]))
