@@ -1,6 +1,6 @@
 """Benchmark of the 2D front end: speed per view-frame, 2D consistency per input size, Re-ID separation.
 
-    python -m voxeltrack.bench_frontend [--data DIR] [--labels FILE] [--repeats N] [--skip-speed]
+    python -m voxeltrack.bench_frontend [--data DIR] [--labels FILE] [--repeats N] [--skip-speed | --speed-only]
 
 Data: the 20 Panoptic demo images (5 HD views x 4 frames; default ``../shared/data/panoptic_demo`` next to
 the repository) and the hand-checked identity labels committed with the tests
@@ -265,6 +265,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--cache", type=Path, default=None, help="model cache (default ~/.cache/voxeltrack)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-speed", action="store_true")
+    parser.add_argument("--speed-only", action="store_true")
     args = parser.parse_args(argv)
     if not (args.data / "camera_parameters.json").is_file():
         raise SystemExit(f"{args.data}: no panoptic_demo data here (camera_parameters.json); pass --data")
@@ -282,6 +283,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     if not args.skip_speed:
         first = next(iter(images))
         speed_table(front_ends, images[first], cameras[first.split("/")[0]], args.repeats)
+    if args.speed_only:
+        return
     consistency_table(front_ends, images, cameras, labels)
     models: dict[str, AppearanceModel] = {
         "colour HSV, stride 8 (default)": ColourAppearance(),

@@ -104,12 +104,8 @@ def test_fetch_package_members_copies_a_member_and_names_a_missing_one(tmp_path)
     wheel = tmp_path / "demo_pkg-0.1-py3-none-any.whl"
     with zipfile.ZipFile(wheel, "w") as zf:
         zf.writestr("demo_pkg/data/file.bin", b"payload")
-        zf.writestr(
-            "demo_pkg-0.1.dist-info/METADATA", "Metadata-Version: 2.1\nName: demo-pkg\nVersion: 0.1\n"
-        )
-        zf.writestr(
-            "demo_pkg-0.1.dist-info/WHEEL", "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n"
-        )
+        zf.writestr("demo_pkg-0.1.dist-info/METADATA", "Metadata-Version: 2.1\nName: demo-pkg\nVersion: 0.1\n")
+        zf.writestr("demo_pkg-0.1.dist-info/WHEEL", "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n")
         zf.writestr("demo_pkg-0.1.dist-info/RECORD", "")
     paths = fetch_package_members(str(wheel), {"file.bin": "data/file.bin"}, tmp_path / "cache")
     assert paths["file.bin"].read_bytes() == b"payload"

@@ -84,9 +84,7 @@ def test_an_image_of_another_size_mid_sequence_is_refused_naming_it(tmp_path):
 
 
 def test_resize_view_keeps_projection_consistent_with_the_pixel_convention():
-    camera = look_at(
-        "c", np.array([3000.0, -2000.0, 1500.0]), np.zeros(3), focal=1100.0, image_size=(1920, 1080)
-    )
+    camera = look_at("c", np.array([3000.0, -2000.0, 1500.0]), np.zeros(3), focal=1100.0, image_size=(1920, 1080))
     image = np.zeros((1080, 1920, 3), np.uint8)
     small, small_camera = resize_view(image, camera, (480, 270))
     assert small.shape == (270, 480, 3) and small_camera.image_size == (480, 270)

@@ -83,9 +83,7 @@ def check_views(images: Sequence[np.ndarray], cameras: Sequence[Camera]) -> None
 
 def add_root_channel(heatmaps: torch.Tensor) -> torch.Tensor:
     """Set the mid_hip channel of (..., 15, h, w) to the max of the hips (the root rule), in place."""
-    heatmaps[..., J["mid_hip"], :, :] = torch.maximum(
-        heatmaps[..., J["l_hip"], :, :], heatmaps[..., J["r_hip"], :, :]
-    )
+    heatmaps[..., J["mid_hip"], :, :] = torch.maximum(heatmaps[..., J["l_hip"], :, :], heatmaps[..., J["r_hip"], :, :])
     return heatmaps
 
 

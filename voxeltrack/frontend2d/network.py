@@ -112,9 +112,7 @@ def load_2d_network(path: str | Path) -> Network2D:
 
 
 def _head(c_in: int, c_mid: int, c_out: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(c_in, c_mid, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c_mid, c_out, 1)
-    )
+    return nn.Sequential(nn.Conv2d(c_in, c_mid, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(c_mid, c_out, 1))
 
 
 def _conv_bn(c_in: int, c_out: int, kernel: int, stride: int = 1, groups: int = 1, act: bool = True):
@@ -209,9 +207,7 @@ class _Root(nn.Module):
 class _Tree(nn.Module):
     """DLA's hierarchical deep aggregation tree (``levels`` deep), as in the reference implementation."""
 
-    def __init__(
-        self, levels: int, c_in: int, c_out: int, stride: int, *, level_root: bool, root_dim: int = 0
-    ):
+    def __init__(self, levels: int, c_in: int, c_out: int, stride: int, *, level_root: bool, root_dim: int = 0):
         super().__init__()
         root_dim = (root_dim or 2 * c_out) + (c_in if level_root else 0)
         self.tree1: nn.Module
@@ -227,9 +223,7 @@ class _Tree(nn.Module):
         self.level_root = level_root
         self.downsample = nn.MaxPool2d(stride, stride) if stride > 1 else None
         self.project = (
-            nn.Sequential(nn.Conv2d(c_in, c_out, 1, bias=False), nn.BatchNorm2d(c_out))
-            if c_in != c_out
-            else None
+            nn.Sequential(nn.Conv2d(c_in, c_out, 1, bias=False), nn.BatchNorm2d(c_out)) if c_in != c_out else None
         )
 
     def forward(self, x: torch.Tensor, children: list[torch.Tensor] | None = None) -> torch.Tensor:
@@ -253,9 +247,7 @@ class DLA34(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         ch = self.LEVEL_CHANNELS
-        self.base = nn.Sequential(
-            nn.Conv2d(3, ch[0], 7, 1, 3, bias=False), nn.BatchNorm2d(ch[0]), nn.ReLU(True)
-        )
+        self.base = nn.Sequential(nn.Conv2d(3, ch[0], 7, 1, 3, bias=False), nn.BatchNorm2d(ch[0]), nn.ReLU(True))
         self.level0 = _conv_relu(ch[0], ch[0], 1)
         self.level1 = _conv_relu(ch[0], ch[1], 2)
         self.level2 = _Tree(1, ch[1], ch[2], 2, level_root=False)
@@ -273,9 +265,7 @@ class DLA34(nn.Module):
 
 
 def _conv_relu(c_in: int, c_out: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(True)
-    )
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(True))
 
 
 class IDAUpNeck(nn.Module):

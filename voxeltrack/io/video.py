@@ -53,9 +53,7 @@ class VideoReader:
         ok, frame = self._cap.read()
         if not ok or frame is None:
             self._next = -1  # position unknown: seek next time
-            raise VoxelTrackError(
-                self.path, f"cannot decode frame {index} (the video reports {self.num_frames})"
-            )
+            raise VoxelTrackError(self.path, f"cannot decode frame {index} (the video reports {self.num_frames})")
         self._next = index + 1
         return frame
 
@@ -93,9 +91,7 @@ class MultiViewFrames:
     Iterating yields ``(i, images)`` for i in 0..num_frames-1. A context manager: ``close`` releases videos.
     """
 
-    def __init__(
-        self, readers: Mapping[str, VideoReader | ImageFolderReader], *, num_frames: int | None = None
-    ):
+    def __init__(self, readers: Mapping[str, VideoReader | ImageFolderReader], *, num_frames: int | None = None):
         self.readers = dict(readers)
         self.names = tuple(self.readers)
         rates = [(r.frame_rate, r.path) for r in self.readers.values() if isinstance(r, VideoReader)]
@@ -138,9 +134,7 @@ class MultiViewFrames:
     def __enter__(self) -> MultiViewFrames:
         return self
 
-    def __exit__(
-        self, kind: type[BaseException] | None, value: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
 
 
