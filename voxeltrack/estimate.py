@@ -41,6 +41,7 @@ from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling
 class EstimatorConfig:
     root_voxel_mm: float = 200.0
     max_pool: int = 32  # largest per-view max-pool factor (see ``pool_factors``)
+    window_passes: int = 2  # ARN step 2, repeated from its own output
     min_views: int = 2
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
@@ -267,5 +268,13 @@ class PoseEstimator:
         cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
         logits, offsets = self.arn.coarse(cubes)
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
-        windows = window_inputs(self.arn, rig.cameras, heatmaps, logits, centers, coarse, rig.space, cfg.min_views)
-        return coarse + self.arn.fine(windows) @ R.T
+        joints = coarse
+        # The window step follows its joint's own blob; repeating it from its own output lets an estimate that
+        # step 1 left near a window's edge walk onto the blob (each pass moves at most half a window).
+        for _ in range(cfg.window_passes):
+            windows = window_inputs(self.arn, rig.cameras, heatmaps, logits, centers, joints, rig.space, cfg.min_views)
+            joints = joints + self.arn.fine(windows) @ R.T
+        # The root is the hips' midpoint (as in the Shelf/Campus protocol and our training skeletons); its input
+        # channel is the hips' max, so ARN's own root estimate sits on a hip as often as between them.
+        joints[:, ROOT] = 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+        return joints
