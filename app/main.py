@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 from fastapi import FastAPI, Request
@@ -101,6 +101,30 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     return app
+
+
+@contextlib.contextmanager
+def serving(settings: Settings) -> Iterator[tuple[str, State]]:
+    """Run the app in a thread of this process (tests, benchmark): ``(base_url, state)``, stopped on exit."""
+    import threading
+    import time
+
+    import uvicorn
+
+    app = create_app(settings)
+    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True, name="uvicorn")
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError(f"the app did not start on {settings.host}:{settings.port}")
+        time.sleep(0.05)
+    try:
+        yield f"http://{settings.host}:{settings.port}", app.state.voxeltrack
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
 
 
 def serve(

@@ -68,12 +68,15 @@ def overlay_rgba(
     if masks is None:
         w, h = image_sizes[v]
         return np.zeros((max(1, round(h * MASK_SCALE)), max(1, round(w * MASK_SCALE)), 4), dtype=np.uint8)
-    P, h, w = masks.shape
-    out = np.zeros((h, w, 4), dtype=np.uint8)
-    for p in range(P):
-        rgb = SELECTED_RGB if selected is not None and int(view.ids[p]) == selected else track_rgb(int(view.ids[p]))
-        out[masks[p], :3] = rgb
-        out[masks[p], 3] = 110
+    colors = track_rgbs(view.ids)  # (P, 3)
+    if selected is not None:
+        colors[view.ids == selected] = SELECTED_RGB
+    # Visible masks of different people overlap only at depth ties; the first person's colour wins there.
+    painted = masks.any(axis=0)  # (h, w)
+    out = np.zeros((*painted.shape, 4), dtype=np.uint8)
+    if len(view):
+        out[..., :3] = colors[masks.argmax(axis=0)]
+        out[..., 3] = np.where(painted, 110, 0)
     return out
 
 
@@ -91,5 +94,10 @@ def blend(picture_rgb: np.ndarray | None, rgba: np.ndarray, size: tuple[int, int
     w, h = size
     base = np.full((h, w, 3), 24, np.uint8) if picture_rgb is None else cv2.resize(picture_rgb, (w, h))
     over = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_NEAREST)
-    alpha = over[..., 3:4].astype(np.float32) / 255.0
-    return (base * (1 - alpha) + over[..., :3] * alpha).astype(np.uint8)
+    painted = over[..., 3] > 0
+    if painted.any():
+        # One alpha for every painted cell (overlay_rgba uses one), so a weighted sum over the painted pixels.
+        a = float(over[painted, 3].max()) / 255.0
+        mixed = cv2.addWeighted(base, 1.0 - a, np.ascontiguousarray(over[..., :3]), a, 0.0)
+        base[painted] = mixed[painted]
+    return base

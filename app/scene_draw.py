@@ -139,20 +139,25 @@ def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit:
     At most ``limit`` voxels, the highest first.
     """
     record = view.record
-    pick = top_voxels(record, limit)
+    index, values = record.voxel_index, record.voxel_value
+    if values.shape[0] > limit:
+        pick = top_voxels(record, limit)
+        index, values, joints = index[pick], values[pick], record.voxel_joint[pick]
+    else:
+        joints = record.voxel_joint
     if joint is not None:
-        pick = pick[record.voxel_joint[pick] == joint]
-    index = record.voxel_index[pick].astype(np.float32)
+        keep = joints == joint
+        index, values = index[keep], values[keep]
+    # Voxel centres straight into the scene frame (space frame, floor at 0, metres) as one multiply-add in
+    # float32: this runs on every frame switch over up to tens of thousands of voxels.
     space = frame.space
-    # Voxel centres straight in the scene frame (space frame, floor at 0), in float32: this is the hot path.
-    lo = (-space.size / 2).astype(np.float32)
-    vs = space.voxel_size.astype(np.float32)
-    shift = np.array([0.0, 0.0, space.size[2] / 2], dtype=np.float32)
-    points = ((index + 0.5) * vs + lo + shift) / 1000.0
-    values = record.voxel_value[pick].astype(np.float32)
-    level = np.clip((values - 0.15) / 0.85, 0.0, 1.0)
-    colors = _TURBO[(level * 255).astype(np.uint8)]
-    return points.astype(np.float32), colors
+    scale = (space.voxel_size / 1000.0).astype(np.float32)
+    offset = ((0.5 * space.voxel_size - space.size / 2 + np.array([0.0, 0.0, space.size[2] / 2])) / 1000.0).astype(
+        np.float32
+    )
+    points = index.astype(np.float32) * scale + offset
+    level = np.clip((values.astype(np.float32) - 0.15) * (255.0 / 0.85), 0.0, 255.0).astype(np.uint8)
+    return points, _TURBO[level]
 
 
 def peak_colors(scores: np.ndarray) -> np.ndarray:

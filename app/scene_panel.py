@@ -50,7 +50,13 @@ class ClientScene:
         self._meta: Any = None
         self._scene_frame: SceneFrame | None = None
         self._frustums: list[Any] = []
-        self._labels: list[Any] = []
+        scene = client.scene
+        self._joints = _Spheres(scene, "/vt/people/joints", on_click=self._on_joint_click)
+        self._peaks = _Spheres(scene, "/vt/peaks", opacity=0.55)
+        self._person_labels = _Labels(scene, "/vt/people/label", anchor="bottom-center")
+        self._peak_labels = _Labels(scene, "/vt/peak_label", anchor="top-center")
+        self._drawn_ids = np.zeros(0, np.int64)  # track id of each person drawn, for clicks
+        self._drawn_J = 15
         self._draw_lock = threading.Lock()
         self._want: int | None = None
         self._busy = False
@@ -264,36 +270,17 @@ class ClientScene:
             return
         sf = self._scene_frame
         assert sf is not None
-        scene = self.client.scene
         sk = skeletons(view, sf, selected=self.selected)
-        J = view.joints.shape[1] if len(view) else 15
+        self._drawn_ids, self._drawn_J = sk.ids, (view.joints.shape[1] if len(view) else 15)
         with self.client.atomic():
-            n = sk.joint_positions.shape[0]
-            joints = scene.add_batched_meshes_simple(
-                "/vt/people/joints",
-                SPHERE_VERTICES,
-                SPHERE_FACES,
-                batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (max(n, 1), 1)),
-                batched_positions=sk.joint_positions if n else np.zeros((1, 3), np.float32),
-                batched_scales=sk.joint_scales if n else np.zeros(1, np.float32),
-                batched_colors=sk.joint_colors if n else np.zeros((1, 3), np.uint8),
-                lod="off",
-                cast_shadow=False,
-                receive_shadow=False,
-                visible=n > 0,
-            )
-            ids = sk.ids
-            joints.on_click(lambda event: self._clicked(ids, J, event.instance_index))
+            self._joints.show(sk.joint_positions, sk.joint_scales, sk.joint_colors)
             if sk.bones.shape[0]:
-                scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
+                self.client.scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
             else:
-                scene.add_line_segments("/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False)
-            for handle in self._labels:
-                handle.remove()
-            self._labels = [
-                scene.add_label(f"/vt/people/label_{k}", text, position=pos, anchor="bottom-center")
-                for k, (text, pos) in enumerate(zip(sk.labels, sk.label_positions, strict=True))
-            ]
+                self.client.scene.add_line_segments(
+                    "/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
+                )
+            self._person_labels.show(sk.labels, sk.label_positions)
             self._draw_voxels(view, sf, meta)
             self._draw_peaks(view, sf)
             self._draw_pictures(view, meta, frame)
@@ -315,31 +302,12 @@ class ClientScene:
         self.client.scene.add_point_cloud("/vt/voxels", points, colors, point_size=size, point_shape="square")
 
     def _draw_peaks(self, view, sf: SceneFrame) -> None:
-        scene = self.client.scene
         peaks = view.record.root_peaks
-        k = peaks.shape[0]
-        show = bool(self.g_peaks.value) and k > 0
-        positions = sf.points(peaks) if k else np.zeros((1, 3), np.float32)
-        scene.add_batched_meshes_simple(
-            "/vt/peaks",
-            SPHERE_VERTICES,
-            SPHERE_FACES,
-            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (positions.shape[0], 1)),
-            batched_positions=positions,
-            batched_scales=np.full(positions.shape[0], PEAK_RADIUS_M, np.float32),
-            batched_colors=peak_colors(view.record.root_scores) if k else np.zeros((1, 3), np.uint8),
-            batched_opacities=np.full(positions.shape[0], 0.55, np.float32),
-            opacity=1.0,
-            lod="off",
-            cast_shadow=False,
-            receive_shadow=False,
-            visible=show,
-        )
-        for i in range(k):
-            label = f"{view.record.root_scores[i]:.2f}"
-            self._labels.append(
-                scene.add_label(f"/vt/peaks_label_{i}", label, position=positions[i], anchor="top-center", visible=show)
-            )
+        show = bool(self.g_peaks.value)
+        k = peaks.shape[0] if show else 0
+        positions = sf.points(peaks[:k])
+        self._peaks.show(positions, np.full(k, PEAK_RADIUS_M, np.float32), peak_colors(view.record.root_scores[:k]))
+        self._peak_labels.show(tuple(f"{v:.2f}" for v in view.record.root_scores[:k]), positions)
 
     def _draw_pictures(self, view, meta, frame: int) -> None:
         """Each camera's frustum shows the view (the session's picture where it has one) with every person's
@@ -351,24 +319,30 @@ class ClientScene:
         sizes = tuple(c.image_size for c in meta.cameras)
         has_pictures = self.state.frame_images.available(self.session)
         for v, (cam, handle) in enumerate(zip(meta.cameras, self._frustums, strict=True)):
+            rgba = overlay_rgba(view, v, sizes, selected=self.selected)
             picture = None
             if has_pictures:
                 with contextlib.suppress(AppError):
                     picture = self.state.frame_images.image(self.session, cam.name, frame, width=PICTURE_WIDTH)[
                         ..., ::-1
                     ]
-            rgba = overlay_rgba(view, v, sizes, selected=self.selected)
-            w, h = cam.image_size
-            handle.image = blend(picture, rgba, (PICTURE_WIDTH, max(1, round(PICTURE_WIDTH * h / w))))
+            # Without a picture the masks alone, at their own resolution (the frustum stretches them).
+            w, h = (PICTURE_WIDTH, max(1, round(PICTURE_WIDTH * cam.image_size[1] / cam.image_size[0])))
+            handle.image = blend(picture, rgba, (w, h) if picture is not None else (rgba.shape[1], rgba.shape[0]))
 
     def _clear(self) -> None:
-        for handle in [*self._frustums, *self._labels]:
+        for handle in self._frustums:
             handle.remove()
-        self._frustums, self._labels = [], []
+        self._frustums = []
+        for pool in (self._joints, self._peaks, self._person_labels, self._peak_labels):
+            pool.clear()
         with contextlib.suppress(Exception):
             self.client.scene.reset()
 
     # --- selection and edits -------------------------------------------------------------------------
+
+    def _on_joint_click(self, event) -> None:
+        self._clicked(self._drawn_ids, self._drawn_J, event.instance_index)
 
     def _clicked(self, ids: np.ndarray, J: int, instance: int | None) -> None:
         if instance is None or not 0 <= instance // J < ids.shape[0]:
@@ -432,6 +406,78 @@ class ClientScene:
     def close(self) -> None:
         self._closed = True
         self._playing.clear()
+
+
+class _Spheres:
+    """A batched mesh of spheres kept across frames: updated in place while the count stays (people rarely
+    come and go), rebuilt when it changes. Creating a viser node costs far more than updating one."""
+
+    def __init__(self, scene, name: str, *, on_click=None, opacity: float | None = None) -> None:
+        self.scene, self.name, self.on_click, self.opacity = scene, name, on_click, opacity
+        self.handle: Any = None
+        self.count = -1
+
+    def show(self, positions: np.ndarray, radii: np.ndarray, colors: np.ndarray) -> None:
+        n = positions.shape[0]
+        if n == 0:
+            if self.handle is not None:
+                self.handle.visible = False
+            return
+        if self.handle is not None and n == self.count:
+            self.handle.batched_positions = positions
+            self.handle.batched_scales = radii
+            self.handle.batched_colors = colors
+            self.handle.visible = True
+            return
+        self.handle = self.scene.add_batched_meshes_simple(
+            self.name,
+            SPHERE_VERTICES,
+            SPHERE_FACES,
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1)),
+            batched_positions=positions,
+            batched_scales=radii,
+            batched_colors=colors,
+            opacity=self.opacity,
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.count = n
+        if self.on_click is not None:
+            self.handle.on_click(self.on_click)
+
+    def clear(self) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+        self.handle, self.count = None, -1
+
+
+class _Labels:
+    """Text labels kept across frames: reused (text and position updated), the unused ones hidden."""
+
+    def __init__(self, scene, prefix: str, *, anchor: str) -> None:
+        self.scene, self.prefix, self.anchor = scene, prefix, anchor
+        self.handles: list[Any] = []
+
+    def show(self, texts: tuple[str, ...], positions: np.ndarray) -> None:
+        for k, (text, position) in enumerate(zip(texts, positions, strict=True)):
+            if k < len(self.handles):
+                h = self.handles[k]
+                if h.text != text:  # each assignment is a message: send only what changed
+                    h.text = text
+                h.position = position
+                h.visible = True
+            else:
+                self.handles.append(
+                    self.scene.add_label(f"{self.prefix}_{k}", text, position=position, anchor=self.anchor)
+                )
+        for h in self.handles[len(texts) :]:
+            h.visible = False
+
+    def clear(self) -> None:
+        for h in self.handles:
+            h.remove()
+        self.handles = []
 
 
 def viser_icon(name: str):

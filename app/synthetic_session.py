@@ -143,16 +143,18 @@ def _voxel_cloud(rng: np.random.Generator, space: Space, points: np.ndarray, cou
     """``count`` distinct voxel indices (N, 3) in a Gaussian cloud around ``points`` (M, 3) world mm, with
     the point each was drawn around (N,) and the distance to it (N,) mm; the cloud widens until it is full."""
     shape = np.asarray(space.shape)
-    spread = 1.5 * float(space.voxel_size.max())
+    # Wide enough at the first try for ~count / M voxels around each point.
+    spread = float(space.voxel_size.max()) * max(1.5, 0.6 * (count / max(1, points.shape[0])) ** (1 / 3))
     for _ in range(12):
         pick = rng.integers(0, points.shape[0], size=count * 3)
         centers = points[pick] + rng.normal(0, spread, size=(count * 3, 3))
         index = np.clip(np.round(space.world_to_index(centers)), 0, shape - 1).astype(np.int64)
-        index, first = np.unique(index, axis=0, return_index=True)
-        if index.shape[0] >= count or spread > 4000:
+        # Distinct voxels by their flat index: a 1-D unique is ~50x faster than np.unique(axis=0).
+        _, first = np.unique(np.ravel_multi_index(index.T, tuple(shape)), return_index=True)
+        if first.shape[0] >= count or spread > 4000:
             break
         spread *= 1.5
-    keep = rng.permutation(index.shape[0])[:count]
-    index, nearest = index[keep], pick[first[keep]]
+    keep = first[rng.permutation(first.shape[0])[:count]]
+    index, nearest = index[keep], pick[keep]
     dist = np.linalg.norm(space.index_to_world(index.astype(np.float64)) - points[nearest], axis=1)
     return index, nearest, dist

@@ -34,7 +34,7 @@ def _download(data: bytes, media_type: str, filename: str) -> Response:
     )
 
 
-def _scratch(state: AppState, write: Callable[[Path], None]) -> Path:
+def _scratch(state: AppState, write: Callable[[Path], object]) -> Path:
     work = state.workspace.new_upload_dir()
     try:
         write(work / "out")

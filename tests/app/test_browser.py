@@ -86,6 +86,8 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
     with live_server(tmp_path / "sessions", runner=RUNNER) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+        # Software WebGL on two busy cores can take tens of seconds to bring the scene's page up.
+        page.set_default_timeout(90_000)
         external: list[str] = []
         page.on(
             "request",
