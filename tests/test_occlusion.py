@@ -16,9 +16,7 @@ SIZE = (1032, 776)
 
 def _camera() -> Camera:
     # At the origin, 1.2 m high, looking along +x at people standing on the x axis.
-    return look_at(
-        "c", np.array([0.0, 0.0, 1200.0]), np.array([5000.0, 0.0, 1200.0]), focal=800, image_size=SIZE
-    )
+    return look_at("c", np.array([0.0, 0.0, 1200.0]), np.array([5000.0, 0.0, 1200.0]), focal=800, image_size=SIZE)
 
 
 def _poses(*centres: tuple[float, float]) -> Poses3D:
@@ -28,9 +26,7 @@ def _poses(*centres: tuple[float, float]) -> Poses3D:
 
 def testproject_views_matches_camera_project():
     K = np.array([[900.0, 0.0, 500.0], [0.0, 880.0, 390.0], [0.0, 0.0, 1.0]])
-    distorted = Camera(
-        "d", K=K, R=_camera().R, t=_camera().t, image_size=SIZE, dist=[-0.2, 0.05, 1e-3, -2e-3, 0.01]
-    )
+    distorted = Camera("d", K=K, R=_camera().R, t=_camera().t, image_size=SIZE, dist=[-0.2, 0.05, 1e-3, -2e-3, 0.01])
     points = np.random.default_rng(0).normal(size=(50, 3)) * 800 + np.array([4000.0, 0.0, 1000.0])
     pixels, depth, _ = project_views([_camera(), distorted], points)
     for v, cam in enumerate([_camera(), distorted]):

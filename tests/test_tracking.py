@@ -66,14 +66,17 @@ def test_track_missed_for_max_missed_frames_can_still_be_matched():
     assert links.ids.tolist() == [1]
 
 
-def test_location_cost_is_normalised_per_track():
-    tracker = Tracker()
-    tracker.update(0, _poses((0.0, 0.0), (3000.0, 0.0)))
-    links = tracker.update(1, _poses((100.0, 0.0), (3100.0, 0.0)))
+def test_location_cost_is_distance_over_gate_or_over_the_tracks_farthest_pose():
+    by_gate, by_max = Tracker(TrackerConfig(gate_mm=500.0)), Tracker(TrackerConfig(location_norm="max"))
+    for tracker in (by_gate, by_max):
+        tracker.update(0, _poses((0.0, 0.0), (3000.0, 0.0)))
+    links = by_gate.update(1, _poses((100.0, 0.0), (3100.0, 0.0)))
+    np.testing.assert_allclose(links.location_cost, np.minimum(links.location_distance / 500.0, 1.0))
+    links = by_max.update(1, _poses((100.0, 0.0), (3100.0, 0.0)))
     np.testing.assert_allclose(links.location_cost.max(axis=1), 1.0)
-    np.testing.assert_allclose(
-        links.location_cost, links.location_distance / links.location_distance.max(1)[:, None]
-    )
+    np.testing.assert_allclose(links.location_cost, links.location_distance / links.location_distance.max(1)[:, None])
+    with pytest.raises(ValueError, match="valid: gate, max"):
+        TrackerConfig(location_norm="softmax")
 
 
 def test_appearance_decides_between_equally_near_poses():

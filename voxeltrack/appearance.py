@@ -50,9 +50,7 @@ def sample_features(
     grid = torch.stack([normalized_pixels(c, pixels_t[v]) for v, c in enumerate(cameras)])  # (V, P, 2)
     grid = grid.to(feature_maps.dtype)[:, None]  # (V, 1, P, 2)
     with torch.no_grad():
-        sampled = F.grid_sample(
-            feature_maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )
+        sampled = F.grid_sample(feature_maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     sampled = sampled[:, :, 0] * seen[:, None].to(sampled.dtype)  # (V, d, P)
     return sampled.permute(2, 0, 1).to(torch.float32).numpy().copy()  # (P, V, d)
 
@@ -69,9 +67,7 @@ def fuse(features: np.ndarray | None, weights: np.ndarray) -> np.ndarray | None:
     features = np.asarray(features, dtype=np.float32)
     weights = np.asarray(weights, dtype=np.float32)
     if features.ndim != 3 or weights.shape != features.shape[:2]:
-        raise ValueError(
-            f"features must be (P, V, d) and weights (P, V); got {features.shape} and {weights.shape}"
-        )
+        raise ValueError(f"features must be (P, V, d) and weights (P, V); got {features.shape} and {weights.shape}")
     if np.any(weights < 0):
         raise ValueError("reliability weights must be non-negative")
     seen = np.any(features != 0, axis=-1)  # (P, V)

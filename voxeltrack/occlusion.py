@@ -72,6 +72,28 @@ def _nan_to_none(array: np.ndarray, decimals: int = 3) -> list:
     return out.tolist()
 
 
+# Stacked camera parameters per rig, reused across frames (stacking costs as much as projecting). Each entry
+# holds its cameras, so their ids cannot be reused by other objects while the entry lives.
+_STACKED: dict[tuple[int, ...], tuple[tuple[Camera, ...], tuple[np.ndarray, ...]]] = {}
+
+
+def _stacked(cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
+    """R (V, 3, 3), t (V, 3), K (V, 3, 3) and distortion (V, 5, 1) of a rig."""
+    key = tuple(id(c) for c in cameras)
+    hit = _STACKED.get(key)
+    if hit is None:
+        arrays = (
+            np.stack([c.R for c in cameras]),
+            np.stack([c.t for c in cameras]),
+            np.stack([c.K for c in cameras]),
+            np.stack([c.dist for c in cameras])[:, :, None],
+        )
+        if len(_STACKED) >= 16:
+            _STACKED.clear()
+        hit = _STACKED[key] = (tuple(cameras), arrays)
+    return hit[1]
+
+
 def project_views(cameras: Sequence[Camera], points_world: np.ndarray):
     """``camera.project`` in numpy for all views at once: points (N, 3) world mm -> pixels (V, N, 2), depth
     (V, N) mm, and whether each point is in the trusted field of view (V, N) (``camera.visible``'s test, less
@@ -81,10 +103,7 @@ def project_views(cameras: Sequence[Camera], points_world: np.ndarray):
     per-operation overhead makes ``project`` about 0.1 ms per view for a handful of points, which alone would
     exceed this stage's budget.
     """
-    R = np.stack([c.R for c in cameras])  # (V, 3, 3)
-    t = np.stack([c.t for c in cameras])  # (V, 3)
-    K = np.stack([c.K for c in cameras])  # (V, 3, 3)
-    dist = np.stack([c.dist for c in cameras])[:, :, None]  # (V, 5, 1)
+    R, t, K, dist = _stacked(cameras)
     points_cam = points_world @ R.transpose(0, 2, 1) + t[:, None]  # (V, N, 3)
     depth = points_cam[..., 2]
     z = np.maximum(depth, 1e-6)

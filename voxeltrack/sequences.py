@@ -55,14 +55,13 @@ class SequenceConfig:
     # The estimator.
     joint_noise_mm: float = 10.0  # per axis, so ~16 mm mean joint error
     miss_rate: float = 0.005
-    hidden_miss_rate: float = (
-        0.15  # extra miss probability when fewer than two views see >= half of the person
-    )
+    hidden_miss_rate: float = 0.15  # extra miss probability when fewer than two views see half of the person
+    hidden_miss_persist: float = 0.7  # a missed person still hidden stays missed next frame with this probability
     ghost_rate: float = 0.01  # per frame: a ghost pose appears between two people, for 1-4 frames
     # Appearance.
     feature_dim: int = 64
-    appearance_similarity: float = 0.5  # expected cosine between two people's Re-ID vectors
-    feature_noise: float = 0.12  # per component and feature-map cell
+    appearance_similarity: float = 0.7  # expected cosine between two people's Re-ID vectors: similar clothes
+    feature_noise: float = 0.2  # per component and feature-map cell (a fused feature keeps cos ~0.87 to its own)
     feature_scale: float = 1 / 8  # feature map cells per image pixel
 
 
@@ -147,6 +146,12 @@ def _rotate_z(points: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return out
 
 
+# Walkers steer away from anyone nearer than _PERSONAL_MM and never come closer than _MIN_GAP_MM (root to root,
+# about shoulder width: people pass and stand side by side, they do not walk through each other).
+_PERSONAL_MM = 1000.0
+_MIN_GAP_MM = 420.0
+
+
 def _walk(config: SequenceConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Floor positions (T, N, 2) mm and headings (T, N) radians of everyone."""
     T, N, dt = config.num_frames, config.num_people, 1.0 / config.fps
@@ -156,7 +161,11 @@ def _walk(config: SequenceConfig, rng: np.random.Generator) -> tuple[np.ndarray,
     def waypoint() -> np.ndarray:
         return rng.uniform(-inner, inner, 2)
 
-    pos = np.stack([waypoint() for _ in range(N)])
+    pos = np.zeros((N, 2))
+    for i in range(N):  # start apart: nobody stands inside anybody
+        pos[i] = waypoint()
+        while i and np.linalg.norm(pos[:i] - pos[i], axis=1).min() < 800.0:
+            pos[i] = waypoint()
     heading = rng.uniform(-np.pi, np.pi, N)
     target = np.stack([waypoint() for _ in range(N)])
     speed_pref = rng.uniform(*config.speed_mm_s, N)
@@ -164,6 +173,7 @@ def _walk(config: SequenceConfig, rng: np.random.Generator) -> tuple[np.ndarray,
     wait = np.zeros(N, dtype=np.int64)  # frames left standing
     partner = np.full(N, -1)  # who a person walks to meet
     away = np.zeros(N, dtype=np.int64)  # 1: walking out of the space, 2: walking back in
+    since = np.zeros(N, dtype=np.int64)  # frames spent on the current target
 
     out_pos = np.zeros((T, N, 2))
     out_heading = np.zeros((T, N))
@@ -173,15 +183,32 @@ def _walk(config: SequenceConfig, rng: np.random.Generator) -> tuple[np.ndarray,
                 wait[i] -= 1
                 continue
             step = target[i] - pos[i]
-            if np.linalg.norm(step) < 150.0:
-                _next_behaviour(i, config, rng, pos, target, wait, partner, away, waypoint)
+            since[i] += 1
+            if np.linalg.norm(step) < 150.0 or since[i] > 15 * config.fps:  # there, or stuck behind others
+                if np.linalg.norm(step) >= 150.0 and partner[i] >= 0:
+                    partner[partner[i]] = partner[i] = -1  # a meeting that cannot happen is called off
+                    target[i] = waypoint()
+                else:
+                    _next_behaviour(i, config, rng, pos, target, wait, partner, away, waypoint)
+                since[i] = 0
                 continue
-            desired = np.arctan2(step[1], step[0])
+            # Steer to the target and away from anyone within a metre; slow down behind people.
+            offsets = pos[i] - np.delete(pos, i, axis=0)  # (N - 1, 2)
+            gaps = np.linalg.norm(offsets, axis=1)
+            close = gaps < _PERSONAL_MM
+            push = (offsets[close] / gaps[close, None] * (1 - gaps[close, None] / _PERSONAL_MM)).sum(axis=0)
+            direction = step / np.linalg.norm(step) + 1.5 * push
+            desired = np.arctan2(direction[1], direction[0])
             turn = (desired - heading[i] + np.pi) % (2 * np.pi) - np.pi
             max_turn = np.deg2rad(360.0) * dt  # a full turn per second at most: turning round takes ~0.5 s
             heading[i] += np.clip(turn, -max_turn, max_turn) + rng.normal(0, np.deg2rad(4.0))
             speed[i] += 0.1 * (speed_pref[i] - speed[i]) + rng.normal(0, 40.0)
-            pos[i] += np.array([np.cos(heading[i]), np.sin(heading[i])]) * max(speed[i], 200.0) * dt
+            forward = np.array([np.cos(heading[i]), np.sin(heading[i])])
+            ahead = (-offsets @ forward > 0.5 * gaps) & (gaps < 2 * _MIN_GAP_MM)
+            brake = np.clip((gaps[ahead].min() - _MIN_GAP_MM) / _MIN_GAP_MM, 0.0, 1.0) if ahead.any() else 1.0
+            moved = pos[i] + forward * max(speed[i], 200.0) * brake * dt
+            if np.linalg.norm(np.delete(pos, i, axis=0) - moved, axis=1).min(initial=np.inf) >= _MIN_GAP_MM:
+                pos[i] = moved
         out_pos[t] = pos
         out_heading[t] = heading
     return out_pos, out_heading
@@ -194,7 +221,7 @@ def _next_behaviour(i, config, rng, pos, target, wait, partner, away, waypoint) 
     if partner[i] >= 0:  # arrived at a meeting spot: stand until the partner is there too, then a while more
         j = partner[i]
         if partner[j] == i and np.linalg.norm(target[j] - pos[j]) < 150.0:
-            stand = int(rng.uniform(*config.meet_seconds) * fps)
+            stand = int(rng.uniform(*config.meet_seconds) * fps)  # (the partner's own clock restarts too)
             wait[i] = wait[j] = stand
             partner[i] = partner[j] = -1
             target[i], target[j] = waypoint(), waypoint()
@@ -222,9 +249,7 @@ def _next_behaviour(i, config, rng, pos, target, wait, partner, away, waypoint) 
             j = min(free, key=lambda k: np.linalg.norm(pos[k] - pos[i]))
             mid = np.clip((pos[i] + pos[j]) / 2, -(half - 800.0), half - 800.0)
             side = rng.uniform(-np.pi, np.pi)
-            offset = np.array([np.cos(side), np.sin(side)]) * rng.uniform(
-                250.0, 320.0
-            )  # shoulder to shoulder
+            offset = np.array([np.cos(side), np.sin(side)]) * rng.uniform(250.0, 320.0)  # shoulder to shoulder
             target[i], target[j] = mid + offset, mid - offset
             partner[i], partner[j] = j, i
             return
@@ -258,26 +283,28 @@ def make_sequence(config: SequenceConfig | None = None, *, seed: int = 0) -> Tra
 
     detections, people = [], []
     ghosts: list[tuple[int, np.ndarray]] = []  # (frames left, pose)
+    missed = np.zeros(N, dtype=bool)  # who the estimator missed in the previous frame
     for t in range(T):
         present = np.flatnonzero(inside[t])
         hidden = _mostly_hidden(positions[t, present], cameras)
-        p_miss = config.miss_rate + config.hidden_miss_rate * hidden
-        kept = present[rng.uniform(size=len(present)) >= p_miss]
+        # An estimator loses a hidden person for a while, not for single frames: misses persist while hidden.
+        p_miss = config.miss_rate + hidden * np.where(
+            missed[present], config.hidden_miss_persist, config.hidden_miss_rate
+        )
+        dropped = rng.uniform(size=len(present)) < p_miss
+        missed[:] = False
+        missed[present[dropped]] = True
+        kept = present[~dropped]
         joints = positions[t, kept] + rng.normal(0, config.joint_noise_mm, (len(kept), NUM_JOINTS, 3))
         if rng.uniform() < config.ghost_rate:
             # Ghosts of a volumetric estimator appear where two people's rays cross: between neighbours.
             roots = positions[t, present, J["mid_hip"], :2]
             near = [
-                (a, b)
-                for a in range(len(present))
-                for b in range(a)
-                if np.linalg.norm(roots[a] - roots[b]) < 2000.0
+                (a, b) for a in range(len(present)) for b in range(a) if np.linalg.norm(roots[a] - roots[b]) < 2000.0
             ]
             if near:
                 a, b = near[rng.integers(len(near))]
-                ghosts.append(
-                    (int(rng.integers(1, 5)), (positions[t, present[a]] + positions[t, present[b]]) / 2)
-                )
+                ghosts.append((int(rng.integers(1, 5)), (positions[t, present[a]] + positions[t, present[b]]) / 2))
         ghost_poses = [g + rng.normal(0, 3 * config.joint_noise_mm, g.shape) for _, g in ghosts]
         ghosts = [(n - 1, g) for n, g in ghosts if n > 1]
         all_joints = np.concatenate([joints, *[g[None] for g in ghost_poses]], axis=0)
@@ -315,9 +342,7 @@ _DISTAL_RADIUS_MM = {
     "knee": 80.0,
     "ankle": 60.0,
 }
-_BONE_RADIUS_MM = np.array(
-    [_DISTAL_RADIUS_MM[JOINTS[b].removeprefix("l_").removeprefix("r_")] for _, b in BONES]
-)
+_BONE_RADIUS_MM = np.array([_DISTAL_RADIUS_MM[JOINTS[b].removeprefix("l_").removeprefix("r_")] for _, b in BONES])
 _HEAD_RADIUS_MM = 110.0
 
 

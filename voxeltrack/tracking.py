@@ -3,10 +3,11 @@
 The paper's tracker (section "Tracking Framework"), frame by frame:
 
 - Costs between the active tracks (rows) and this frame's poses (columns). Location: the euclidean distance of
-  the track's last pose to each pose, mean over the 15 joints, mm, divided per track by its largest distance
-  to this frame's poses (the paper's per-tracklet normalisation: 0 = where the track was, 1 = the farthest
-  pose). Appearance: cosine distance ``1 - cos`` between the track's Re-ID feature and the pose's fused
-  feature. Final cost: the mean of the two (location alone where a feature is missing on either side).
+  the track's last pose to each pose, mean over the 15 joints, mm, normalised to [0, 1] (by default divided
+  by the one-frame gate; ``location_norm="max"``: per track by its largest distance to this frame's poses,
+  the paper's words taken literally; see ``LOCATION_NORMS``). Appearance: cosine distance ``1 - cos``
+  between the track's Re-ID feature and the pose's fused feature. Final cost: the mean of the two (location
+  alone where a feature is missing on either side).
 - Hungarian assignment (scipy's ``linear_sum_assignment``). Pairs beyond the gate get a large finite cost
   (scipy raises on infeasible ``inf`` matrices) and are dropped afterwards: "rejected by the gate". The gate
   is a mean-joint distance that grows with the frames the track went unseen, since its person kept walking.
@@ -29,6 +30,13 @@ from .appearance import fuse
 from .occlusion import Occlusion, _nan_to_none
 from .poses import Poses3D
 
+# How a track's distances to this frame's poses become costs in [0, 1]: divided by ``gate_mm`` (1 at the
+# one-frame gate and beyond), or by the track's largest distance to this frame's poses (the literal reading of
+# the paper's per-tracklet normalisation). Measured on the synthetic sequences (bench_tracking): "max" makes a
+# 400 mm error cost about as much as 40 mm when someone stands at the far wall, so next to appearance the
+# location hardly counts; dividing by each track's grown gate instead favours stale tracks.
+LOCATION_NORMS = ("gate", "max")
+
 # Cost of a pair outside the gate: larger than any sum of real costs (each is at most 1.5), yet finite.
 _FORBIDDEN = 1e6
 
@@ -46,7 +54,7 @@ class TrackerConfig:
     ``use_appearance`` / ``use_location``: which cues enter the cost. Without location, a pair whose
     appearance is unknown (no feature on either side) still falls back to its location cost.
     ``use_occlusion``: fuse per-view features with the occlusion weights; otherwise with equal weights over
-    the views that see the root (the paper's "just adding them").
+    the views that see the root (the paper's "just adding them"). ``location_norm``: see ``LOCATION_NORMS``.
     """
 
     gate_mm: float = 500.0
@@ -56,14 +64,15 @@ class TrackerConfig:
     use_appearance: bool = True
     use_occlusion: bool = True
     use_location: bool = True
+    location_norm: str = "gate"
 
     def __post_init__(self) -> None:
+        if self.location_norm not in LOCATION_NORMS:
+            raise ValueError(f"unknown location_norm {self.location_norm!r}; valid: {', '.join(LOCATION_NORMS)}")
         if not (self.use_appearance or self.use_location):
             raise ValueError("the tracker needs at least one cue: use_appearance or use_location")
         if self.gate_mm <= 0 or self.gate_growth_mm < 0:
-            raise ValueError(
-                f"gate_mm must be > 0 and gate_growth_mm >= 0, got {self.gate_mm}, {self.gate_growth_mm}"
-            )
+            raise ValueError(f"gate_mm must be > 0 and gate_growth_mm >= 0, got {self.gate_mm}, {self.gate_growth_mm}")
         if self.max_missed < 0:
             raise ValueError(f"max_missed must be >= 0, got {self.max_missed}")
         if not 0.0 <= self.momentum <= 1.0:
@@ -76,7 +85,7 @@ class Links:
     the frame's poses (P). Distances in mm, costs unitless.
 
     ``ids`` (P,): the track id each pose got. ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the
-    per-track normalised distance, ``appearance_cost`` (T, P) cosine distance (NaN where a feature is missing;
+    normalised distance, ``appearance_cost`` (T, P) cosine distance (NaN where a feature is missing;
     None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
     the pair was allowed, ``gate_mm`` (T,) each track's gate. ``matched`` / ``rejected``: (track id, pose
     index) pairs the assignment kept / proposed beyond the gate; ``created`` / ``retired``: track ids.
@@ -182,11 +191,14 @@ class Tracker:
             distance = np.linalg.norm(last[:, None] - poses.joints[None], axis=-1).mean(axis=-1)  # (T, P) mm
         else:
             distance = np.zeros((T, P))
-        row_max = distance.max(axis=1, keepdims=True) if P else np.ones((T, 1))
-        location_cost = distance / np.where(row_max > 0, row_max, 1.0)  # (T, P) in [0, 1]
         gap = np.array([frame - t.last_frame for t in tracks], dtype=np.float64)  # (T,) >= 1
         gate_mm = cfg.gate_mm + cfg.gate_growth_mm * np.maximum(gap - 1, 0)
         gate = distance <= gate_mm[:, None]  # (T, P)
+        if cfg.location_norm == "gate":
+            location_cost = np.minimum(distance / cfg.gate_mm, 1.0)  # (T, P): 1 at the one-frame gate
+        else:
+            row_max = distance.max(axis=1, keepdims=True) if P else np.ones((T, 1))
+            location_cost = distance / np.where(row_max > 0, row_max, 1.0)  # (T, P): 1 at the farthest pose
 
         appearance_cost = None
         if cfg.use_appearance:
@@ -280,8 +292,7 @@ class Tracker:
             if self.config.use_occlusion and occlusion is not None:
                 if occlusion.weights.shape != view_features.shape[:2]:
                     raise ValueError(
-                        f"occlusion weights {occlusion.weights.shape} do not match features "
-                        f"{view_features.shape[:2]}"
+                        f"occlusion weights {occlusion.weights.shape} do not match features {view_features.shape[:2]}"
                     )
                 weights = occlusion.weights
             else:

@@ -1,0 +1,151 @@
+"""The paper's tracking ablation (Table 5) on synthetic sequences: which cues the tracker may use.
+
+Rows: 3D poses only (location); Re-ID features fused with equal view weights; Re-ID fused with the occlusion
+weights; everything. Each row tracks the same sequences (``sequences.make_sequence``: crowded, low cameras,
+similar-looking people, crossings, meetings, short exits, missed people and ghost poses) and is scored with
+per-joint CLEAR MOT (``metrics.tracking_scores``). "ms / frame" times what a row does per frame once the
+feature maps exist: sampling Re-ID features, occlusion reasoning, fusing and linking.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from .appearance import sample_features
+from .metrics import TrackingScores, tracking_scores
+from .occlusion import occlusion
+from .sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
+from .skeleton import ROOT
+from .tracking import Tracker, TrackerConfig
+
+ROWS: dict[str, TrackerConfig] = {
+    "3D poses": TrackerConfig(use_appearance=False, use_occlusion=False, use_location=True),
+    "Re-ID": TrackerConfig(use_appearance=True, use_occlusion=False, use_location=False),
+    "Re-ID + occlusion": TrackerConfig(use_appearance=True, use_occlusion=True, use_location=False),
+    "Re-ID + occlusion + 3D poses": TrackerConfig(use_appearance=True, use_occlusion=True, use_location=True),
+    # The same with the paper's per-track normalisation read literally (see tracking.LOCATION_NORMS).
+    "all, location / track max": TrackerConfig(location_norm="max"),
+}
+
+
+@dataclass(frozen=True)
+class AblationRow:
+    """One row: its scores, and the mean and median time per frame (ms); the median is what a shared machine
+    can measure reliably, the mean what a quiet one would report."""
+
+    name: str
+    scores: TrackingScores
+    ms_mean: float
+    ms_median: float
+
+
+def _step(tracker: Tracker, t: int, sequence: TrackingSequence, maps: torch.Tensor | None) -> np.ndarray:
+    """One frame of one row: sample Re-ID features and reason about occlusion if the row uses them, then link."""
+    config = tracker.config
+    poses = sequence.detections[t]
+    view_features = occ = None
+    if config.use_appearance and maps is not None:
+        view_features = sample_features(maps, sequence.cameras, poses.joints[:, ROOT])
+        if config.use_occlusion:
+            occ = occlusion(poses, sequence.cameras)
+    return tracker.update(t, poses, view_features=view_features, occlusion=occ).ids
+
+
+def track_rows(
+    sequence: TrackingSequence, rows: dict[str, TrackerConfig]
+) -> dict[str, tuple[list[np.ndarray], np.ndarray]]:
+    """Track one sequence with every row's configuration in lockstep, so each frame's feature maps are rendered
+    once and dropped after: per row, the predicted ids per frame and the ms each frame took (T,)."""
+    trackers = {name: Tracker(config) for name, config in rows.items()}
+    ids: dict[str, list[np.ndarray]] = {name: [] for name in rows}
+    ms: dict[str, list[float]] = {name: [] for name in rows}
+    needs_maps = any(config.use_appearance for config in rows.values())
+    for t in range(sequence.num_frames):
+        maps = render_feature_maps(sequence, t) if needs_maps else None
+        for name, tracker in trackers.items():
+            start = time.perf_counter()
+            ids[name].append(_step(tracker, t, sequence, maps))
+            ms[name].append(1000.0 * (time.perf_counter() - start))
+    return {name: (ids[name], np.asarray(ms[name])) for name in rows}
+
+
+def score(sequence: TrackingSequence, ids: list[np.ndarray]) -> TrackingScores:
+    """Per-joint CLEAR MOT of predicted ids (one array per frame, aligned with the detections)."""
+    gts = [sequence.gt(t) for t in range(sequence.num_frames)]
+    return tracking_scores([g[0] for g in gts], [g[1] for g in gts], ids, [d.joints for d in sequence.detections])
+
+
+def run_ablation(
+    seed: int = 0,
+    *,
+    num_sequences: int = 1,
+    sequence: SequenceConfig | None = None,
+    rows: dict[str, TrackerConfig] | None = None,
+) -> list[AblationRow]:
+    """Track ``num_sequences`` sequences (seeds ``seed``, ``seed + 1``, ...) with every row's configuration.
+
+    Scores are pooled over sequences: MOTA and IDF1 averaged (over sequences and joints), ID switches summed;
+    times over all frames.
+    """
+    rows = rows or ROWS
+    seq_config = sequence or SequenceConfig()
+    results: dict[str, list[tuple[TrackingScores, np.ndarray]]] = {name: [] for name in rows}
+    for k in range(num_sequences):
+        seq = make_sequence(seq_config, seed=seed + k)
+        for name, (ids, ms) in track_rows(seq, rows).items():
+            results[name].append((score(seq, ids), ms))
+    table = []
+    for name, runs in results.items():
+        scores = [s for s, _ in runs]
+        pooled = replace(
+            scores[0],
+            mota=float(np.mean([s.mota for s in scores])),
+            idf1=float(np.mean([s.idf1 for s in scores])),
+            id_switches=int(sum(s.id_switches for s in scores)),
+            misses=int(sum(s.misses for s in scores)),
+            false_positives=int(sum(s.false_positives for s in scores)),
+            num_objects=int(sum(s.num_objects for s in scores)),
+        )
+        ms = np.concatenate([m for _, m in runs])
+        table.append(AblationRow(name, pooled, ms_mean=float(ms.mean()), ms_median=float(np.median(ms))))
+    return table
+
+
+def format_table(table: list[AblationRow]) -> str:
+    lines = [
+        f"{'cues':<30} {'MOTA':>7} {'IDF1':>7} {'ID sw':>6} {'ms mean':>8} {'ms median':>10}",
+        "-" * 73,
+    ]
+    for row in table:
+        s = row.scores
+        mota, idf1 = 100 * s.mota, 100 * s.idf1
+        lines.append(
+            f"{row.name:<30} {mota:7.2f} {idf1:7.2f} {s.id_switches:6d} {row.ms_mean:8.2f} {row.ms_median:10.2f}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="Tracking ablation (the paper's Table 5) on synthetic sequences")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sequences", type=int, default=1, help="number of sequences (seeds seed, seed+1, ...)")
+    parser.add_argument("--people", type=int, default=10)
+    parser.add_argument("--frames", type=int, default=500)
+    args = parser.parse_args(argv)
+    config = SequenceConfig(num_people=args.people, num_frames=args.frames)
+    torch.set_num_threads(1)  # the per-frame work is tiny; threads only add overhead
+    table = run_ablation(args.seed, num_sequences=args.sequences, sequence=config)
+    print(
+        f"{args.sequences} sequence(s) x {args.frames} frames at {config.fps:g} fps, {args.people} people, "
+        f"{config.num_cameras} cameras, seed {args.seed}"
+    )
+    print(format_table(table))
+
+
+if __name__ == "__main__":
+    main()
