@@ -1,13 +1,14 @@
 """Synthetic multi-frame scenes for tracking: people walking, crossing, meeting, leaving and coming back.
 
 World frame: z up, floor at z = 0, mm; the capture space is the square ``|x|, |y| <= space_mm / 2``. People
-steer towards waypoints with a turn-rate limit and a jittered speed (a smooth random walk); at a waypoint they
-pick the next behaviour: walk elsewhere, meet someone (both walk to spots side by side and stand there), or
-step just outside the space and come back. Who is inside the space is the ground truth; the estimator sees
-only them.
+steer towards waypoints with a turn-rate limit and a jittered speed (a smooth random walk), swerving round
+each other and never closer than shoulder distance; at a waypoint they pick the next behaviour: walk
+elsewhere, meet someone (both walk to spots side by side and stand there), or step just outside the space and
+come back within a second. Who is inside the space is the ground truth; the estimator sees only them.
 
 What the tracker gets imitates an estimator: every joint with Gaussian noise, people missed now and then (more
-often when hidden in most views), and short-lived ghost poses between people. Appearance: each person has a
+often, and for runs of frames, when hidden in most views), and short-lived ghost poses between neighbours, which
+sample whatever Re-ID feature lies at their root. Appearance: each person has a
 unit Re-ID vector, all sharing a common component (similar-ish people); per view, the feature map paints each
 person's rough silhouette (capsules around the projected bones) with that vector plus noise, far to near, so a
 nearer person really overwrites a hidden one and the hidden one's sampled feature is corrupted.

@@ -47,7 +47,8 @@ class TrackerConfig:
 
     ``gate_mm``: largest distance at which a track last seen in the previous frame may take a pose. People
     walk at most ~2 m/s and the estimate's joints move ~20 mm frame to frame, so at 25-60 fps the true pose is
-    within ~100 mm; 500 mm leaves room for bad joints while refusing the far side of the room.
+    within ~100 mm (synthetic sequences at 25 fps: median 51, max 125 mm; the nearest other person is never
+    under 440 mm); 500 mm leaves room for bad joints while refusing most neighbours.
     ``gate_growth_mm``: added per further frame a track went unseen (100 mm per frame ~ 2.5 m/s at 25 fps).
     ``max_missed``: a track unmatched for more than this many frames is retired (the paper's 30).
     ``momentum``: weight of the old feature in the track's appearance update (FairMOT's 0.9).
