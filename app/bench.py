@@ -5,7 +5,8 @@ synthetic session and results store of that size (``app.synthetic_session``), se
 headless Chromium (as the browser test does) and prints a table. The frame-switch cost is measured in the
 server: the time ``ClientScene.request(frame)`` takes for the connected browser's client, from reading the
 record to queueing every scene message (the websocket send runs on viser's own thread and is not counted),
-with a breakdown of its parts; the target is 30 ms. The frame JSON endpoint is timed too.
+split into the 3D content and the views shown in the camera frustums (which are skipped while a newer frame
+is already waiting), with a breakdown of its parts; the target is 30 ms. The frame JSON endpoint is timed too.
 """
 
 from __future__ import annotations
@@ -112,11 +113,14 @@ def main(argv: list[str] | None = None) -> int:
             scene_ready = time.perf_counter() - t
             rng = np.random.default_rng(0)
             frames = [int(f) for f in rng.integers(0, args.frames, size=args.switches)]
-            switch_ms = []
+            switch_ms, scene_ms, views_ms = [], [], []
             for f in frames:
+                view.wait_idle(timeout=30)  # so that this call draws the frame itself
                 t = time.perf_counter()
                 view.request(f)
                 switch_ms.append((time.perf_counter() - t) * 1000)
+                scene_ms.append(view.last_draw_ms)
+                views_ms.append(view.last_views_ms)
             parts = _parts(state, "bench", frames)
             api_ms = []
             for f in frames[:20]:
@@ -133,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {label:<60} {value:>8}")
         print(f"\n  {'per frame switch (ms)':<40} {'median':>8} {'p90':>8} {'max':>8}")
         print(f"  {'scene: ClientScene.request(frame)':<40} {_stats(switch_ms)}   (target <= 30)")
+        print(f"  {'  of which 3D (skeletons, voxels, peaks)':<40} {_stats(scene_ms)}")
+        print(f"  {'  of which views in the frustums':<40} {_stats(views_ms)}")
         for key, ms in parts.items():
             print(f"  {'  part: ' + key:<40} {_stats(ms)}")
         print(f"  {'API: GET frames/{i}?voxels=2000':<40} {_stats(api_ms)}")

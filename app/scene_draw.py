@@ -21,7 +21,7 @@ from .frame_view import FrameView, top_voxels
 from .overlays import SELECTED_RGB, track_rgbs
 
 JOINT_RADIUS_M = 0.045
-PEAK_RADIUS_M = 0.08
+PEAK_RADIUS_M = 0.1
 
 
 @dataclass(frozen=True)
@@ -130,14 +130,30 @@ def skeletons(view: FrameView, frame: SceneFrame, *, selected: int | None) -> Sk
 
 # Value -> colour: OpenCV's turbo map, low values blue, high red.
 _TURBO = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1].copy()
+# The same map indexed by the bits of a float16 voxel value (0.15 .. 1 -> blue .. red), and float16 voxel
+# coordinates indexed by integer voxel index: gathers, which are several times faster than numpy's float16
+# conversions, on the path that runs at every frame switch.
+_all_f16 = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(np.float32)
+with np.errstate(invalid="ignore"):  # the NaN bit patterns
+    _F16_RGB = _TURBO[np.nan_to_num(np.clip((_all_f16 - 0.15) * (255.0 / 0.85), 0, 255)).astype(np.uint8)]
+_INDEX_F16 = np.arange(2048, dtype=np.float16)  # float16 holds every integer up to 2048 exactly
+del _all_f16
 
 
-def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int) -> tuple[np.ndarray, np.ndarray]:
-    """Active voxels as points (N, 3) scene m and colours (N, 3) uint8 by value (0.15 .. 1 -> blue .. red).
+@dataclass(frozen=True)
+class VoxelCloud:
+    """Voxels as a point cloud in voxel units: scene position = ``points * scale + offset`` (the cloud node's
+    scale and position), so the points are the voxel indices themselves. (N, 3) float16, colours (N, 3)."""
 
-    ``joint``: only the voxels whose strongest joint is this one (None: all, coloured by their maximum).
-    At most ``limit`` voxels, the highest first.
-    """
+    points: np.ndarray  # (N, 3) float16 voxel indices
+    colors: np.ndarray  # (N, 3) uint8
+    scale: tuple[float, float, float]  # m per voxel
+    offset: tuple[float, float, float]  # scene m of voxel (0, 0, 0)'s centre
+
+
+def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int) -> VoxelCloud:
+    """Active voxels coloured by value; ``joint``: only those whose strongest joint is this one (None: all,
+    coloured by their maximum). At most ``limit`` voxels, the highest first."""
     record = view.record
     index, values = record.voxel_index, record.voxel_value
     if values.shape[0] > limit:
@@ -148,16 +164,18 @@ def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit:
     if joint is not None:
         keep = joints == joint
         index, values = index[keep], values[keep]
-    # Voxel centres straight into the scene frame (space frame, floor at 0, metres) as one multiply-add in
-    # float32: this runs on every frame switch over up to tens of thousands of voxels.
     space = frame.space
-    scale = (space.voxel_size / 1000.0).astype(np.float32)
-    offset = ((0.5 * space.voxel_size - space.size / 2 + np.array([0.0, 0.0, space.size[2] / 2])) / 1000.0).astype(
-        np.float32
+    vs = space.voxel_size / 1000.0
+    offset = (0.5 * space.voxel_size - space.size / 2 + np.array([0.0, 0.0, space.size[2] / 2])) / 1000.0
+    fits = index.size == 0 or (int(index.max()) < _INDEX_F16.shape[0] and int(index.min()) >= 0)
+    points = np.take(_INDEX_F16, index) if fits else index.astype(np.float16)
+    colors = np.take(_F16_RGB, np.ascontiguousarray(values, dtype=np.float16).view(np.uint16), axis=0)
+    return VoxelCloud(
+        points=points,
+        colors=colors,
+        scale=(float(vs[0]), float(vs[1]), float(vs[2])),
+        offset=(float(offset[0]), float(offset[1]), float(offset[2])),
     )
-    points = index.astype(np.float32) * scale + offset
-    level = np.clip((values.astype(np.float32) - 0.15) * (255.0 / 0.85), 0.0, 255.0).astype(np.uint8)
-    return points, _TURBO[level]
 
 
 def peak_colors(scores: np.ndarray) -> np.ndarray:

@@ -45,14 +45,16 @@ class ClientScene:
         self.frame = 0
         self.selected: int | None = None
         self.frames_drawn = 0
-        self.last_draw_ms = 0.0
+        self.last_draw_ms = 0.0  # the last frame's 3D content, ms
+        self.last_views_ms = 0.0  # the last frame's views in the frustums, ms
+        self._drawn_view: tuple[Any, Any, int] | None = None
         self._frame_numbers = np.zeros(0, np.int64)
         self._meta: Any = None
         self._scene_frame: SceneFrame | None = None
         self._frustums: list[Any] = []
         scene = client.scene
         self._joints = _Spheres(scene, "/vt/people/joints", on_click=self._on_joint_click)
-        self._peaks = _Spheres(scene, "/vt/peaks", opacity=0.55)
+        self._peaks = _Spheres(scene, "/vt/peaks")
         self._person_labels = _Labels(scene, "/vt/people/label", anchor="bottom-center")
         self._peak_labels = _Labels(scene, "/vt/peak_label", anchor="top-center")
         self._drawn_ids = np.zeros(0, np.int64)  # track id of each person drawn, for clicks
@@ -216,10 +218,27 @@ class ClientScene:
                         self._busy = False
                         return
                 self._draw(want)
+                with self._draw_lock:
+                    newer = self._want is not None
+                # The views in the frustums follow once scrubbing pauses: while frames are asked for faster
+                # than they are drawn, only the 3D content (skeletons, voxels, peaks) keeps up.
+                if not newer:
+                    self._draw_views()
         except BaseException:
             with self._draw_lock:
                 self._busy = False
             raise
+
+    def wait_idle(self, *, timeout: float) -> bool:
+        """Whether drawing finished within ``timeout`` s (tests, benchmark: a request made while a drawing
+        runs returns at once and is drawn by that drawing's thread)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._draw_lock:
+                if not self._busy:
+                    return True
+            time.sleep(0.01)
+        return False
 
     # --- drawing -------------------------------------------------------------------------------------
 
@@ -283,11 +302,20 @@ class ClientScene:
             self._person_labels.show(sk.labels, sk.label_positions)
             self._draw_voxels(view, sf, meta)
             self._draw_peaks(view, sf)
-            self._draw_pictures(view, meta, frame)
         self.frame = frame
+        self._drawn_view = (view, meta, frame)
         self.frames_drawn += 1
         self.last_draw_ms = (time.perf_counter() - started) * 1000
         self.client.local_storage.set_item("voxeltrack.frame", f"{name}:{frame}")
+
+    def _draw_views(self) -> None:
+        if self._drawn_view is None:
+            return
+        started = time.perf_counter()
+        view, meta, frame = self._drawn_view
+        with self.client.atomic():
+            self._draw_pictures(view, meta, frame)
+        self.last_views_ms = (time.perf_counter() - started) * 1000
 
     def _draw_voxels(self, view, sf: SceneFrame, meta) -> None:
         mode = str(self.g_voxels.value)
@@ -295,11 +323,20 @@ class ClientScene:
             self.client.scene.add_point_cloud("/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False)
             return
         joint = None if mode == "max" else JOINTS.index(mode)
-        points, colors = voxel_cloud(view, sf, joint=joint, limit=self.state.settings.scene_max_voxels)
-        size = float(meta.space.voxel_size.min()) / 1000.0 * 0.6  # gaps let the skeletons show through
+        cloud = voxel_cloud(view, sf, joint=joint, limit=self.state.settings.scene_max_voxels)
+        points, colors = cloud.points, cloud.colors
         if points.shape[0] == 0:
-            points, colors = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
-        self.client.scene.add_point_cloud("/vt/voxels", points, colors, point_size=size, point_shape="square")
+            points, colors = np.zeros((1, 3), np.float16), np.zeros((1, 3), np.uint8)
+        # Points in voxel units, placed by the node's scale and position; the point size is in voxels too.
+        self.client.scene.add_point_cloud(
+            "/vt/voxels",
+            points,
+            colors,
+            point_size=0.6,  # gaps between the voxels let the skeletons show through
+            point_shape="square",
+            scale=cloud.scale,
+            position=cloud.offset,
+        )
 
     def _draw_peaks(self, view, sf: SceneFrame) -> None:
         peaks = view.record.root_peaks

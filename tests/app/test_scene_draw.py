@@ -7,7 +7,7 @@ import numpy as np
 
 from app.frame_view import UNTRACKED, frame_view
 from app.overlays import overlay_rgba, track_rgb
-from app.scene_draw import SceneFrame, _wxyz, skeletons, voxel_cloud
+from app.scene_draw import _TURBO, SceneFrame, _wxyz, skeletons, voxel_cloud
 from app.synthetic_session import SyntheticScene
 from voxeltrack.edits import delete, relabel
 from voxeltrack.io.results import FrameRecord
@@ -72,14 +72,14 @@ def test_voxel_cloud_puts_voxel_centres_where_the_space_says(scene: SyntheticSce
     record = _record(scene, 0, voxels=300)
     view = frame_view(record, record.frame_tracks())
     sf = SceneFrame(scene.space)
-    points, colors = voxel_cloud(view, sf, joint=None, limit=10_000)
+    cloud = voxel_cloud(view, sf, joint=None, limit=10_000)
+    placed = cloud.points.astype(np.float64) * np.array(cloud.scale) + np.array(cloud.offset)
     expected = sf.points(scene.space.index_to_world(record.voxel_index.astype(np.float64)))
-    np.testing.assert_allclose(points, expected, atol=1e-5)
-    assert colors.shape == (300, 3) and colors.dtype == np.uint8
-    top, _ = voxel_cloud(view, sf, joint=None, limit=50)
-    assert top.shape == (50, 3)
-    only, _ = voxel_cloud(view, sf, joint=3, limit=10_000)
-    assert only.shape[0] == 20  # every 15th voxel has joint 3
+    np.testing.assert_allclose(placed, expected, atol=1e-5)
+    assert cloud.colors.shape == (300, 3) and cloud.colors.dtype == np.uint8
+    assert tuple(cloud.colors[-1]) == tuple(_TURBO[255]) and tuple(cloud.colors[0]) == tuple(_TURBO[14])
+    assert voxel_cloud(view, sf, joint=None, limit=50).points.shape == (50, 3)
+    assert voxel_cloud(view, sf, joint=3, limit=10_000).points.shape[0] == 20  # every 15th voxel has joint 3
 
 
 def test_frame_view_follows_relabels_drops_deleted_people_and_keeps_untracked(scene: SyntheticScene):
