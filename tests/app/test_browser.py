@@ -156,5 +156,18 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         out = os.environ.get("VOXELTRACK_SCREENSHOT_DIR")
         if out:
             shutil.copy(shot, Path(out) / "scene.png")
+        # A second browser tab is a client of its own: it opens at the first frame while the first stays at
+        # frame 2, and it shows the relabelled track.
+        other = browser.new_page(viewport={"width": 1000, "height": 700})
+        other.set_default_timeout(90_000)
+        other.goto(base + "/?session=demo")
+        second = _until(
+            lambda: next((c for c in state.scene.clients.values() if c is not view and c.frames_drawn), None),
+            timeout=90,
+            what="a second scene client",
+        )
+        assert second.session == "demo" and second.frame == 0 and view.frame == 2
+        drawn = second._drawn_ids[second._drawn_ids >= 0]
+        assert sorted(drawn.tolist()) == sorted(state.corrections.tracks("demo").frame(0).ids.tolist())
         assert external == [], external
         browser.close()

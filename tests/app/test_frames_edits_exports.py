@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
-from app.synthetic_session import SyntheticScene
+from app.synthetic_session import SyntheticScene, write_results
 from voxeltrack.camera import project
 from voxeltrack.io.results import open_results
 from voxeltrack.tracks import tracks_from_json
@@ -164,3 +165,43 @@ def test_csv_trc_and_keypoints3d_exports_carry_the_edit(client, session_with_res
         (folder,) = (tmp_path / kind).iterdir()
         assert set(reader(folder).ids.tolist()) == {0, 42}, kind
     assert list((sessions_dir / ".incoming").iterdir()) == []  # the scratch folders are gone
+
+
+def _with_pictures(folder, scene, kind: str) -> None:
+    """Give the session a picture of every view at every frame: a PNG folder or an MJPG video per camera."""
+    T = scene.joints.shape[0]
+    for v, cam in enumerate(scene.cameras):
+        w, h = cam.image_size
+        frames = [np.full((h, w, 3), 40 * t + 20 * v, np.uint8) for t in range(T)]
+        if kind == "images":
+            (folder / "images" / cam.name).mkdir(parents=True)
+            for t, image in enumerate(frames):
+                cv2.imwrite(str(folder / "images" / cam.name / f"{t:06d}.png"), image)
+        else:
+            (folder / "videos").mkdir(exist_ok=True)
+            out = cv2.VideoWriter(
+                str(folder / "videos" / f"{cam.name}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h)
+            )
+            for image in frames:
+                out.write(image)
+            out.release()
+
+
+@pytest.mark.parametrize("kind", ["images", "videos"])
+def test_view_pictures_come_from_images_or_videos_downscaled(client, session_folder, sessions_dir, scene, kind):
+    from .conftest import zip_folder
+
+    _with_pictures(session_folder, scene, kind)
+    r = client.post(
+        "/api/sessions?name=pics", content=zip_folder(session_folder), headers={"content-type": "application/zip"}
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["has_images"] is True
+    write_results(sessions_dir / "pics" / "results", scene, session="pics", voxels=100)
+    for frame in (3, 1, 2):  # out of order: the video reader seeks
+        r = client.get(f"/api/sessions/pics/frames/{frame}/views/1/image.jpg?width=160")
+        assert r.status_code == 200 and r.headers["content-type"] == "image/jpeg"
+        image = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)
+        assert image.shape == (120, 160, 3)
+        assert abs(float(image.mean()) - (40 * frame + 20)) < 6  # the right frame of the right camera
+    assert client.get("/api/sessions/pics/frames/9/views/1/image.jpg").status_code == 404
