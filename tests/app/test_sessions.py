@@ -246,3 +246,14 @@ def test_unknown_session_is_404_with_a_message(client):
     ):
         r = client.get(url)
         assert r.status_code == 404 and "nope" in r.json()["detail"], (url, r.text)
+
+
+def test_multipart_files_with_paths_out_of_the_session_are_refused(client, session_folder, tmp_path):
+    client.get("/api/sessions")
+    before = tree(tmp_path)
+    files = [
+        ("files", ("demo/calibration.json", _calibration(session_folder), "application/json")),
+        ("files", ("demo/../../evil.json", b"{}", "application/json")),
+    ]
+    r = client.post("/api/sessions", data={"name": "demo"}, files=files)
+    _assert_refused_cleanly(client, r, 400, "outside the session", tmp_path, before)
