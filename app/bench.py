@@ -15,6 +15,7 @@ import argparse
 import shutil
 import socket
 import statistics
+import sys
 import tempfile
 import time
 import urllib.request
@@ -83,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--voxels", type=int, default=50_000)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--switches", type=int, default=40)
+    if argv is None:  # `python -m app.bench ...` reads its own arguments; a caller (`voxeltrack bench app`) none
+        argv = sys.argv[1:] if Path(sys.argv[0]).name == "bench.py" else []
     args = parser.parse_args(argv)
 
     from playwright.sync_api import sync_playwright
