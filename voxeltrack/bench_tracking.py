@@ -42,6 +42,7 @@ class AblationRow:
     scores: TrackingScores
     ms_mean: float
     ms_median: float
+    switches_per_sequence: tuple[int, ...] = ()
 
 
 def _step(tracker: Tracker, t: int, sequence: TrackingSequence, maps: torch.Tensor | None) -> np.ndarray:
@@ -112,20 +113,22 @@ def run_ablation(
             num_objects=int(sum(s.num_objects for s in scores)),
         )
         ms = np.concatenate([m for _, m in runs])
-        table.append(AblationRow(name, pooled, ms_mean=float(ms.mean()), ms_median=float(np.median(ms))))
+        per_sequence = tuple(s.id_switches for s in scores)
+        table.append(AblationRow(name, pooled, float(ms.mean()), float(np.median(ms)), per_sequence))
     return table
 
 
 def format_table(table: list[AblationRow]) -> str:
     lines = [
-        f"{'cues':<30} {'MOTA':>7} {'IDF1':>7} {'ID sw':>6} {'ms mean':>8} {'ms median':>10}",
-        "-" * 73,
+        f"{'cues':<30} {'MOTA':>7} {'IDF1':>7} {'ID sw':>6} {'ms mean':>8} {'ms median':>10}  ID sw per sequence",
+        "-" * 94,
     ]
     for row in table:
         s = row.scores
         mota, idf1 = 100 * s.mota, 100 * s.idf1
+        per = " ".join(str(n) for n in row.switches_per_sequence)
         lines.append(
-            f"{row.name:<30} {mota:7.2f} {idf1:7.2f} {s.id_switches:6d} {row.ms_mean:8.2f} {row.ms_median:10.2f}"
+            f"{row.name:<30} {mota:7.2f} {idf1:7.2f} {s.id_switches:6d} {row.ms_mean:8.2f} {row.ms_median:10.2f}  {per}"
         )
     return "\n".join(lines)
 

@@ -349,7 +349,8 @@ _HEAD_RADIUS_MM = 110.0
 
 def render_feature_maps(sequence: TrackingSequence, frame: int) -> torch.Tensor:
     """Re-ID feature maps (V, d, h, w) of one frame: everyone's silhouette painted far to near with their
-    Re-ID vector plus noise, on a background of noise. Deterministic in (seed, frame)."""
+    Re-ID vector plus fresh noise, on a background of noise that stays put (the room does not move).
+    Deterministic in (seed, frame)."""
     cfg = sequence.config
     rng = np.random.default_rng((sequence.seed, frame, 7))
     joints = sequence.positions[frame]  # (N, J, 3)
@@ -362,9 +363,7 @@ def render_feature_maps(sequence: TrackingSequence, frame: int) -> torch.Tensor:
     pixels = (pixels.reshape(V, N, NUM_JOINTS, 2) + 0.5) * s - 0.5  # feature-map cells
     depth = depth.reshape(V, N, NUM_JOINTS)
     in_front = (in_fov.reshape(V, N, NUM_JOINTS) & (depth > 100.0)).all(axis=-1)
-    # Background noise from torch: numpy's normal sampler would take most of the frame's time.
-    generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    maps_t = torch.randn((V, cfg.feature_dim, h, w), generator=generator).mul_(cfg.feature_noise)
+    maps_t = _background(sequence, (V, cfg.feature_dim, h, w)).clone()
     maps = maps_t.numpy()  # (V, d, h, w), shares memory with maps_t
     for v in range(V):
         focal = sequence.cameras[v].K[0, 0] * s
@@ -375,6 +374,21 @@ def render_feature_maps(sequence: TrackingSequence, frame: int) -> torch.Tensor:
             noise = rng.normal(0, cfg.feature_noise, (len(rows), cfg.feature_dim))
             maps[v][:, rows, cols] = (sequence.identities[p] + noise).T
     return maps_t
+
+
+_BACKGROUNDS: dict[tuple, torch.Tensor] = {}
+
+
+def _background(sequence: TrackingSequence, shape: tuple[int, int, int, int]) -> torch.Tensor:
+    """The sequence's static background noise (V, d, h, w), drawn once (drawing it per frame would take most
+    of a frame's rendering time)."""
+    key = (sequence.seed, sequence.config, shape)
+    if key not in _BACKGROUNDS:
+        if len(_BACKGROUNDS) >= 2:
+            _BACKGROUNDS.clear()
+        generator = torch.Generator().manual_seed(sequence.seed * 7919 + 17)
+        _BACKGROUNDS[key] = torch.randn(shape, generator=generator).mul_(sequence.config.feature_noise)
+    return _BACKGROUNDS[key]
 
 
 _BONE_A = np.array([a for a, _ in BONES])
