@@ -151,9 +151,11 @@ class VoxelCloud:
     offset: tuple[float, float, float]  # scene m of voxel (0, 0, 0)'s centre
 
 
-def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int) -> VoxelCloud:
+def voxel_cloud(
+    view: FrameView, frame: SceneFrame, *, joint: int | None, limit: int, min_value: float = 0.0
+) -> VoxelCloud:
     """Active voxels coloured by value; ``joint``: only those whose strongest joint is this one (None: all,
-    coloured by their maximum). At most ``limit`` voxels, the highest first."""
+    coloured by their maximum); only values of at least ``min_value``. At most ``limit``, the highest first."""
     record = view.record
     index, values = record.voxel_index, record.voxel_value
     if values.shape[0] > limit:
@@ -161,8 +163,13 @@ def voxel_cloud(view: FrameView, frame: SceneFrame, *, joint: int | None, limit:
         index, values, joints = index[pick], values[pick], record.voxel_joint[pick]
     else:
         joints = record.voxel_joint
+    keep = None
     if joint is not None:
         keep = joints == joint
+    if min_value > 0:
+        high = values >= min_value
+        keep = high if keep is None else keep & high
+    if keep is not None:
         index, values = index[keep], values[keep]
     space = frame.space
     vs = space.voxel_size / 1000.0

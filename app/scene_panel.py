@@ -83,9 +83,10 @@ class ClientScene:
             self.g_play.on_click(lambda _: self.toggle_play())
         with gui.add_folder("Show"):
             self.g_voxels = gui.add_dropdown("Voxels", options=("max", "off", *JOINTS), initial_value="max")
+            self.g_voxel_min = gui.add_slider("Voxel min", min=0.15, max=1.0, step=0.05, initial_value=0.3)
             self.g_peaks = gui.add_checkbox("Root peaks", initial_value=True)
             self.g_pictures = gui.add_checkbox("Views and occlusion", initial_value=True)
-            for g in (self.g_voxels, self.g_peaks, self.g_pictures):
+            for g in (self.g_voxels, self.g_voxel_min, self.g_peaks, self.g_pictures):
                 g.on_update(lambda _: self.request(self.frame))
         with gui.add_folder("Selected track"):
             self.g_selection = gui.add_markdown("Click a skeleton to select its track.")
@@ -323,7 +324,9 @@ class ClientScene:
             self.client.scene.add_point_cloud("/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False)
             return
         joint = None if mode == "max" else JOINTS.index(mode)
-        cloud = voxel_cloud(view, sf, joint=joint, limit=self.state.settings.scene_max_voxels)
+        cloud = voxel_cloud(
+            view, sf, joint=joint, limit=self.state.settings.scene_max_voxels, min_value=float(self.g_voxel_min.value)
+        )
         points, colors = cloud.points, cloud.colors
         if points.shape[0] == 0:
             points, colors = np.zeros((1, 3), np.float16), np.zeros((1, 3), np.uint8)

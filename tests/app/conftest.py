@@ -76,3 +76,31 @@ def session_with_results(client: TestClient, sessions_dir: Path, session_folder:
 def tree(root: Path) -> set[str]:
     """Every path under ``root``, relative (to compare what an upload wrote)."""
     return {str(p.relative_to(root)) for p in root.rglob("*")} if root.exists() else set()
+
+
+@pytest.fixture(scope="session")
+def pipeline_weights(tmp_path_factory) -> Path | None:
+    """3D weights for the real pipeline: None (the shipped ones) when they are there, else untrained ones."""
+    from voxeltrack.train import WEIGHTS_DIR
+
+    if (WEIGHTS_DIR / "voxeltrack3d.pt").is_file():
+        return None
+    import torch
+
+    from voxeltrack.arn import ARN
+    from voxeltrack.jen import JEN
+    from voxeltrack.train import TrainConfig, save_weights
+
+    torch.manual_seed(0)
+    cfg = TrainConfig()
+    path = tmp_path_factory.mktemp("weights") / "untrained.pt"
+    save_weights(path, JEN(cfg.jen), ARN(cfg.arn), cfg, {"untrained": True})
+    return path
+
+
+@pytest.fixture
+def real_pipeline(pipeline_weights, monkeypatch) -> str:
+    """The runner spec of the real pipeline (the worker inherits the weights' path from the environment)."""
+    if pipeline_weights is not None:
+        monkeypatch.setenv("VOXELTRACK_TEST_WEIGHTS", str(pipeline_weights))
+    return "tests.app.runners:pipeline"

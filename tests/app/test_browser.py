@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 
 from voxeltrack.tracks import read_tracks
-from voxeltrack.train import WEIGHTS_DIR
 
 from .conftest import zip_folder
 from .live_server import live_server
@@ -34,9 +33,6 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-# The real pipeline once its trained weights are there; until then a stand-in that writes the same store.
-_PIPELINE = "voxeltrack.pipeline:run_session" if (WEIGHTS_DIR / "voxeltrack3d.pt").is_file() else None
-RUNNER = os.environ.get("VOXELTRACK_TEST_RUNNER") or _PIPELINE or "tests.app.runners:quick"
 
 pytestmark = [
     pytest.mark.browser,
@@ -76,14 +72,14 @@ def _screen_point(client: dict, point_scene: np.ndarray) -> tuple[float, float]:
     return width / 2 + f * p[0] / p[2], height / 2 + f * p[1] / p[2]
 
 
-def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, session_folder: Path):
+def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, session_folder: Path, real_pipeline: str):
     from playwright.sync_api import sync_playwright
 
     from app.scene_draw import SceneFrame
 
     archive = tmp_path / "demo.zip"
     archive.write_bytes(zip_folder(session_folder))
-    with live_server(tmp_path / "sessions", runner=RUNNER) as (base, state), sync_playwright() as p:
+    with live_server(tmp_path / "sessions", runner=real_pipeline) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
         # Software WebGL on two busy cores can take tens of seconds to bring the scene's page up.

@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from app.jobs import Job, _worker_alive, read_job, write_job
 
 from .conftest import make_client, zip_folder
@@ -120,3 +122,18 @@ def test_server_shutdown_interrupts_its_runs(sessions_dir, session_folder):
         _wait(client, until=("running",))
     job = read_job(sessions_dir / "demo" / ".job.json")
     assert job is not None and job.state == "interrupted"
+
+
+@pytest.mark.slow
+def test_real_pipeline_run_publishes_results_the_app_reads(sessions_dir, session_folder, real_pipeline):
+    with make_client(sessions_dir, runner=real_pipeline) as client:
+        _upload(client, session_folder)
+        client.post("/api/sessions/demo/run")
+        job = _wait(client, timeout=300)
+        assert job["state"] == "done", job
+        assert job["stage"] == "frames" and job["done"] == job["total"] == 4
+        frame = client.get("/api/sessions/demo/frames/1?voxels=100").json()
+        assert frame["voxels"]["total"] > 0 and len(frame["peaks"]) >= 1
+        assert all(len(v["joints"]) == 15 for p in frame["people"] for v in p["views"])
+        r = client.get("/api/sessions/demo/exports/tracks.json")
+        assert r.status_code == 200 and len(r.json()["frames"]) == 4

@@ -80,6 +80,8 @@ def test_voxel_cloud_puts_voxel_centres_where_the_space_says(scene: SyntheticSce
     assert tuple(cloud.colors[-1]) == tuple(_TURBO[255]) and tuple(cloud.colors[0]) == tuple(_TURBO[14])
     assert voxel_cloud(view, sf, joint=None, limit=50).points.shape == (50, 3)
     assert voxel_cloud(view, sf, joint=3, limit=10_000).points.shape[0] == 20  # every 15th voxel has joint 3
+    high = voxel_cloud(view, sf, joint=None, limit=10_000, min_value=0.6)
+    assert high.points.shape[0] == int((record.voxel_value >= 0.6).sum()) < 300
 
 
 def test_frame_view_follows_relabels_drops_deleted_people_and_keeps_untracked(scene: SyntheticScene):
