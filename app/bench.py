@@ -49,7 +49,7 @@ def _free_port() -> int:
 
 def _stats(ms: list[float]) -> str:
     a = np.asarray(ms)
-    return f"{np.median(a):8.1f} {np.percentile(a, 90):8.1f} {a.max():8.1f}"
+    return f"{a.min():8.1f} {np.median(a):8.1f} {np.percentile(a, 90):8.1f} {a.max():8.1f}"
 
 
 def _parts(state, name: str, frames: list[int]) -> dict[str, list[float]]:
@@ -67,7 +67,7 @@ def _parts(state, name: str, frames: list[int]) -> dict[str, list[float]]:
         t2 = time.perf_counter()
         skeletons(view, sf, selected=None)
         t3 = time.perf_counter()
-        voxel_cloud(view, sf, joint=None, limit=state.settings.scene_max_voxels)
+        voxel_cloud(view, sf, joint=None, limit=state.settings.scene_max_voxels, min_value=0.15)
         t4 = time.perf_counter()
         for v in range(len(sizes)):
             overlay_rgba(view, v, sizes)
@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             if view is None:
                 raise RuntimeError("no scene client drew a frame within 120 s")
             scene_ready = time.perf_counter() - t
+            view.g_voxel_min.value = 0.15  # draw every stored voxel: the worst case
             rng = np.random.default_rng(0)
             frames = [int(f) for f in rng.integers(0, args.frames, size=args.switches)]
             switch_ms, scene_ms, views_ms = [], [], []
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nVoxelTrack app benchmark: {args.views} views, {args.people} people, {args.voxels} voxels/frame")
         for label, value in rows:
             print(f"  {label:<60} {value:>8}")
-        print(f"\n  {'per frame switch (ms)':<40} {'median':>8} {'p90':>8} {'max':>8}")
+        print(f"\n  {'per frame switch (ms)':<40} {'min':>8} {'median':>8} {'p90':>8} {'max':>8}")
         print(f"  {'scene: ClientScene.request(frame)':<40} {_stats(switch_ms)}   (target <= 30)")
         print(f"  {'  of which 3D (skeletons, voxels, peaks)':<40} {_stats(scene_ms)}")
         print(f"  {'  of which views in the frustums':<40} {_stats(views_ms)}")
