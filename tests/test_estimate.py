@@ -18,6 +18,10 @@ def estimator() -> PoseEstimator:
     return PoseEstimator(jen, arn)
 
 
+def _size(scene) -> tuple[int, int]:
+    return int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2])
+
+
 def _scene(seed: int, people: int, corruption: Corruption):
     rng = np.random.default_rng(seed)
     cams = random_rig(rng, num_cameras=5)
@@ -27,7 +31,7 @@ def _scene(seed: int, people: int, corruption: Corruption):
 
 def test_clean_scene_is_recovered_within_one_voxel(estimator):
     scene = _scene(424242, 3, Corruption.clean())
-    rig = estimator.rig(scene.cameras, scene.space)
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     est = estimator.estimate(rig, apply_root_rule(scene.heatmaps.clone()))
     seen = scene.visible[:, :, ROOT].sum(0) >= 2
     gt = scene.poses[seen]
@@ -39,7 +43,7 @@ def test_clean_scene_is_recovered_within_one_voxel(estimator):
 
 def test_estimate_reports_intermediates(estimator):
     scene = _scene(5150, 2, Corruption.default())
-    rig = estimator.rig(scene.cameras, scene.space)
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     est = estimator.estimate(rig, apply_root_rule(scene.heatmaps.clone()))
     assert est.voxel_coords.shape[1] == 3 and len(est.voxel_coords) == len(est.voxel_values) > 0
     assert np.all(est.voxel_values >= 0.15)
@@ -52,7 +56,7 @@ def test_dense_and_sparse_jen_find_the_same_people(estimator):
 
     scene = _scene(77, 3, Corruption.clean())
     dense = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, jen_mode="dense"))
-    rig = estimator.rig(scene.cameras, scene.space)
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     hm = apply_root_rule(scene.heatmaps.clone())
     a = estimator.estimate(rig, hm)
     b = dense.estimate(rig, hm)
@@ -63,6 +67,6 @@ def test_dense_and_sparse_jen_find_the_same_people(estimator):
 
 def test_no_heatmaps_no_people(estimator):
     scene = _scene(1, 1, Corruption.clean())
-    rig = estimator.rig(scene.cameras, scene.space)
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     est = estimator.estimate(rig, torch.zeros_like(scene.heatmaps))
     assert len(est.poses) == 0 and len(est.voxel_coords) == 0

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .arn import ARN, ARNConfig, cube_offsets, resample_into_windows
+from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, resample_into_windows, soft_argmax3d
 from .camera import Camera, project_rig
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
@@ -42,6 +42,13 @@ class EstimatorConfig:
     root_voxel_mm: float = 200.0
     max_pool: int = 32  # largest per-view max-pool factor (see ``pool_factors``)
     window_passes: int = 2  # ARN step 2, repeated from its own output
+    # ARN step 2: "learned" (the window network) or "heatmap" (a soft-argmax of ``window_beta`` times the joint's
+    # own fine heatmap in the window: the integral the window network starts from, without its learned part).
+    # Default "heatmap": on held-out validation scenes (seed 777) it beat the learned window step (AP50 46.0 vs
+    # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
+    window_mode: Literal["learned", "heatmap"] = "heatmap"
+    window_beta: float = 50.0
+    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 250.0, 125.0)  # "heatmap" mode: one pass per size, 8^3
     min_views: int = 2
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
@@ -259,6 +266,21 @@ class PoseEstimator:
             timings_ms=timings,
         )
 
+    def heatmap_windows(self, rig: Rig, heatmaps: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        """Step 2 without a network: per joint, the soft-argmax of ``window_beta`` times its own fine heatmap
+        in windows of shrinking size around the current estimate; a window without signal leaves it as is."""
+        cfg = self.config
+        R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
+        m = self.arn.config.window_voxels
+        for size in cfg.heatmap_windows_mm:
+            offsets = cube_offsets(size, m) @ R.T  # (M, 3) world
+            fine = sample_windows(rig.cameras, heatmaps, joints[:, :, None, :] + offsets, cfg.min_views)
+            fine = fine.reshape(*joints.shape[:2], m, m, m)
+            step = index_to_offset(soft_argmax3d(cfg.window_beta * fine), size, m) @ R.T
+            has_signal = fine.flatten(-3).amax(-1, keepdim=True) > cfg.threshold
+            joints = torch.where(has_signal, joints + step, joints)
+        return joints
+
     def joints_at(self, rig: Rig, heatmaps: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
         """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm."""
         if centers.shape[0] == 0:
@@ -269,11 +291,16 @@ class PoseEstimator:
         logits, offsets = self.arn.coarse(cubes)
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
         joints = coarse
-        # The window step follows its joint's own blob; repeating it from its own output lets an estimate that
-        # step 1 left near a window's edge walk onto the blob (each pass moves at most half a window).
-        for _ in range(cfg.window_passes):
-            windows = window_inputs(self.arn, rig.cameras, heatmaps, logits, centers, joints, rig.space, cfg.min_views)
-            joints = joints + self.arn.fine(windows) @ R.T
+        if cfg.window_mode == "heatmap":
+            joints = self.heatmap_windows(rig, heatmaps, joints)
+        else:
+            # The window step follows its joint's own blob; repeating it from its own output lets an estimate
+            # that step 1 left near a window's edge walk onto the blob (each pass moves at most half a window).
+            for _ in range(cfg.window_passes):
+                windows = window_inputs(
+                    self.arn, rig.cameras, heatmaps, logits, centers, joints, rig.space, cfg.min_views
+                )
+                joints = joints + self.arn.fine(windows) @ R.T
         # The root is the hips' midpoint (as in the Shelf/Campus protocol and our training skeletons); its input
         # channel is the hips' max, so ARN's own root estimate sits on a hip as often as between them.
         joints[:, ROOT] = 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
