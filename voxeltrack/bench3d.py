@@ -212,12 +212,12 @@ def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int 
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = pizza_demo_session(data_dir, Path(tmp) / "pizza")
-            cams = load_calibration(folder / "calibration.json").cameras
-        space, _ = fit_space(cams)
+            pizza_cams = list(load_calibration(folder / "calibration.json").cameras)
+        space, _ = fit_space(pizza_cams)
         rows.append(
             (
                 "pizza rig (held out), 4 people",
-                evaluate(estimator, rig_set("pizza", cams, space, num_frames=num_frames)),
+                evaluate(estimator, rig_set("pizza", pizza_cams, space, num_frames=num_frames)),
             )
         )
     rows.append(("random rig (held out), 4 people", evaluate(estimator, held_out_set(num_frames=num_frames))))
