@@ -205,9 +205,7 @@ def ap_mpjpe(
     the area under the monotone (VOC-style) precision-recall curve.
     """
     if not len(predictions) == len(scores) == len(gts):
-        raise ValueError(
-            f"{len(predictions)} prediction, {len(scores)} score and {len(gts)} ground-truth frames"
-        )
+        raise ValueError(f"{len(predictions)} prediction, {len(scores)} score and {len(gts)} ground-truth frames")
     errors: list[float] = []
     order_scores: list[float] = []
     gt_ids: list[int] = []
@@ -216,9 +214,7 @@ def ap_mpjpe(
         gt = np.asarray(gt, dtype=np.float64).reshape(-1, 15, 3)
         if len(gt) == 0:
             continue
-        vis = (
-            np.ones(gt.shape[:2], dtype=bool) if gt_visible is None else np.asarray(gt_visible[t], dtype=bool)
-        )
+        vis = np.ones(gt.shape[:2], dtype=bool) if gt_visible is None else np.asarray(gt_visible[t], dtype=bool)
         pred = np.asarray(predictions[t], dtype=np.float64).reshape(-1, 15, 3)
         for pose, score in zip(pred, np.asarray(scores[t], dtype=np.float64).reshape(-1), strict=True):
             per_joint = np.linalg.norm(pose[None] - gt, axis=-1)  # (G, 15)
