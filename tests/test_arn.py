@@ -24,9 +24,7 @@ def test_soft_argmax_of_symmetric_blob_is_its_centre():
 def test_cube_offsets_are_voxel_centres():
     off = cube_offsets(2000.0, 16)
     assert torch.allclose(off[0], torch.tensor([-937.5, -937.5, -937.5]))
-    assert torch.allclose(
-        index_to_offset(torch.tensor([15.0, 15.0, 15.0]), 2000.0, 16), torch.tensor([937.5] * 3)
-    )
+    assert torch.allclose(index_to_offset(torch.tensor([15.0, 15.0, 15.0]), 2000.0, 16), torch.tensor([937.5] * 3))
 
 
 def test_resample_into_windows_reads_the_right_voxel():

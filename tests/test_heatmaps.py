@@ -54,9 +54,9 @@ def test_amplitude_equals_score_at_a_pixel_centre():
 
 def test_window_matches_a_dense_gaussian():
     u, v, sigma = 120.4, 80.7, 2.5
-    heatmap = render_points(
-        torch.tensor([[[[u, v]]]]), torch.tensor([[[1.0]]]), heatmap_size=HEATMAP, sigma=sigma
-    )[0, 0]
+    heatmap = render_points(torch.tensor([[[[u, v]]]]), torch.tensor([[[1.0]]]), heatmap_size=HEATMAP, sigma=sigma)[
+        0, 0
+    ]
     ys, xs = torch.meshgrid(torch.arange(HEATMAP[1]), torch.arange(HEATMAP[0]), indexing="ij")
     dense = torch.exp(-((xs - u) ** 2 + (ys - v) ** 2) / (2 * sigma**2))
     # Inside the window they agree; outside it the dense Gaussian is below exp(-WINDOW_SIGMAS^2 / 2).
@@ -79,9 +79,7 @@ def test_zero_score_and_nan_render_nothing():
 
 
 def test_blob_just_outside_the_heatmap_leaves_its_tail():
-    heatmaps = render_points(
-        torch.tensor([[[[-2.0, 40.0]]]]), torch.tensor([[[1.0]]]), heatmap_size=HEATMAP, sigma=2.0
-    )
+    heatmaps = render_points(torch.tensor([[[[-2.0, 40.0]]]]), torch.tensor([[[1.0]]]), heatmap_size=HEATMAP, sigma=2.0)
     assert heatmaps[0, 0, 40, 0] == pytest.approx(np.exp(-4 / 8), rel=1e-5)
     assert heatmaps[0, 0, :, 10:].max() == 0
 
@@ -113,8 +111,6 @@ def test_bad_shapes_are_refused_with_the_expected_shape():
     with pytest.raises(ValueError, match=r"\(V, P, J, 2\)"):
         render_points(torch.zeros(3, 2), torch.zeros(3), heatmap_size=HEATMAP)
     with pytest.raises(ValueError, match="channels"):
-        render_blobs(
-            torch.zeros(1, 2), torch.ones(1), torch.tensor([4]), num_channels=2, heatmap_size=HEATMAP
-        )
+        render_blobs(torch.zeros(1, 2), torch.ones(1), torch.tensor([4]), num_channels=2, heatmap_size=HEATMAP)
     with pytest.raises(ValueError, match="keypoints"):
         render_keypoints(np.zeros((15, 3)), image_size=IMAGE, heatmap_size=HEATMAP)

@@ -124,9 +124,7 @@ def test_a_camera_facing_away_is_named():
 
 def test_an_up_axis_that_lays_people_down_is_flagged():
     rig = ring_rig()
-    sideways = Space.with_voxel_size(
-        [0, 0, 1000], [4000, 4000, 2000], 62.5, R_world_space=space_rotation([1, 0, 0])
-    )
+    sideways = Space.with_voxel_size([0, 0, 1000], [4000, 4000, 2000], 62.5, R_world_space=space_rotation([1, 0, 0]))
     warnings = check_rig(rig, sideways)
     assert any("people would lie down" in w and "suggest up is +z" in w for w in warnings)
 

@@ -100,9 +100,7 @@ def test_feet_are_on_the_floor_and_the_root_is_centred(activity):
 def test_elbows_and_knees_bend_within_their_limits():
     poses = sample_poses(np.random.default_rng(2), 2000)
     for side in "lr":
-        elbow = _angle(
-            poses[:, J[f"{side}_shoulder"]], poses[:, J[f"{side}_elbow"]], poses[:, J[f"{side}_wrist"]]
-        )
+        elbow = _angle(poses[:, J[f"{side}_shoulder"]], poses[:, J[f"{side}_elbow"]], poses[:, J[f"{side}_wrist"]])
         knee = _angle(poses[:, J[f"{side}_hip"]], poses[:, J[f"{side}_knee"]], poses[:, J[f"{side}_ankle"]])
         assert elbow.max() <= 150 + 1e-6
         assert knee.max() <= 150 + 1e-6
@@ -229,9 +227,7 @@ def test_people_stand_inside_the_space_apart_and_on_the_floor():
     space = floor_space((10000, 10000, 4000))
     placement = Placement()
     for _ in range(5):
-        scene = make_scene(
-            rng, rig, space, num_people=6, corruption=Corruption.default(), placement=placement
-        )
+        scene = make_scene(rng, rig, space, num_people=6, corruption=Corruption.default(), placement=placement)
         poses = scene.poses
         assert len(poses) >= 4
         assert np.all(np.abs(poses[:, ROOT, :2]) <= 5000 - placement.wall_margin + 1e-6)

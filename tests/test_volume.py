@@ -40,9 +40,7 @@ def test_heatmap_peak_backprojects_to_the_right_voxel():
         kp = np.zeros((1, 15, 3))
         kp[0, 0, :2] = px.numpy()[0]
         kp[0, 0, 2] = 1.0
-        maps.append(
-            render_keypoints(kp, image_size=cam.image_size, heatmap_size=heatmap_size_for(cam.image_size))
-        )
+        maps.append(render_keypoints(kp, image_size=cam.image_size, heatmap_size=heatmap_size_for(cam.image_size)))
     heatmaps = torch.stack(maps)
     grid = sampling_grid(cams, space.voxel_centers(torch.float64).reshape(-1, 3))
     volume = backproject(heatmaps, grid)[:, 0].reshape(space.shape)

@@ -114,9 +114,7 @@ def run(*, frames: int = 100, voxels: int = 50_000, people: int = 10, views: int
     print(f"{frames} frames of {voxels} active voxels, {people} people, {views} views (warm page cache)")
     print(f"{'store':<28} {'bytes/frame':>11} {'write ms/frame':>14} {'read ms: median':>15} {'p95':>7}")
     print(f"{'frames.bin + index (ours)':<28} {size:11.0f} {1e3 * write_s / frames:14.2f} {_ms(reads):>23}")
-    print(
-        f"{'one .npz per frame':<28} {npz_size:11.0f} {1e3 * npz_write_s / frames:14.2f} {_ms(npz_reads):>23}"
-    )
+    print(f"{'one .npz per frame':<28} {npz_size:11.0f} {1e3 * npz_write_s / frames:14.2f} {_ms(npz_reads):>23}")
     print(f"encoding one record: {_ms(encode)} ms (median, p95); write time includes fsync at finish")
 
 

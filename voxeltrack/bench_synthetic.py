@@ -63,13 +63,9 @@ def main(*, reps: int = 30, seed: int = 0) -> None:
 
         def scene(corruption=corruption, it=it) -> object:
             i = next(it)
-            return make_scene(
-                rng, rig, space, num_people=4, corruption=corruption, poses=pool[i : i + 4], rig=arrays
-            )
+            return make_scene(rng, rig, space, num_people=4, corruption=corruption, poses=pool[i : i + 4], rig=arrays)
 
-        rows.append(
-            (f"make_scene 5 views, 4 people, 258x194, {name}, pooled poses", *_time(scene, reps=reps))
-        )
+        rows.append((f"make_scene 5 views, 4 people, 258x194, {name}, pooled poses", *_time(scene, reps=reps)))
     t = _time(lambda: make_scene(rng, rig, space, num_people=4, corruption=Corruption.default()), reps=reps)
     rows.append(("make_scene 5 views, 4 people, 258x194, default corruption, own poses", *t))
 

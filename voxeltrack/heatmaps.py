@@ -66,9 +66,7 @@ def render_blobs(
     if scores.shape[0] != n or channels.shape[0] != n:
         raise ValueError(f"{n} blob positions but {scores.shape[0]} scores and {channels.shape[0]} channels")
     if n and (int(channels.min()) < 0 or int(channels.max()) >= num_channels):
-        raise ValueError(
-            f"blob channels must lie in [0, {num_channels}); got {channels.min()}..{channels.max()}"
-        )
+        raise ValueError(f"blob channels must lie in [0, {num_channels}); got {channels.min()}..{channels.max()}")
     sig = _sigma_per_blob(sigma, n, what="N")  # (N, 2)
     # empty + zero_ rather than zeros: about twice as fast for the ~15 MB of a 5-view stack here.
     out = torch.empty(num_channels * h * w, dtype=torch.float32).zero_()
@@ -113,8 +111,7 @@ def render_points(
     scores = torch.as_tensor(scores, dtype=torch.float32)
     if pixels_h.ndim != 4 or pixels_h.shape[-1] != 2 or scores.shape != pixels_h.shape[:3]:
         raise ValueError(
-            f"expected pixels (V, P, J, 2) and scores (V, P, J); got {tuple(pixels_h.shape)} and "
-            f"{tuple(scores.shape)}"
+            f"expected pixels (V, P, J, 2) and scores (V, P, J); got {tuple(pixels_h.shape)} and {tuple(scores.shape)}"
         )
     V, P, J = scores.shape
     sig = _sigma_per_blob(sigma, V, what="V")  # (V, 2)
@@ -138,9 +135,7 @@ def render_keypoints(
     sigma: float = 2.0,
 ) -> torch.Tensor:
     """Heatmaps (J, h, w) of grouped keypoints (P, J, 3) as (x, y, score), image pixels; score 0 = missing."""
-    kp = torch.as_tensor(
-        np.asarray(keypoints, dtype=np.float32) if isinstance(keypoints, np.ndarray) else keypoints
-    )
+    kp = torch.as_tensor(np.asarray(keypoints, dtype=np.float32) if isinstance(keypoints, np.ndarray) else keypoints)
     kp = kp.to(torch.float32)
     if kp.ndim != 3 or kp.shape[-1] != 3:
         raise ValueError(f"expected keypoints (P, J, 3) as (x, y, score); got shape {tuple(kp.shape)}")
@@ -163,6 +158,4 @@ def render_candidates(
     points = torch.from_numpy(np.concatenate(per_joint, axis=0))  # (N, 3)
     channels = torch.repeat_interleave(torch.arange(J), torch.tensor([len(c) for c in per_joint]))  # (N,)
     pixels_h = to_heatmap_pixels(points[:, :2], image_size, heatmap_size)  # (N, 2)
-    return render_blobs(
-        pixels_h, points[:, 2], channels, num_channels=J, heatmap_size=heatmap_size, sigma=sigma
-    )
+    return render_blobs(pixels_h, points[:, 2], channels, num_channels=J, heatmap_size=heatmap_size, sigma=sigma)

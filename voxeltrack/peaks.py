@@ -45,9 +45,7 @@ def find_peaks(heatmap: torch.Tensor, config: PeakConfig | None = None) -> tuple
 
 def refine_peaks(heatmap: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """Sub-voxel peak positions (K, 3): centre of mass of max(value, 0) over each peak's 3x3x3 neighbourhood."""
-    offsets = torch.stack(torch.meshgrid(*[torch.arange(-1, 2)] * 3, indexing="ij"), dim=-1).reshape(
-        -1, 3
-    )  # (27, 3)
+    offsets = torch.stack(torch.meshgrid(*[torch.arange(-1, 2)] * 3, indexing="ij"), dim=-1).reshape(-1, 3)  # (27, 3)
     shape = torch.tensor(heatmap.shape)
     around = index[:, None, :] + offsets[None]  # (K, 27, 3)
     inside = ((around >= 0) & (around < shape)).all(-1)

@@ -184,13 +184,9 @@ def check_rig(
                 f"only {agree} of {len(cameras)} cameras hold their image upright for up {_axis_name(up)}: "
                 f"people would lie down in this space; the cameras suggest up is {guess}"
             )
-        below = [
-            cam.name for cam in cameras if float(space.world_to_space(cam.center)[2]) < -space.size[2] / 2
-        ]
+        below = [cam.name for cam in cameras if float(space.world_to_space(cam.center)[2]) < -space.size[2] / 2]
         if below and len(below) * 2 > len(cameras):
-            warnings.append(
-                f"cameras {', '.join(below)} sit below the capture space's floor: is the up axis right?"
-            )
+            warnings.append(f"cameras {', '.join(below)} sit below the capture space's floor: is the up axis right?")
     if detections:
         for cam in cameras:
             det = detections.get(cam.name)
@@ -202,12 +198,7 @@ def check_rig(
                 pts = np.concatenate(fd.joint_peaks(), axis=0)
                 total += len(pts)
                 outside += int(
-                    np.sum(
-                        (pts[:, 0] < -0.5)
-                        | (pts[:, 0] > w - 0.5)
-                        | (pts[:, 1] < -0.5)
-                        | (pts[:, 1] > h - 0.5)
-                    )
+                    np.sum((pts[:, 0] < -0.5) | (pts[:, 0] > w - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > h - 0.5))
                 )
             if total and outside / total > 0.05:
                 warnings.append(

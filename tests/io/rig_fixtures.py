@@ -12,9 +12,7 @@ from voxeltrack.camera import Camera, look_at
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
-def ring_rig(
-    num: int = 4, *, radius: float = 4000.0, height: float = 2500.0, size=(640, 480)
-) -> list[Camera]:
+def ring_rig(num: int = 4, *, radius: float = 4000.0, height: float = 2500.0, size=(640, 480)) -> list[Camera]:
     """``num`` cameras on a circle (mm, z up) looking at a point 1 m above the origin, slightly distorted."""
     cams = []
     for i in range(num):

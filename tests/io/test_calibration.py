@@ -172,9 +172,7 @@ def test_qualisys_demo_matches_pose2sims_reading_rules():
 
 @pytest.mark.skipif(not (SHARED / "panoptic_demo").exists(), reason="shared data not present")
 def test_real_panoptic_rig_round_trips_through_voxelpose(tmp_path):
-    pan = load_calibration(
-        SHARED / "panoptic_demo" / "camera_parameters.json", cameras=["00_03", "00_06", "00_12"]
-    )
+    pan = load_calibration(SHARED / "panoptic_demo" / "camera_parameters.json", cameras=["00_03", "00_06", "00_12"])
     assert pan.source_units == "cm" and pan.up_axis == "-y" and pan.cameras[0].image_size == (1920, 1080)
     converted = [
         Camera(c.name, c.K, c.R @ M, c.t, c.image_size, dist=c.dist) for c in pan.cameras

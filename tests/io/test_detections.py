@@ -23,9 +23,7 @@ from voxeltrack.skeleton import LAYOUT_JOINTS, J
 def _person(layout: str, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     k = len(LAYOUT_JOINTS[layout])
-    return np.concatenate(
-        [rng.uniform([50, 50], [600, 400], size=(k, 2)), rng.uniform(0.3, 1, (k, 1))], axis=1
-    )
+    return np.concatenate([rng.uniform([50, 50], [600, 400], size=(k, 2)), rng.uniform(0.3, 1, (k, 1))], axis=1)
 
 
 def _error(fn, *args, **kwargs) -> str:
@@ -68,9 +66,7 @@ def test_native_candidates_and_people_may_share_a_frame(tmp_path):
 def test_save_then_load_gives_the_same_detections(tmp_path):
     cands = [np.array([[1.0 + j, 2.0, 0.25]]) for j in range(15)]
     people = np.stack([_person("panoptic15", 1), _person("panoptic15", 2)])
-    det = Detections(
-        "7", (640, 480), {0: FrameDetections(people=people, candidates=cands), 3: FrameDetections()}
-    )
+    det = Detections("7", (640, 480), {0: FrameDetections(people=people, candidates=cands), 3: FrameDetections()})
     save_detections(tmp_path / "7.json", det)
     back = load_detections(tmp_path / "7.json")
     assert back.camera == "7" and back.image_size == (640, 480) and sorted(back.frames) == [0, 3]
@@ -84,8 +80,7 @@ def _openpose_file(path: Path, people: list[np.ndarray]) -> None:
     doc = {
         "version": 1.3,
         "people": [
-            {"person_id": [-1], "pose_keypoints_2d": p.reshape(-1).tolist(), "face_keypoints_2d": []}
-            for p in people
+            {"person_id": [-1], "pose_keypoints_2d": p.reshape(-1).tolist(), "face_keypoints_2d": []} for p in people
         ],
     }
     path.write_text(json.dumps(doc))
@@ -99,9 +94,7 @@ def test_openpose_folder_numbers_frames_from_file_names(tmp_path):
     det = load_openpose_folder(tmp_path, image_size=(640, 480), camera="c")
     assert sorted(det.frames) == [0, 2]  # 10 -> 0; frame 1 had nobody
     assert det.frames[2].people.shape == (2, 15, 3)
-    np.testing.assert_allclose(
-        det.frames[0].people[0, J["mid_hip"]], body[LAYOUT_JOINTS["body25"].index("mid_hip")]
-    )
+    np.testing.assert_allclose(det.frames[0].people[0, J["mid_hip"]], body[LAYOUT_JOINTS["body25"].index("mid_hip")])
 
 
 def test_openpose_coco18_is_recognised_by_length(tmp_path):
@@ -125,9 +118,7 @@ def test_coco_results_map_image_ids_to_frames(tmp_path):
         {"image_id": 103, "category_id": 1, "keypoints": person.reshape(-1).tolist(), "score": 0.8},
     ]
     (tmp_path / "r.json").write_text(json.dumps(results))
-    det = load_coco_results(
-        tmp_path / "r.json", image_size=(640, 480), frame_of_image={101: 0, 103: 1}, min_score=0.5
-    )
+    det = load_coco_results(tmp_path / "r.json", image_size=(640, 480), frame_of_image={101: 0, 103: 1}, min_score=0.5)
     assert sorted(det.frames) == [0, 1] and det.frames[1].people.shape == (1, 15, 3)
     assert sorted(load_coco_results(tmp_path / "r.json", image_size=(640, 480)).frames) == [101, 103]
     message = _error(load_coco_results, tmp_path / "r.json", image_size=(640, 480), frame_of_image={101: 0})

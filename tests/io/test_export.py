@@ -159,9 +159,7 @@ def test_easymocap_round_trip_in_the_tracks_own_order(tmp_path: Path):
 def test_a_new_export_replaces_the_old_one_whole(tmp_path: Path):
     tracks = make_tracks()
     write_trc(tmp_path / "trc", tracks, frame_rate=30.0)
-    merged = tracks.replace_frames(
-        {i: ft.with_ids(np.where(ft.ids == 7, 9, ft.ids)) for i, ft in enumerate(tracks)}
-    )
+    merged = tracks.replace_frames({i: ft.with_ids(np.where(ft.ids == 7, 9, ft.ids)) for i, ft in enumerate(tracks)})
     write_trc(tmp_path / "trc", merged, frame_rate=30.0)
     assert sorted(p.name for p in (tmp_path / "trc").iterdir()) == ["tracks_P4.trc", "tracks_P9.trc"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["trc"]  # no temporary folders left

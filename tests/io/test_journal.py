@@ -99,9 +99,7 @@ def test_a_journal_that_no_longer_fits_the_tracks_says_which_line(tmp_path: Path
     journal = Journal(tmp_path / JOURNAL_NAME, base=base_tracks())
     journal.append(Swap(1, 2))
     journal.append(Relabel(3, 7))
-    other = Tracks(
-        tuple(FrameTracks(f, np.array([1, 2]), np.ones(2), np.zeros((2, 15, 3))) for f in range(3))
-    )
+    other = Tracks(tuple(FrameTracks(f, np.array([1, 2]), np.ones(2), np.zeros((2, 15, 3))) for f in range(3)))
     with pytest.raises(VoxelTrackError, match=r"edits.jsonl: line 2 \(relabel track 3 as 7 in all frames\)"):
         Journal(journal.path).apply(other)
 

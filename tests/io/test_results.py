@@ -35,9 +35,7 @@ def make_meta(num_views: int = 3, *, session: str = "demo") -> RunMeta:
     return RunMeta(session, cams, space, frame_rate=25.0, config={"tracker": {"gate_mm": 500.0}})
 
 
-def make_record(
-    frame: int, *, people: int = 3, voxels: int = 1000, views: int = 3, seed: int = 0
-) -> FrameRecord:
+def make_record(frame: int, *, people: int = 3, voxels: int = 1000, views: int = 3, seed: int = 0) -> FrameRecord:
     rng = np.random.default_rng(seed + frame)
     joints = rng.normal(0, 500, (people, 15, 3)) + [0, 0, 1000]
     ids = np.arange(people) + 1
@@ -93,9 +91,7 @@ def test_meta_keeps_session_cameras_space_and_config(tmp_path: Path):
     out = tmp_path / "results"
     write_run(out, range(1))
     meta, want = open_results(out).meta, make_meta()
-    assert (
-        meta.session == "demo" and meta.frame_rate == 25.0 and meta.config == {"tracker": {"gate_mm": 500.0}}
-    )
+    assert meta.session == "demo" and meta.frame_rate == 25.0 and meta.config == {"tracker": {"gate_mm": 500.0}}
     assert meta.camera_names == ("cam0", "cam1", "cam2")
     for a, b in zip(meta.cameras, want.cameras, strict=True):
         assert np.array_equal(a.K, b.K) and np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t)

@@ -97,9 +97,7 @@ def test_a_source_for_an_unknown_camera_names_the_file_and_the_cameras(tmp_path)
     root = _session(tmp_path)
     write_detections(root / "detections" / "cam9.json")
     message = _error(root)
-    assert (
-        "cam9.json" in message and "'cam9' is not in the calibration" in message and "0, 1, 2, 3" in message
-    )
+    assert "cam9.json" in message and "'cam9' is not in the calibration" in message and "0, 1, 2, 3" in message
 
 
 def test_empty_or_one_camera_sessions_are_refused(tmp_path):

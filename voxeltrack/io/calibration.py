@@ -82,9 +82,7 @@ def load_calibration(path: str | Path, *, cameras: Sequence[str] | None = None) 
     if path.is_dir():
         intri, extri = formats.find_opencv_pair(path)
         if intri is None or extri is None:
-            raise VoxelTrackError(
-                path, f"no calibration file in this folder (expected one of: {FORMAT_NAMES})"
-            )
+            raise VoxelTrackError(path, f"no calibration file in this folder (expected one of: {FORMAT_NAMES})")
         path = intri
     if not path.is_file():
         raise VoxelTrackError(path, "calibration file not found")
@@ -118,9 +116,7 @@ def load_calibration(path: str | Path, *, cameras: Sequence[str] | None = None) 
     scaled = tuple(formats.scale_camera(c.camera, scale) for c in cams)
     up = stated_up or guess_up_axis(scaled)
     inferred = frozenset(c.camera.name for c in cams if c.size_inferred)
-    return Calibration(
-        cameras=scaled, format=fmt, source_units=units, up_axis=up, inferred_image_size=inferred
-    )
+    return Calibration(cameras=scaled, format=fmt, source_units=units, up_axis=up, inferred_image_size=inferred)
 
 
 def save_calibration(path: str | Path, cameras: Iterable[Camera], *, format: str = "voxelpose") -> None:
@@ -138,9 +134,7 @@ def save_calibration(path: str | Path, cameras: Iterable[Camera], *, format: str
     elif format == "toml":
         text = formats.toml_text(cams)
     else:
-        raise ValueError(
-            f"cannot write calibration format {format!r}; writable: voxelpose, 4d-association, toml"
-        )
+        raise ValueError(f"cannot write calibration format {format!r}; writable: voxelpose, 4d-association, toml")
     write_text(path, text)
 
 
@@ -173,9 +167,7 @@ def _detect(path: Path) -> tuple[str, Any]:
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
-        raise VoxelTrackError(
-            path, f"not a text file, so not a known calibration format ({FORMAT_NAMES})"
-        ) from None
+        raise VoxelTrackError(path, f"not a text file, so not a known calibration format ({FORMAT_NAMES})") from None
     head = text.lstrip()[:200]
     if name.endswith(".toml"):
         return "toml", formats.parse_toml(path, text)
@@ -185,9 +177,7 @@ def _detect(path: Path) -> tuple[str, Any]:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
-            raise VoxelTrackError(
-                path, f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}"
-            ) from None
+            raise VoxelTrackError(path, f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
         fmt = _json_format(data)
         if fmt is None:
             raise VoxelTrackError(path, f"not a known calibration format (expected {FORMAT_NAMES})")

@@ -64,18 +64,14 @@ def _rotation(path: Path, camera: str, R: np.ndarray) -> np.ndarray:
     R = R.reshape(3, 3)
     error = float(np.abs(R @ R.T - np.eye(3)).max())
     if error > _ROTATION_TOLERANCE or np.linalg.det(R) < 0:
-        raise VoxelTrackError(
-            path, f"camera {camera!r}: R is not a rotation matrix (|R R^T - I| = {error:.3g})"
-        )
+        raise VoxelTrackError(path, f"camera {camera!r}: R is not a rotation matrix (|R R^T - I| = {error:.3g})")
     return R
 
 
 def _camera(path: Path, name: str, K, R, t, dist, size: tuple[int, int] | None) -> ReadCamera:
     K = np.asarray(K, dtype=np.float64).reshape(3, 3)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise VoxelTrackError(
-            path, f"camera {name!r}: focal lengths must be positive, got {K[0, 0]}, {K[1, 1]}"
-        )
+        raise VoxelTrackError(path, f"camera {name!r}: focal lengths must be positive, got {K[0, 0]}, {K[1, 1]}")
     inferred = size is None
     if size is None:
         size = _inferred_size(K)
@@ -117,11 +113,7 @@ def guess_length_unit(centers: np.ndarray) -> str:
     Real rigs spread their cameras over 1-30 m: a median distance from the rig's centroid above 50 units can
     only be millimetres, below it only metres.
     """
-    spread = (
-        np.linalg.norm(centers - centers.mean(axis=0), axis=1)
-        if len(centers) > 1
-        else np.linalg.norm(centers)
-    )
+    spread = np.linalg.norm(centers - centers.mean(axis=0), axis=1) if len(centers) > 1 else np.linalg.norm(centers)
     return "mm" if float(np.median(spread)) > 50 else "m"
 
 
@@ -232,9 +224,7 @@ def read_4d_association(path: Path, data: Mapping[str, Any]) -> list[ReadCamera]
     for name, e in data.items():
         where = f"camera {name!r}"
         K = _numbers(path, f"{where}: K", _field(path, name, e, "K"), 9)
-        RT = _numbers(path, f"{where}: RT", _field(path, name, e, "RT"), 12).reshape(
-            3, 4
-        )  # [R | t], t in metres
+        RT = _numbers(path, f"{where}: RT", _field(path, name, e, "RT"), 12).reshape(3, 4)  # [R | t], t in metres
         size = None
         if "imgSize" in e:
             s = _numbers(path, f"{where}: imgSize", e["imgSize"], 2)
@@ -280,9 +270,7 @@ def _open_storage(path: Path) -> cv2.FileStorage:
 def _names(path: Path, fs: cv2.FileStorage) -> list[str]:
     node = fs.getNode("names")
     if node.empty() or not node.isSeq():
-        raise VoxelTrackError(
-            path, "missing the 'names' list of cameras (EasyMocap layout: names, K_<name>, ...)"
-        )
+        raise VoxelTrackError(path, "missing the 'names' list of cameras (EasyMocap layout: names, K_<name>, ...)")
     return [node.at(i).string() for i in range(node.size())]
 
 
@@ -353,9 +341,7 @@ def read_toml(path: Path, data: Mapping[str, Any]) -> tuple[list[ReadCamera], st
         name = str(e.get("name", key))
         where = f"camera {name!r}"
         if e.get("fisheye", False):
-            raise VoxelTrackError(
-                path, f"{where} uses the fisheye model; only OpenCV's pinhole model is supported"
-            )
+            raise VoxelTrackError(path, f"{where} uses the fisheye model; only OpenCV's pinhole model is supported")
         K = _numbers(path, f"{where}: matrix", _field(path, name, e, "matrix"), 9)
         rvec = _numbers(path, f"{where}: rotation", _field(path, name, e, "rotation"), 3)  # Rodrigues
         t = _numbers(path, f"{where}: translation", _field(path, name, e, "translation"), 3)

@@ -108,9 +108,7 @@ def load_detections(path: str | Path, *, camera: str | None = None) -> Detection
             for p, person in enumerate(entry["people"]):
                 if not isinstance(person, Mapping) or "keypoints" not in person:
                     raise VoxelTrackError(path, f"frame {frame}: people[{p}] has no 'keypoints'")
-                kps.append(
-                    _points(path, f"frame {frame}: people[{p}].keypoints", person["keypoints"], expected)
-                )
+                kps.append(_points(path, f"frame {frame}: people[{p}].keypoints", person["keypoints"], expected))
             if kps:
                 people = np.stack(kps)
         candidates = None
@@ -120,12 +118,9 @@ def load_detections(path: str | Path, *, camera: str | None = None) -> Detection
                 got = len(given) if isinstance(given, list) else "no list"
                 raise VoxelTrackError(
                     path,
-                    f"frame {frame}: 'candidates' needs one list per joint of {layout} ({expected}), "
-                    f"got {got}",
+                    f"frame {frame}: 'candidates' needs one list per joint of {layout} ({expected}), got {got}",
                 )
-            candidates = [
-                _points(path, f"frame {frame}: candidates[{j}]", c, None) for j, c in enumerate(given)
-            ]
+            candidates = [_points(path, f"frame {frame}: candidates[{j}]", c, None) for j, c in enumerate(given)]
         frames[frame] = _convert(people, candidates, layout)
         raw[frame] = np.concatenate([people.reshape(-1, 3), *(candidates if candidates is not None else [])])
     check_inside_image(path, size, raw)
@@ -156,9 +151,7 @@ def save_detections(path: str | Path, detections: Detections) -> None:
 # --- OpenPose JSON folders ----------------------------------------------------------------------------------
 
 
-def load_openpose_folder(
-    folder: str | Path, *, image_size: tuple[int, int], camera: str | None = None
-) -> Detections:
+def load_openpose_folder(folder: str | Path, *, image_size: tuple[int, int], camera: str | None = None) -> Detections:
     """Read OpenPose's per-frame ``*_keypoints.json`` files (BODY_25 or COCO-18, ``pose_keypoints_2d``).
 
     The frame number is the file name's last run of digits (``video_000000000012_keypoints.json`` -> 12) when
@@ -191,8 +184,7 @@ def load_openpose_folder(
             if this is None:
                 raise VoxelTrackError(
                     file,
-                    f"people[{p}]: pose_keypoints_2d has {len(flat)} numbers; "
-                    "expected 75 (BODY_25) or 54 (COCO)",
+                    f"people[{p}]: pose_keypoints_2d has {len(flat)} numbers; expected 75 (BODY_25) or 54 (COCO)",
                 )
             if layout is not None and this != layout:
                 raise VoxelTrackError(file, "people of one frame use different layouts")
@@ -225,9 +217,7 @@ def load_coco_results(
     path = Path(path)
     data = _read_json(path)
     if not isinstance(data, list):
-        raise VoxelTrackError(
-            path, "COCO keypoint results must be a JSON list of {image_id, keypoints, score}"
-        )
+        raise VoxelTrackError(path, "COCO keypoint results must be a JSON list of {image_id, keypoints, score}")
     per_frame: dict[int, list[np.ndarray]] = {}
     for i, result in enumerate(data):
         if not isinstance(result, Mapping):
@@ -243,9 +233,7 @@ def load_coco_results(
         elif image_id in frame_of_image:
             frame = int(frame_of_image[image_id])
         else:
-            raise VoxelTrackError(
-                path, f"result [{i}]: image_id {image_id} has no frame in the given mapping"
-            )
+            raise VoxelTrackError(path, f"result [{i}]: image_id {image_id} has no frame in the given mapping")
         kp = _points(path, f"result [{i}].keypoints", result["keypoints"], len(LAYOUT_JOINTS["coco17"]))
         # The third slot holds a confidence (results) or a visibility flag 0/1/2 (annotations): clip it.
         kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
@@ -259,9 +247,7 @@ def load_coco_results(
 # --- checks and helpers -------------------------------------------------------------------------------------
 
 
-def check_inside_image(
-    path: Path, image_size: tuple[int, int], points_by_frame: Mapping[int, np.ndarray]
-) -> None:
+def check_inside_image(path: Path, image_size: tuple[int, int], points_by_frame: Mapping[int, np.ndarray]) -> None:
     """Raise when detected points (score > 0) lie far outside the image: a wrong ``image_size``, normalised or
     scaled pixels. ``points_by_frame`` maps frame -> (N, 3) points as the file gives them."""
     w, h = image_size

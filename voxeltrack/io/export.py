@@ -93,17 +93,13 @@ def read_csv(path: str | Path, *, score: float = float("nan")) -> Tracks:
                     key = (int(row[0]), int(row[1]))
                     xyz = [float(v) for v in row[3:]]
                 except ValueError:
-                    raise VoxelTrackError(
-                        path, f"line {n}: frame and id must be integers, x y z numbers"
-                    ) from None
+                    raise VoxelTrackError(path, f"line {n}: frame and id must be integers, x y z numbers") from None
                 joint = row[2]
                 if joint not in names:
                     names.append(joint)
                 person = people.setdefault(key, {})
                 if joint in person:
-                    raise VoxelTrackError(
-                        path, f"line {n}: joint {joint} of id {key[1]} in frame {key[0]} twice"
-                    )
+                    raise VoxelTrackError(path, f"line {n}: joint {joint} of id {key[1]} in frame {key[0]} twice")
                 person[joint] = xyz
     except (OSError, UnicodeDecodeError) as e:
         raise VoxelTrackError(path, f"cannot read ({e})") from None
@@ -263,9 +259,7 @@ def read_trc_folder(folder: str | Path, *, up: str = "+z") -> Tracks:
         if names is None:
             names = joints
         elif joints != names:
-            raise VoxelTrackError(
-                file, f"markers differ from those of the other files ({', '.join(trc.markers)})"
-            )
+            raise VoxelTrackError(file, f"markers differ from those of the other files ({', '.join(trc.markers)})")
         for f, pts in zip(trc.frames.tolist(), trc.points, strict=True):
             if not np.all(np.isnan(pts)):
                 by_frame.setdefault(f, []).append((int(match.group(1)), pts))
@@ -296,13 +290,9 @@ def write_easymocap(folder: str | Path, tracks: Tracks, *, layout: str = "body25
                 kp[have, :3] = joints[source[have]] / 1000.0
                 kp[have, 3] = score if np.isfinite(score) else 1.0
                 people.append({"id": pid, "keypoints3d": np.round(kp, 6).tolist()})
-            (tmp / f"{ft.frame:06d}.json").write_text(
-                json.dumps(people, separators=(",", ":")), encoding="utf-8"
-            )
+            (tmp / f"{ft.frame:06d}.json").write_text(json.dumps(people, separators=(",", ":")), encoding="utf-8")
 
-    _replace_folder(
-        Path(folder), build, lambda p: re.fullmatch(r"\d+\.json", p.name) is not None, kind="frames"
-    )
+    _replace_folder(Path(folder), build, lambda p: re.fullmatch(r"\d+\.json", p.name) is not None, kind="frames")
 
 
 def read_easymocap(folder: str | Path, *, layout: str | None = None) -> Tracks:
@@ -376,9 +366,7 @@ def _tracks_from(
         raise VoxelTrackError(source, str(e)) from None
 
 
-def _replace_folder(
-    folder: Path, build: Callable[[Path], None], allowed: Callable[[Path], bool], *, kind: str
-):
+def _replace_folder(folder: Path, build: Callable[[Path], None], allowed: Callable[[Path], bool], *, kind: str):
     if folder.exists():
         if not folder.is_dir():
             raise VoxelTrackError(folder, "exists and is not a folder")

@@ -174,9 +174,7 @@ class Journal:
 
     def _current(self) -> Tracks:
         if self.base is None:
-            raise ValueError(
-                f"{self.path}: the journal needs the base tracks (Journal(path, base=...)) to edit"
-            )
+            raise ValueError(f"{self.path}: the journal needs the base tracks (Journal(path, base=...)) to edit")
         while len(self._states) <= len(self._done):  # replay what is not cached yet
             if not self._states:
                 self._states.append(self.base)
@@ -198,9 +196,7 @@ class Journal:
         """The file open for writing, under an exclusive lock (other processes) and the journal's own lock
         (other threads), with the in-memory state brought up to date."""
         if self.base is None:
-            raise ValueError(
-                f"{self.path}: the journal needs the base tracks (Journal(path, base=...)) to edit"
-            )
+            raise ValueError(f"{self.path}: the journal needs the base tracks (Journal(path, base=...)) to edit")
         with self._lock:
             created = not self.path.exists()
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -259,9 +255,7 @@ class Journal:
                 continue
             stack_from, stack_to = (done, undone) if e.op == "undo" else (undone, done)
             if not stack_from or stack_from[-1].edit != e.edit:
-                raise VoxelTrackError(
-                    self.path, f"line {e.seq + 1}: {e.op} of an edit that cannot be {e.op}ne"
-                )
+                raise VoxelTrackError(self.path, f"line {e.seq + 1}: {e.op} of an edit that cannot be {e.op}ne")
             stack_to.append(stack_from.pop())
         keep = 0  # cached states stay valid for the common prefix of applied edits
         while keep < min(len(done), len(self._done)) and done[keep] == self._done[keep]:

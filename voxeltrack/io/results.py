@@ -137,9 +137,7 @@ class FrameRecord:
         if self.track_ids.shape[0] != P:
             raise ValueError(f"frame {self.frame}: {self.track_ids.shape[0]} track ids for {P} poses")
         if self.root_scores.shape[0] != self.root_peaks.shape[0]:
-            raise ValueError(
-                f"frame {self.frame}: {len(self.root_scores)} scores for {len(self.root_peaks)} peaks"
-            )
+            raise ValueError(f"frame {self.frame}: {len(self.root_scores)} scores for {len(self.root_peaks)} peaks")
         if not (self.voxel_index.shape[0] == self.voxel_value.shape[0] == self.voxel_joint.shape[0]):
             raise ValueError(f"frame {self.frame}: voxel index, value and joint counts differ")
 
@@ -194,9 +192,7 @@ class ResultsWriter:
             raise ValueError(f"frame {record.frame}: occlusion for {V} views, but the run has {n} cameras")
         J = len(self.meta.joint_names)
         if len(record.poses) and record.poses.joints.shape[1] != J:
-            raise ValueError(
-                f"frame {record.frame}: poses have {record.poses.joints.shape[1]} joints, not {J}"
-            )
+            raise ValueError(f"frame {record.frame}: poses have {record.poses.joints.shape[1]} joints, not {J}")
         index = record.voxel_index
         if index.size and (index.min() < 0 or np.any(index.max(axis=0) >= np.asarray(self.meta.space.shape))):
             shape = self.meta.space.shape
@@ -376,9 +372,7 @@ def _decode(blob: bytes) -> FrameRecord:
     a = {}
     for name, dtype, shape, offset, nbytes in header["arrays"]:
         dt = np.dtype(dtype)
-        a[name] = np.frombuffer(blob, dtype=dt, count=nbytes // dt.itemsize, offset=base + offset).reshape(
-            shape
-        )
+        a[name] = np.frombuffer(blob, dtype=dt, count=nbytes // dt.itemsize, offset=base + offset).reshape(shape)
     return FrameRecord(
         frame=header["frame"],
         poses=Poses3D(joints=a["joints"], scores=a["scores"]),
@@ -419,9 +413,7 @@ def _meta_from_json(doc: dict[str, Any]) -> RunMeta:
     if doc.get("format") != FORMAT:
         raise ValueError(f"format must be {FORMAT!r}, got {doc.get('format')!r}")
     s = doc["space"]
-    space = Space(
-        center=s["center"], size=s["size"], shape=tuple(s["shape"]), R_world_space=s["R_world_space"]
-    )
+    space = Space(center=s["center"], size=s["size"], shape=tuple(s["shape"]), R_world_space=s["R_world_space"])
     return RunMeta(
         session=str(doc["session"]),
         cameras=tuple(_camera_from_json(c) for c in doc["cameras"]),
@@ -445,6 +437,4 @@ def _camera_to_json(camera: Camera) -> dict[str, Any]:
 
 def _camera_from_json(doc: dict[str, Any]) -> Camera:
     w, h = doc["image_size"]
-    return Camera(
-        name=str(doc["name"]), K=doc["K"], R=doc["R"], t=doc["t"], image_size=(w, h), dist=doc["dist"]
-    )
+    return Camera(name=str(doc["name"]), K=doc["K"], R=doc["R"], t=doc["t"], image_size=(w, h), dist=doc["dist"])

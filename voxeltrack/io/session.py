@@ -123,9 +123,7 @@ def load_session(path: str | Path, *, voxel_mm: float = VOXEL_MM) -> Session:
         if cam.name not in named:
             continue
         size, source = sizes.get(cam.name, (cam.image_size, calib_path))
-        cameras.append(
-            _fit_image_size(calib_path, cam, size, source, cam.name in calibration.inferred_image_size)
-        )
+        cameras.append(_fit_image_size(calib_path, cam, size, source, cam.name in calibration.inferred_image_size))
     if len(cameras) < 2:
         have = ", ".join(c.name for c in cameras) or "none"
         raise VoxelTrackError(
@@ -196,9 +194,7 @@ def _read_session_json(path: Path, warnings: list[str]) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text(encoding="utf-8-sig"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        where = (
-            f" at line {e.lineno} column {e.colno}: {e.msg}" if isinstance(e, json.JSONDecodeError) else ""
-        )
+        where = f" at line {e.lineno} column {e.colno}: {e.msg}" if isinstance(e, json.JSONDecodeError) else ""
         raise VoxelTrackError(path, f"malformed JSON{where}") from None
     if not isinstance(data, Mapping):
         raise VoxelTrackError(path, "must be a JSON object {name, frame_rate, first_frame, space}")
@@ -255,9 +251,7 @@ def _videos(folder: Path) -> dict[str, Path]:
     for p in _visible_entries(folder):
         if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
             if p.stem in out:
-                raise VoxelTrackError(
-                    p, f"two videos for camera {p.stem!r} ({out[p.stem].name}, {p.name}); keep one"
-                )
+                raise VoxelTrackError(p, f"two videos for camera {p.stem!r} ({out[p.stem].name}, {p.name}); keep one")
             out[p.stem] = p
     return out
 
@@ -323,9 +317,7 @@ def _probe_image(path: Path) -> tuple[int, int]:
     return int(image.shape[1]), int(image.shape[0])
 
 
-def _agree(
-    sizes: dict[str, tuple[tuple[int, int], Path]], name: str, size: tuple[int, int], source: Path
-) -> None:
+def _agree(sizes: dict[str, tuple[tuple[int, int], Path]], name: str, size: tuple[int, int], source: Path) -> None:
     if name in sizes and sizes[name][0] != size:
         other_size, other = sizes[name]
         raise VoxelTrackError(
@@ -355,9 +347,7 @@ def _fit_image_size(path: Path, cam: Camera, size: tuple[int, int], source: Path
         return cam.scaled(size)  # the same view resized (a downscaled video, a binned sensor)
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     if inferred and 0.3 * size[0] < cx < 0.7 * size[0] and 0.3 * size[1] < cy < 0.7 * size[1]:
-        return replace(
-            cam, image_size=size
-        )  # the calibration's size was only a guess from its principal point
+        return replace(cam, image_size=size)  # the calibration's size was only a guess from its principal point
     said = "guessed from its principal point" if inferred else "given by the calibration"
     raise VoxelTrackError(
         source,

@@ -242,8 +242,7 @@ def _bone_lengths(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
     child = rng.uniform(*CHILD_SCALE_RANGE, n)
     scale = np.where(rng.random(n) < CHILD_PROBABILITY, child, adult)
     return {
-        k: v * scale * np.clip(rng.normal(1.0, 0.03, n), 1 - BONE_JITTER, 1 + BONE_JITTER)
-        for k, v in BONE_MM.items()
+        k: v * scale * np.clip(rng.normal(1.0, 0.03, n), 1 - BONE_JITTER, 1 + BONE_JITTER) for k, v in BONE_MM.items()
     }
 
 

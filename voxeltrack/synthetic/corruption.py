@@ -28,9 +28,7 @@ _OCCLUSION_DEPTH_MARGIN = 150.0
 _SELF_DEPTH_MARGIN = 100.0
 _NOSE_DEPTH_MARGIN = 60.0
 _TORSO = [J[n] for n in ("neck", "mid_hip", "l_shoulder", "r_shoulder", "l_hip", "r_hip")]
-_LIMB_ENDS = [
-    J[n] for n in ("l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")
-]
+_LIMB_ENDS = [J[n] for n in ("l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")]
 
 
 @dataclass(frozen=True)
@@ -41,9 +39,7 @@ class Corruption:
     joint_dropout: float = 0.05  # a joint is not detected
     view_dropout: float = 0.03  # a person is not detected at all in a view
     occlusion: bool = True  # joints behind a nearer person's body box are dropped or weakened
-    self_occlusion: bool = (
-        True  # ... and limbs behind the person's own torso, the nose of someone facing away
-    )
+    self_occlusion: bool = True  # ... and limbs behind the person's own torso, the nose of someone facing away
     occluded_drop: float = 0.6  # ... dropped with this probability, else their score is scaled by:
     occluded_weaken: tuple[float, float] = (0.1, 0.6)
     occluder_width: float = 0.7  # share of a body box's width that hides (a box's corners are mostly empty)
@@ -183,9 +179,7 @@ def corrupt(
             perm[..., ri] = np.where(m, a, b)
     if c.swap_person > 0:
         m = rng.random((V, P, 1)) < c.swap_person
-        perm = np.where(
-            m, np.take_along_axis(perm, np.broadcast_to(np.array(FLIP), perm.shape), axis=2), perm
-        )
+        perm = np.where(m, np.take_along_axis(perm, np.broadcast_to(np.array(FLIP), perm.shape), axis=2), perm)
     xy = np.take_along_axis(pixels, perm[..., None], axis=2)  # (V, P, J, 2)
     score = np.take_along_axis(score, perm, axis=2)
     scale = heatmap_scale[:, None, None, :]  # (V, 1, 1, 2) image px per heatmap px

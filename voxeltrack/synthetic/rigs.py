@@ -100,9 +100,7 @@ def random_rig(
     for k in range(n):
         size = rig_size if same_size else IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
         centre = np.array([radius[k] * c[k], radius[k] * s[k], heights[k]])
-        target = np.array(
-            [rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy, rng.uniform(600, 1400)]
-        )
+        target = np.array([rng.uniform(-0.25, 0.25) * sx, rng.uniform(-0.25, 0.25) * sy, rng.uniform(600, 1400)])
         cam = look_at(f"cam{k}", centre, target, focal=1.0, image_size=size)
         # Horizontal field of view 40-100 degrees (Campus 45, Shelf 52, Panoptic HD 61): a camera at the wall
         # sees a wedge of the space, as in real rigs; scenes place people where two or more cameras see them.

@@ -84,9 +84,7 @@ def place_people(
             partner = np.stack(roots)[rng.integers(len(roots), size=n), :2]
             angle = rng.uniform(0, 2 * np.pi, n)
             d = rng.uniform(*placement.close_range, n)
-            xy = np.where(
-                near[:, None], partner + d[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1), xy
-            )
+            xy = np.where(near[:, None], partner + d[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1), xy)
         ok = np.all(np.abs(xy) <= half, axis=1)
         if roots:
             gaps = np.linalg.norm(xy[:, None] - np.stack(roots)[None, :, :2], axis=-1)  # (n, placed)
@@ -150,9 +148,7 @@ def make_scene(
         raise ValueError(f"{len(poses)} poses given for a scene of {num_people} people")
     rig = RigArrays.of(cameras) if rig is None else rig
     floor = default_floor_z(space) if floor_z is None else float(floor_z)
-    world = place_people(
-        rng, np.asarray(poses[:num_people]), space, floor_z=floor, rig=rig, placement=placement
-    )
+    world = place_people(rng, np.asarray(poses[:num_people]), space, floor_z=floor, rig=rig, placement=placement)
     P = world.shape[0]
     points = torch.from_numpy(world)
     projected = [project(cam, points) for cam in cameras]
@@ -172,9 +168,7 @@ def make_scene(
 
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
-    blobs_xy = [
-        to_heatmap_pixels(kp[v, ..., :2].reshape(-1, 2), cameras[v].image_size, (w, h)) for v in range(V)
-    ]
+    blobs_xy = [to_heatmap_pixels(kp[v, ..., :2].reshape(-1, 2), cameras[v].image_size, (w, h)) for v in range(V)]
     channels = [np.full(P * NUM_JOINTS, v * NUM_JOINTS) + np.tile(np.arange(NUM_JOINTS), P) for v in range(V)]
     widths = [np.broadcast_to(sigma_xy[v], (P * NUM_JOINTS, 2)) for v in range(V)]
     scores = [kp[v, ..., 2].reshape(-1) for v in range(V)]
