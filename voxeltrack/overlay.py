@@ -27,7 +27,7 @@ def draw_skeletons(
     H, W = out.shape[:2]
     t = thickness or max(1, round(min(H, W) / 250))
     for pose, pid in zip(np.asarray(joints).reshape(-1, 15, 3), np.asarray(ids).reshape(-1), strict=True):
-        points = torch.from_numpy(np.asarray(pose, dtype=np.float64))
+        points = torch.tensor(np.asarray(pose, dtype=np.float64))  # a copy: tracks hold read-only arrays
         pixels, _ = project(camera, points)
         # Joints far outside the image (or past where the lens model is trusted) are not drawn.
         px, ok = pixels.numpy(), visible(camera, points, margin=0.25 * max(W, H)).numpy()
