@@ -9,4 +9,4 @@ bash scripts/fetch.sh
 .venv/bin/ruff format --check voxeltrack app tests
 .venv/bin/mypy
 export OMP_WAIT_POLICY=PASSIVE
-.venv/bin/pytest -q -p no:cacheprovider "$@"
+.venv/bin/pytest -p no:cacheprovider "$@"
