@@ -164,6 +164,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         steps=args.steps,
         shared=Path(args.shared) if args.shared else None,
         seed=args.seed,
+        resume=args.resume,
+        lr=args.lr,
+        lr_final=args.lr_final,
     )
     return 0
 
@@ -249,7 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train the 3D networks on synthetic data")
     t.add_argument("--out", default=str(Path(__file__).parent / "weights" / "voxeltrack3d.pt"))
-    t.add_argument("--steps", type=int, default=4000)
+    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--resume", type=Path, default=None, help="continue from these weights")
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--lr-final", type=float, default=1e-4)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--shared", default=None, help="folder with data/calibrations (real rigs to train on)")
     t.set_defaults(func=cmd_train)

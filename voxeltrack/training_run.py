@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from .synthetic import real_rigs, real_space
-from .train import TrainConfig, TrainState, save_weights, train
+from .train import TrainConfig, TrainState, load_weights, save_weights, train
 
 # Real rigs the shipped weights saw; every other rig (random ones from held-out seeds, the pizza demo rig) is
 # held out for evaluation.
@@ -20,12 +20,25 @@ def default_shared() -> Path:
     return Path(__file__).resolve().parents[2] / "shared"
 
 
-def train_default(*, out: Path, steps: int = 4000, shared: Path | None = None, seed: int = 0) -> Path:
+def train_default(
+    *,
+    out: Path,
+    steps: int = 3000,
+    shared: Path | None = None,
+    seed: int = 0,
+    resume: Path | None = None,
+    lr: float = 1e-3,
+    lr_final: float = 1e-4,
+) -> Path:
+    """Train from scratch, or continue from the networks in ``resume`` (new optimiser and schedule)."""
     torch.set_num_threads(2)
     shared = shared or default_shared()
     rigs = {name: (cams, real_space(name)) for name, cams in real_rigs(shared).items() if name in TRAIN_RIGS}
     print(f"training on real rigs {sorted(rigs) or 'none'} and random rigs, {steps} steps", file=sys.stderr)
-    cfg = TrainConfig(steps=steps, seed=seed)
+    cfg = TrainConfig(steps=steps, seed=seed, lr=lr, lr_final=lr_final)
+    jen = arn = None
+    if resume is not None:
+        jen, arn, _ = load_weights(resume)
 
     def report(state: TrainState) -> None:
         if state.step % 50 == 0 or state.step == steps:
@@ -36,6 +49,7 @@ def train_default(*, out: Path, steps: int = 4000, shared: Path | None = None, s
                 flush=True,
             )
 
-    jen, arn = train(rigs, cfg, progress=report)
-    save_weights(out, jen, arn, cfg, {"real_rigs": sorted(rigs), "steps": steps, "seed": seed})
+    jen, arn = train(rigs, cfg, jen=jen, arn=arn, progress=report)
+    info = {"real_rigs": sorted(rigs), "steps": steps, "seed": seed, "resumed_from": str(resume) if resume else None}
+    save_weights(out, jen, arn, cfg, info)
     return out
