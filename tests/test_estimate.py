@@ -70,3 +70,13 @@ def test_no_heatmaps_no_people(estimator):
     rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     est = estimator.estimate(rig, torch.zeros_like(scene.heatmaps))
     assert len(est.poses) == 0 and len(est.voxel_coords) == 0
+
+
+def test_max_pool_equals_torch_max_pool():
+    import torch.nn.functional as F
+
+    from voxeltrack.estimate import max_pool
+
+    maps = torch.rand(3, 37, 50)
+    for k in (1, 2, 5, 9):
+        assert torch.equal(max_pool(maps, k), F.max_pool2d(maps, k, k, ceil_mode=True))

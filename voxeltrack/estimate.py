@@ -48,7 +48,7 @@ class EstimatorConfig:
     # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
     window_mode: Literal["learned", "heatmap"] = "heatmap"
     window_beta: float = 50.0
-    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 250.0, 125.0)  # "heatmap" mode: one pass per size, 8^3
+    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 125.0)  # "heatmap" mode: one pass per size, 8^3
     min_views: int = 2
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
@@ -93,8 +93,19 @@ def pool_factors(
 
 
 def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Tensor]:
-    """Each view's (J, h, w) heatmaps max-pooled by its factor (non-overlapping windows)."""
-    return [F.max_pool2d(h, k, k, ceil_mode=True) if k > 1 else h for h, k in zip(heatmaps, factors, strict=True)]
+    """Each view's (J, h, w) heatmaps max-pooled by its factor (non-overlapping windows, ``ceil_mode``)."""
+    return [max_pool(h, k) for h, k in zip(heatmaps, factors, strict=True)]
+
+
+def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
+    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w) >= 0, as a reshape and two reductions:
+    about 4x faster on CPU. Zero padding stands in for the -inf padding, which is the same for values >= 0."""
+    if k == 1:
+        return maps
+    C, h, w = maps.shape
+    H, W = -(-h // k) * k, -(-w // k) * k
+    padded = F.pad(maps, (0, W - w, 0, H - h))
+    return padded.view(C, H // k, k, W // k, k).amax(dim=4).amax(dim=2)
 
 
 def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, heatmap_size: tuple[int, int]) -> Rig:
