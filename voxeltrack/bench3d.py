@@ -49,19 +49,30 @@ def held_out_set(
     rng = np.random.default_rng(seed)
     cameras = tuple(random_rig(rng, space_size=space_size, num_cameras=num_cameras))
     space = floor_space(space_size)
+    scenes = _scenes(rng, cameras, space, num_frames, num_people, corruption or Corruption.default())
+    return EvalSet(f"random rig (seed {seed}), {num_cameras} views", cameras, space, scenes)
+
+
+def _scenes(
+    rng: np.random.Generator,
+    cameras: Sequence[Camera],
+    space: Space,
+    num_frames: int,
+    num_people: int,
+    corruption: Corruption,
+) -> tuple[Scene, ...]:
     poses = sample_poses(rng, num_frames * num_people)
-    scenes = tuple(
+    return tuple(
         make_scene(
             rng,
             cameras,
             space,
             num_people=num_people,
-            corruption=corruption or Corruption.default(),
+            corruption=corruption,
             poses=poses[i * num_people : (i + 1) * num_people],
         )
         for i in range(num_frames)
     )
-    return EvalSet(f"random rig (seed {seed}), {num_cameras} views", cameras, space, scenes)
 
 
 def rig_set(
@@ -74,18 +85,7 @@ def rig_set(
     seed: int = EVAL_SEED,
 ) -> EvalSet:
     rng = np.random.default_rng(seed)
-    poses = sample_poses(rng, num_frames * num_people)
-    scenes = tuple(
-        make_scene(
-            rng,
-            cameras,
-            space,
-            num_people=num_people,
-            corruption=Corruption.default(),
-            poses=poses[i * num_people : (i + 1) * num_people],
-        )
-        for i in range(num_frames)
-    )
+    scenes = _scenes(rng, cameras, space, num_frames, num_people, Corruption.default())
     return EvalSet(name, tuple(cameras), space, scenes)
 
 
