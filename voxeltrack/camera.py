@@ -110,26 +110,13 @@ def project(camera: Camera, points_world: torch.Tensor) -> tuple[torch.Tensor, t
 
 def visible(camera: Camera, points_world: torch.Tensor, *, margin: float = 0.0) -> torch.Tensor:
     """Whether each world point (..., 3) is in front of the camera and inside the image (bool, (...))."""
-    pixels, depth = project(camera, points_world)
-    R = torch.as_tensor(camera.R, dtype=points_world.dtype)
-    t = torch.as_tensor(camera.t, dtype=points_world.dtype)
-    points_cam = points_world @ R.T + t
-    z = depth.clamp(min=1e-6)
-    in_fov = (points_cam[..., 0].abs() / z < _MAX_NORMALISED_RADIUS) & (
-        points_cam[..., 1].abs() / z < _MAX_NORMALISED_RADIUS
-    )
-    w, h = camera.image_size
-    inside = (
-        (pixels[..., 0] >= -0.5 - margin)
-        & (pixels[..., 0] <= w - 0.5 + margin)
-        & (pixels[..., 1] >= -0.5 - margin)
-        & (pixels[..., 1] <= h - 0.5 + margin)
-    )
-    return (depth > 1.0) & in_fov & inside
+    shape = points_world.shape[:-1]
+    _, _, seen = project_rig([camera], points_world.reshape(-1, 3), margin=margin)
+    return seen[0].reshape(shape)
 
 
 def project_rig(
-    cameras: Sequence[Camera], points_world: torch.Tensor
+    cameras: Sequence[Camera], points_world: torch.Tensor, *, margin: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``project`` and ``visible`` for every camera at once: points (N, 3) world mm ->
     (pixels (V, N, 2), depth (V, N) mm, seen (V, N) bool). One batched computation instead of 2V calls."""
@@ -154,7 +141,7 @@ def project_rig(
     u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
     v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
     pixels = torch.stack([u, v], dim=-1)
-    inside = (pixels >= -0.5).all(-1) & (pixels <= size[:, None] - 0.5).all(-1)
+    inside = (pixels >= -0.5 - margin).all(-1) & (pixels <= size[:, None] - 0.5 + margin).all(-1)
     return pixels, depth, (depth > 1.0) & in_fov & inside
 
 
