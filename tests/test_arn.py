@@ -53,3 +53,18 @@ def test_peaks_are_local_maxima_with_subvoxel_refinement():
     assert torch.allclose(index[0], torch.tensor([2.5, 3.0, 4.0]))
     assert torch.allclose(score, torch.tensor([1.0, 0.6]))
     assert index[1][2] > 7.0
+
+
+def test_peaks_among_sparse_sites_equal_the_dense_search():
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        heat = torch.zeros(12, 9, 7)
+        sites = torch.unique(torch.randint(0, 7, (300, 3), generator=gen), dim=0)
+        # Coarse values make ties (plateaus) common, the case where the two searches could disagree.
+        heat[sites[:, 0], sites[:, 1], sites[:, 2]] = torch.randint(0, 6, (len(sites),), generator=gen) / 5.0
+        cfg = PeakConfig(threshold=0.3, max_people=50)
+        dense_index, dense_score = find_peaks(heat, cfg)
+        sparse_index, sparse_score = find_peaks(heat, cfg, sites=sites)
+        assert len(dense_score) > 1
+        assert torch.equal(dense_score, sparse_score)
+        assert torch.equal(dense_index, sparse_index)

@@ -80,3 +80,17 @@ def test_max_pool_equals_torch_max_pool():
     maps = torch.rand(3, 37, 50)
     for k in (1, 2, 5, 9):
         assert torch.equal(max_pool(maps, k), F.max_pool2d(maps, k, k, ceil_mode=True))
+
+
+def test_a_blob_in_one_view_activates_no_voxel(estimator):
+    """A lone ray: one view's blob, the other views empty. Its mean over the views that see a voxel passes the
+    threshold where only two views see it, but no voxel has a second view's blob, so none is active."""
+    from dataclasses import replace
+
+    scene = _scene(9, 1, Corruption.clean())
+    hm = torch.zeros_like(scene.heatmaps)
+    hm[0] = scene.heatmaps[0]
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
+    assert len(estimator.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) == 0
+    lone = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, min_hits=1))
+    assert len(lone.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) > 0

@@ -123,26 +123,36 @@ def project_rig(
     dtype = points_world.dtype
     R = torch.as_tensor(np.stack([c.R for c in cameras]), dtype=dtype)  # (V, 3, 3)
     t = torch.as_tensor(np.stack([c.t for c in cameras]), dtype=dtype)  # (V, 3)
-    K = torch.as_tensor(np.stack([c.K for c in cameras]), dtype=dtype)  # (V, 3, 3)
-    dist = torch.as_tensor(np.stack([c.dist for c in cameras]), dtype=dtype)  # (V, 5)
-    size = torch.as_tensor([c.image_size for c in cameras], dtype=dtype)  # (V, 2)
-    cam = torch.einsum("vij,nj->vni", R, points_world) + t[:, None]  # (V, N, 3)
-    depth = cam[..., 2]
+    K = np.stack([c.K for c in cameras])  # (V, 3, 3)
+    size = np.array([c.image_size for c in cameras], dtype=np.float64)  # (V, 2)
+    # (V, 3, N): each coordinate a contiguous row, which keeps the elementwise work below vectorised. One
+    # (3V, 3) x (3, N) product is ~15x faster on CPU than a batched matmul or einsum over views.
+    V = len(cameras)
+    cam = torch.addmm(t.reshape(3 * V, 1), R.reshape(3 * V, 3), points_world.T).view(V, 3, -1)
+    x, y, depth = cam.unbind(1)
     z = depth.clamp(min=1e-6)
-    x, y = cam[..., 0] / z, cam[..., 1] / z
+    x, y = x / z, y / z
     in_fov = (x.abs() < _MAX_NORMALISED_RADIUS) & (y.abs() < _MAX_NORMALISED_RADIUS)
+    # Points past the trusted radius are not seen; the clamp keeps their garbage pixels finite and small.
     x = x.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
     y = y.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
-    k1, k2, p1, p2, k3 = (dist[:, i, None] for i in range(5))
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
-    v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
-    pixels = torch.stack([u, v], dim=-1)
-    inside = (pixels >= -0.5 - margin).all(-1) & (pixels <= size[:, None] - 0.5 + margin).all(-1)
-    return pixels, depth, (depth > 1.0) & in_fov & inside
+
+    def column(values: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(values, dtype=dtype)[:, None]  # (V, 1), broadcast over the points
+
+    dist = np.stack([c.dist for c in cameras])  # (V, 5)
+    if dist.any():  # the polynomial costs as much as the rest together: skip it for rigs without distortion
+        k1, k2, p1, p2, k3 = (column(dist[:, i]) for i in range(5))
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = xd, yd
+    u = column(K[:, 0, 0]) * x + column(K[:, 0, 1]) * y + column(K[:, 0, 2])
+    v = column(K[:, 1, 1]) * y + column(K[:, 1, 2])
+    lo = -0.5 - margin
+    inside = (u >= lo) & (v >= lo) & (u <= column(size[:, 0] - 0.5 + margin)) & (v <= column(size[:, 1] - 0.5 + margin))
+    return torch.stack([u, v], dim=-1), depth, (depth > 1.0) & in_fov & inside
 
 
 def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:

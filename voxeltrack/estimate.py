@@ -48,8 +48,13 @@ class EstimatorConfig:
     # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
     window_mode: Literal["learned", "heatmap"] = "heatmap"
     window_beta: float = 50.0
-    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 125.0)  # "heatmap" mode: one pass per size, 8^3
+    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 125.0)  # "heatmap" mode: one pass per size ...
+    heatmap_window_voxels: int = 8  # ... of this many points a side
     min_views: int = 2
+    # Root volume: a voxel is a candidate only if at least this many views have a blob (>= ``threshold``) at its
+    # projection. A mean over the views that see a voxel passes the threshold on one view's ray wherever only two
+    # views see it, which on a large court made most of the active set out of lone rays.
+    min_hits: int = 2
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
     peaks: PeakConfig = field(default_factory=PeakConfig)
@@ -141,10 +146,21 @@ class Estimate:
 
 def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from per-view pooled heatmaps."""
-    any_joint = [p.amax(dim=0, keepdim=True) for p in pooled]  # V x (1, h_v, w_v)
-    # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold.
-    any_feat = backproject(any_joint, rig.root_grid, min_views=config.min_views, threshold=config.threshold)
-    candidates = torch.nonzero(any_feat[:, 0] > 0).squeeze(1)  # (A0,)
+    # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold in
+    # the mean and in at least ``min_hits`` single views.
+    grid = rig.root_grid
+    per_view = torch.stack(
+        [
+            F.grid_sample(p.amax(dim=0)[None, None], grid.grid[v][None, None], align_corners=False)[0, 0, 0]
+            for v, p in enumerate(pooled)
+        ]
+    )  # (V, N)
+    per_view = per_view * grid.seen
+    count = grid.seen.sum(0)
+    mean = per_view.sum(0) / count.clamp(min=1)
+    hits = (per_view >= config.threshold).sum(0)
+    active = (mean >= config.threshold) & (count >= config.min_views) & (hits >= config.min_hits)
+    candidates = torch.nonzero(active).squeeze(1)  # (A0,)
     sub = SamplingGrid(grid=rig.root_grid.grid[:, candidates], seen=rig.root_grid.seen[:, candidates])
     feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
     keep = feats.amax(dim=1) > 0
@@ -257,7 +273,9 @@ class PoseEstimator:
             dense[:, coords[:, 0], coords[:, 1], coords[:, 2]] = feats.T
             root_heat = self.jen.forward_dense(dense[None])[0, ROOT]
         mark("jen")
-        index, scores = find_peaks(root_heat, cfg.peaks)
+        # The sparse JEN's output is zero off the active set, so the maxima are found among those voxels alone.
+        sites = coords if cfg.jen_mode == "sparse" else None
+        index, scores = find_peaks(root_heat, cfg.peaks, sites=sites)
         centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
         mark("peaks")
         joints = self.joints_at(rig, heatmaps, centers)
@@ -282,7 +300,7 @@ class PoseEstimator:
         in windows of shrinking size around the current estimate; a window without signal leaves it as is."""
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
-        m = self.arn.config.window_voxels
+        m = cfg.heatmap_window_voxels
         for size in cfg.heatmap_windows_mm:
             offsets = cube_offsets(size, m) @ R.T  # (M, 3) world
             fine = sample_windows(rig.cameras, heatmaps, joints[:, :, None, :] + offsets, cfg.min_views)
