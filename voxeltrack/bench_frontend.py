@@ -157,7 +157,7 @@ def speed_table(front_ends: dict[str, TfPoseFrontEnd], image: np.ndarray, camera
 
         def batched(fe: TfPoseFrontEnd = fe, blob: np.ndarray = blob) -> None:
             fe.net.setInput(blob)
-            fe.net.forward("Openpose/concat_stage7")
+            fe.net.forward(fe.output)
 
         batch = _timings_ms(batched, max(1, repeats // 2))
         single = _timings_ms(lambda fe=fe: fe.run_network(image), repeats)  # type: ignore[misc]
@@ -279,6 +279,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"short side {s}": TfPoseFrontEnd(model, short_side=s, appearance=None) for s in (240, 288, 320, 368, 432)
     }
     front_ends["fixed 432x368 (stretched)"] = TfPoseFrontEnd(model, input_size=(432, 368), appearance=None)
+    for k in (6, 4, 2):  # the default reads the part maps after 3 refinement stages of 6
+        front_ends[f"short side 288, {k} stages"] = TfPoseFrontEnd(model, stages=k, appearance=None)
     print(f"# 2D front end benchmark: {len(images)} images, {len(labels)} labelled visible people")
     if not args.skip_speed:
         first = next(iter(images))

@@ -75,10 +75,12 @@ def reprojection_errors(joints: np.ndarray, cameras, peaks_per_view: list[list[n
     return np.asarray(out)
 
 
-def overlay_report(session_dir: Path, out_dir: Path, *, weights: Path | None = None, min_score: float = 0.3) -> str:
+def overlay_report(
+    session_dir: Path, out_dir: Path, *, weights: Path | None = None, min_score: float = 0.3, frontend=None
+) -> str:
     """Run a real image session frame by frame through the 2D front end and the 3D stage; write one PNG per
     view and frame with the projected skeletons, and report people found and the median reprojection error
-    of the projected joints to the 2D heatmap peaks (px, full image)."""
+    of the projected joints to the 2D heatmap peaks (px, full image). ``frontend``: default ``TfPoseFrontEnd()``."""
     import cv2
 
     from .estimate import PoseEstimator, apply_root_rule
@@ -92,7 +94,7 @@ def overlay_report(session_dir: Path, out_dir: Path, *, weights: Path | None = N
     session = load_session(session_dir)
     jen, arn, _ = load_weights(weights)
     estimator = PoseEstimator(jen, arn)
-    frontend = TfPoseFrontEnd()
+    frontend = frontend or TfPoseFrontEnd()
     out_dir.mkdir(parents=True, exist_ok=True)
     rig = None
     lines, errors = [], []

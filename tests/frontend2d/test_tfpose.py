@@ -167,3 +167,23 @@ def test_an_image_that_does_not_match_its_calibration_is_rejected(front_end, pan
     images, cameras = panoptic_frame
     with pytest.raises(ValueError, match="00_03: image is 960x540 but the calibration is for 1920x1080"):
         front_end.process([cv2.resize(images[0], (960, 540))], cameras[:1])
+
+
+def test_fewer_refinement_stages_find_the_confident_joints_of_all_six(tfpose_model, panoptic_frame):
+    from voxeltrack.frontend2d.tfpose import stage_output
+
+    images, _ = panoptic_frame
+    full = TfPoseFrontEnd(tfpose_model, stages=6, appearance=None)
+    early = TfPoseFrontEnd(tfpose_model, stages=3, appearance=None)
+    assert early.output != full.output
+    matched = total = 0
+    for image in images[:3]:
+        peaks_full = find_peaks(full.run_network(image)[0], threshold=0.3)
+        peaks_early = find_peaks(early.run_network(image)[0], threshold=0.1)
+        for a, b in zip(peaks_full, peaks_early, strict=True):
+            for u, v, _ in a:
+                total += 1
+                matched += bool(len(b)) and np.hypot(b[:, 0] - u, b[:, 1] - v).min() < 1.0
+    assert total > 40 and matched >= 0.95 * total
+    with pytest.raises(ValueError, match="stages 1-6"):
+        stage_output(7)
