@@ -103,14 +103,20 @@ def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Ten
 
 
 def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
-    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w) >= 0, as a reshape and two reductions:
-    about 4x faster on CPU. Zero padding stands in for the -inf padding, which is the same for values >= 0."""
+    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: several
+    times faster on CPU, and no padded copy of the maps is made (the partial last block is reduced apart)."""
     if k == 1:
         return maps
     C, h, w = maps.shape
-    H, W = -(-h // k) * k, -(-w // k) * k
-    padded = F.pad(maps, (0, W - w, 0, H - h))
-    return padded.view(C, H // k, k, W // k, k).amax(dim=4).amax(dim=2)
+    Hk, Wk = h // k, w // k
+    # Columns first: one pass over the full maps, then the rows of a k times smaller array.
+    cols = maps[:, :, : Wk * k].unflatten(2, (Wk, k)).amax(dim=3)  # (C, h, Wk)
+    if w % k:
+        cols = torch.cat([cols, maps[:, :, Wk * k :].amax(dim=2, keepdim=True)], dim=2)
+    out = cols[:, : Hk * k].unflatten(1, (Hk, k)).amax(dim=2)  # (C, Hk, W')
+    if h % k:
+        out = torch.cat([out, cols[:, Hk * k :].amax(dim=1, keepdim=True)], dim=1)
+    return out
 
 
 def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, heatmap_size: tuple[int, int]) -> Rig:

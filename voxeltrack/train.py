@@ -59,6 +59,10 @@ class TrainConfig:
     window_noise_mm: float = 25.0
     jen_sigma_voxels: float = 0.75
     arn_people: int = 4  # people per scene that ARN trains on
+    # Train ARN's learned window step too. Off by default: the pipeline's default step 2 integrates the
+    # heatmaps instead (``EstimatorConfig.window_mode``), and the window network costs about a fifth of a
+    # step. The shipped window network was trained in the first 12,500 steps (docs/training.md).
+    train_window: bool = False
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     jen: JENConfig = field(default_factory=JENConfig)
     arn: ARNConfig = field(default_factory=ARNConfig)
@@ -107,18 +111,21 @@ def arn_loss(
     cubes = sample_cubes(cameras, pooled, centers, space, cfg.estimator)
     logits, offsets = arn.coarse(cubes)
     coarse = centers[:, None] + offsets @ R.T
+    l_coarse = (coarse - gt).norm(dim=-1)
+    # L1 on the joints (the paper's loss, here in decimetres so it weighs like the terms below), plus a
+    # cross-entropy of each softmax against a Gaussian around the true joint: dense supervision that gets the
+    # heatmaps into shape in far fewer steps than the soft-argmax's gradient alone.
+    loss = F.l1_loss(coarse, gt) / 100
+    loss = loss + heatmap_ce(logits, (gt - centers[:, None]) @ R, c.cube_mm, c.cube_voxels, sigma_voxels=1.0)
+    if not cfg.train_window:
+        return loss, float(l_coarse.detach().mean()), float("nan")
     jitter = torch.from_numpy(rng.normal(0, cfg.window_noise_mm, coarse.shape)).float()
     window_centers = coarse.detach() + jitter
     windows = window_inputs(arn, cameras, heatmaps, logits, centers, window_centers, space, cfg.estimator.min_views)
     fine_logits = arn.window(windows.flatten(0, 1)).reshape(*windows.shape[:2], *windows.shape[-3:])
     fine = window_centers + index_to_offset(soft_argmax3d(fine_logits), c.window_mm, c.window_voxels) @ R.T
-    l_coarse = (coarse - gt).norm(dim=-1)
     l_fine = (fine - gt).norm(dim=-1)
-    # L1 on the joints (the paper's loss, here in decimetres so it weighs like the terms below), plus a
-    # cross-entropy of each softmax against a Gaussian around the true joint: dense supervision that gets the
-    # heatmaps into shape in far fewer steps than the soft-argmax's gradient alone.
-    loss = (F.l1_loss(coarse, gt) + F.l1_loss(fine, gt)) / 100
-    loss = loss + heatmap_ce(logits, (gt - centers[:, None]) @ R, c.cube_mm, c.cube_voxels, sigma_voxels=1.0)
+    loss = loss + F.l1_loss(fine, gt) / 100
     loss = loss + heatmap_ce(fine_logits, (gt - window_centers) @ R, c.window_mm, c.window_voxels, sigma_voxels=1.0)
     return loss, float(l_coarse.detach().mean()), float(l_fine.detach().mean())
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -42,9 +43,10 @@ def train_default(
 
     def report(state: TrainState) -> None:
         if state.step % 50 == 0 or state.step == steps:
+            fine = "" if math.isnan(state.arn_fine_mm) else f" fine {state.arn_fine_mm:.1f} mm"
             print(
                 f"step {state.step}/{steps}  JEN loss {state.jen_loss:.4f}  ARN error coarse "
-                f"{state.arn_coarse_mm:.1f} mm fine {state.arn_fine_mm:.1f} mm  ({state.seconds:.0f} s)",
+                f"{state.arn_coarse_mm:.1f} mm{fine}  ({state.seconds:.0f} s)",
                 file=sys.stderr,
                 flush=True,
             )
