@@ -19,9 +19,11 @@ import torch
 
 from .camera import Camera
 from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
+from .jen import JEN
 from .metrics import ap_mpjpe
 from .skeleton import ROOT
 from .synthetic import Corruption, Scene, floor_space, make_scene, random_rig, sample_poses
+from .train import load_weights, resolution_jen_path
 from .volume import Space
 
 # Seeds far from training's (0 and up): a held-out stream of rigs and scenes.
@@ -164,8 +166,8 @@ def run(
     base = estimator.config
     rows: list[tuple[str, EvalResult]] = []
 
-    def with_config(cfg: EstimatorConfig) -> PoseEstimator:
-        return PoseEstimator(estimator.jen, estimator.arn, cfg)
+    def with_config(cfg: EstimatorConfig, jen: JEN | None = None) -> PoseEstimator:
+        return PoseEstimator(jen or estimator.jen, estimator.arn, cfg)
 
     modes: tuple[Literal["sparse", "dense"], ...] = ("sparse", "dense")
     for mode in modes:
@@ -175,11 +177,14 @@ def run(
     if resolutions:
         for shape in ((160, 160, 64), (120, 120, 48), (80, 80, 32)):
             voxel = 10000.0 / shape[0]
+            # A JEN trained for this voxel size where one ships; else the 200 mm one (which does not carry over).
+            path = resolution_jen_path(voxel)
+            jen = load_weights(path)[0] if path.is_file() else None
             for mode in modes:
                 cfg = replace(base, jen_mode=mode, root_voxel_mm=voxel)
                 few = replace(room, scenes=room.scenes[: max(3, num_frames // 5)])
-                label = f"room, JEN {mode} at {shape[0]}x{shape[1]}x{shape[2]}"
-                rows.append((label, evaluate(with_config(cfg), few)))
+                label = f"room, JEN {mode} at {shape[0]}x{shape[1]}x{shape[2]}" + ("" if jen else " (200 mm JEN)")
+                rows.append((label, evaluate(with_config(cfg, jen), few)))
     if court:
         court_set = held_out_set(
             num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)

@@ -58,7 +58,7 @@ class TrainConfig:
     root_noise_mm: float = 60.0  # std of the cube-centre error ARN is trained to tolerate
     window_noise_mm: float = 25.0
     jen_sigma_voxels: float = 0.75
-    arn_people: int = 4  # people per scene that ARN trains on
+    arn_people: int = 4  # people per scene that ARN trains on (0: ARN is not trained)
     # Train ARN's learned window step too. Off by default: the pipeline's default step 2 integrates the
     # heatmaps instead (``EstimatorConfig.window_mode``), and the window network costs about a fifth of a
     # step. The shipped window network was trained in the first 12,500 steps (docs/training.md).
@@ -163,7 +163,7 @@ def train(
     opt_arn = torch.optim.Adam(arn.parameters(), lr=cfg.lr)
     schedules = [
         torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(cfg.steps, 1), eta_min=cfg.lr_final)
-        for opt in (opt_jen, opt_arn)
+        for opt in ((opt_jen, opt_arn) if cfg.arn_people > 0 else (opt_jen,))
     ]
     rig_cache: dict[str, Rig] = {}
     names = sorted(real_rigs)
@@ -250,6 +250,11 @@ def save_weights(path: Path, jen: JEN, arn: ARN, cfg: TrainConfig, info: dict) -
         tmp,
     )
     tmp.replace(path)
+
+
+def resolution_jen_path(root_voxel_mm: float) -> Path:
+    """Where a JEN trained for another root-volume voxel size ships (``voxeltrack train --jen-only``)."""
+    return WEIGHTS_DIR / f"jen_{root_voxel_mm:.3g}mm.pt"
 
 
 def load_weights(path: Path | None = None) -> tuple[JEN, ARN, dict]:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 
+from .estimate import EstimatorConfig
 from .synthetic import real_rigs, real_space
 from .train import TrainConfig, TrainState, load_weights, save_weights, train
 
@@ -30,13 +31,22 @@ def train_default(
     resume: Path | None = None,
     lr: float = 1e-3,
     lr_final: float = 1e-4,
+    root_voxel_mm: float | None = None,
+    jen_only: bool = False,
 ) -> Path:
-    """Train from scratch, or continue from the networks in ``resume`` (new optimiser and schedule)."""
+    """Train from scratch, or continue from the networks in ``resume`` (new optimiser and schedule).
+
+    ``root_voxel_mm`` trains JEN for a root volume of that voxel size (default: the estimator's 200 mm);
+    ``jen_only`` leaves ARN as it is (the networks are independent in training, see ``train.py``).
+    """
     torch.set_num_threads(2)
     shared = shared or default_shared()
     rigs = {name: (cams, real_space(name)) for name, cams in real_rigs(shared).items() if name in TRAIN_RIGS}
     print(f"training on real rigs {sorted(rigs) or 'none'} and random rigs, {steps} steps", file=sys.stderr)
-    cfg = TrainConfig(steps=steps, seed=seed, lr=lr, lr_final=lr_final)
+    estimator = EstimatorConfig() if root_voxel_mm is None else EstimatorConfig(root_voxel_mm=root_voxel_mm)
+    cfg = TrainConfig(
+        steps=steps, seed=seed, lr=lr, lr_final=lr_final, estimator=estimator, arn_people=0 if jen_only else 4
+    )
     jen = arn = None
     if resume is not None:
         jen, arn, _ = load_weights(resume)
@@ -44,14 +54,21 @@ def train_default(
     def report(state: TrainState) -> None:
         if state.step % 50 == 0 or state.step == steps:
             fine = "" if math.isnan(state.arn_fine_mm) else f" fine {state.arn_fine_mm:.1f} mm"
+            arn = "" if jen_only else f"  ARN error coarse {state.arn_coarse_mm:.1f} mm{fine}"
             print(
-                f"step {state.step}/{steps}  JEN loss {state.jen_loss:.4f}  ARN error coarse "
-                f"{state.arn_coarse_mm:.1f} mm{fine}  ({state.seconds:.0f} s)",
+                f"step {state.step}/{steps}  JEN loss {state.jen_loss:.4f}{arn}  ({state.seconds:.0f} s)",
                 file=sys.stderr,
                 flush=True,
             )
 
     jen, arn = train(rigs, cfg, jen=jen, arn=arn, progress=report)
-    info = {"real_rigs": sorted(rigs), "steps": steps, "seed": seed, "resumed_from": str(resume) if resume else None}
+    info = {
+        "real_rigs": sorted(rigs),
+        "steps": steps,
+        "seed": seed,
+        "resumed_from": str(resume) if resume else None,
+        "root_voxel_mm": estimator.root_voxel_mm,
+        "jen_only": jen_only,
+    }
     save_weights(out, jen, arn, cfg, info)
     return out
