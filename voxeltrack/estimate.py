@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -58,6 +58,9 @@ class EstimatorConfig:
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
     peaks: PeakConfig = field(default_factory=PeakConfig)
+    # The root NMS window (``peaks.kernel``) is set from this width in mm, so one person gives one peak at any
+    # root voxel size: 3 voxels at 200 mm, 5 at 125, 7 at 83.3, 9 at 62.5.
+    peak_window_mm: float = 600.0
     arn: ARNConfig = field(default_factory=ARNConfig)
 
 
@@ -281,7 +284,8 @@ class PoseEstimator:
         mark("jen")
         # The sparse JEN's output is zero off the active set, so the maxima are found among those voxels alone.
         sites = coords if cfg.jen_mode == "sparse" else None
-        index, scores = find_peaks(root_heat, cfg.peaks, sites=sites)
+        kernel = max(3, 2 * int(cfg.peak_window_mm / cfg.root_voxel_mm / 2) + 1)
+        index, scores = find_peaks(root_heat, replace(cfg.peaks, kernel=kernel), sites=sites)
         centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
         mark("peaks")
         joints = self.joints_at(rig, heatmaps, centers)
