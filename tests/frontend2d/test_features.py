@@ -53,7 +53,7 @@ def test_appearance_maps_of_unequal_views_share_one_shape():
         for n, s in (("a", (320, 240)), ("b", (160, 120)))
     ]
     images = [_two_people((320, 240)), _two_people((160, 120))]
-    assert ColourAppearance().maps(images, cameras).shape == (2, 128, 30, 40)
+    assert ColourAppearance().maps(images, cameras).shape == (2, 128, 15, 20)
 
 
 def test_tfpose_appearance_needs_the_pose_pass_backbone():

@@ -152,7 +152,7 @@ def test_views_of_unequal_size_share_one_heatmap_shape(front_end, panoptic_frame
     small = cv2.resize(images[1], (960, 540), interpolation=cv2.INTER_AREA)
     out = front_end.process([images[0], small], [cameras[0], cameras[1].scaled((960, 540))])
     assert out.heatmaps.shape == (2, 15, 270, 480)
-    assert out.features is not None and out.features.shape == (2, 128, 135, 240)
+    assert out.features is not None and out.features.shape == (2, 128, 68, 120)
 
 
 def test_unchanged_views_are_skipped_with_an_identical_result(tfpose_model, panoptic_frame):
