@@ -170,7 +170,7 @@ def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfi
     hits = (per_view >= config.threshold).sum(0)
     active = (mean >= config.threshold) & (count >= config.min_views) & (hits >= config.min_hits)
     candidates = torch.nonzero(active).squeeze(1)  # (A0,)
-    sub = SamplingGrid(grid=rig.root_grid.grid[:, candidates], seen=rig.root_grid.seen[:, candidates])
+    sub = SamplingGrid(grid=grid.grid[:, candidates], seen=grid.seen[:, candidates])
     feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
     keep = feats.amax(dim=1) > 0
     linear = candidates[keep]
