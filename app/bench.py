@@ -12,6 +12,7 @@ is already waiting), with a breakdown of its parts; the target is 30 ms. The fra
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import socket
 import statistics
@@ -29,7 +30,8 @@ from .scene_draw import SceneFrame, skeletons, voxel_cloud
 from .settings import Settings
 from .synthetic_session import make_scene, write_results, write_session
 
-CHROMIUM = "/usr/bin/chromium"
+# Debian's chromium (``.ci/browser-setup.sh``), or the one VOXELTRACK_CHROMIUM names; the browser test uses the same.
+CHROMIUM = os.environ.get("VOXELTRACK_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--enable-unsafe-swiftshader",

@@ -18,21 +18,11 @@ import cv2
 import numpy as np
 import pytest
 
+from app.bench import CHROMIUM, CHROMIUM_ARGS
 from voxeltrack.tracks import read_tracks
 
 from .conftest import zip_folder
 from .live_server import live_server
-
-CHROMIUM = os.environ.get("VOXELTRACK_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--enable-unsafe-swiftshader",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.browser,
