@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -44,9 +45,9 @@ def train_default(
     rigs = {name: (cams, real_space(name)) for name, cams in real_rigs(shared).items() if name in TRAIN_RIGS}
     print(f"training on real rigs {sorted(rigs) or 'none'} and random rigs, {steps} steps", file=sys.stderr)
     estimator = EstimatorConfig() if root_voxel_mm is None else EstimatorConfig(root_voxel_mm=root_voxel_mm)
-    cfg = TrainConfig(
-        steps=steps, seed=seed, lr=lr, lr_final=lr_final, estimator=estimator, arn_people=0 if jen_only else 4
-    )
+    cfg = TrainConfig(steps=steps, seed=seed, lr=lr, lr_final=lr_final, estimator=estimator)
+    if jen_only:
+        cfg = replace(cfg, arn_people=0)  # no ARN step (train.py)
     jen = arn = None
     if resume is not None:
         jen, arn, _ = load_weights(resume)
