@@ -80,3 +80,20 @@ def test_project_rig_equals_per_camera_projection():
         assert torch.equal(seen[v], s)
         assert torch.allclose(pixels[v][s], p[s], atol=1e-6)
         assert torch.allclose(depth[v], d)
+
+
+def test_grid_coordinates_equal_normalised_projection_for_plain_and_distorted_views():
+    from voxeltrack.camera import UNSEEN, grid_coordinates
+
+    # Mixed rig: the undistorted views take the folded-matrix path, the distorted one project_rig's.
+    cams = [_camera(), _camera(dist=(-0.2, 0.05, 0.001, 0.0, 0.0)), _camera()]
+    rng = np.random.default_rng(2)
+    pts = torch.from_numpy(rng.uniform([-6000, -6000, -500], [6000, 6000, 3000], (2000, 3)))
+    grid, seen = grid_coordinates(cams, pts)
+    for v, cam in enumerate(cams):
+        p, _ = project(cam, pts)
+        s = visible(cam, pts)
+        assert torch.equal(seen[v], s)
+        assert 0 < int(s.sum()) < len(pts)  # both cases occur
+        assert torch.allclose(grid[v][s], normalized_pixels(cam, p[s]).float(), atol=1e-5)
+        assert bool((grid[v][~s] == UNSEEN).all())  # unseen points sample as zero padding

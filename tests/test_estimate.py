@@ -94,3 +94,22 @@ def test_a_blob_in_one_view_activates_no_voxel(estimator):
     assert len(estimator.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) == 0
     lone = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, min_hits=1))
     assert len(lone.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) > 0
+
+
+def test_bfloat16_networks_find_the_same_people_as_float32():
+    from voxeltrack.estimate import EstimatorConfig
+
+    jen, arn, _ = load_weights()
+    scene = _scene(99, 4, Corruption.default())
+    heatmaps = apply_root_rule(scene.heatmaps.clone())
+    out = {}
+    for precision in ("float32", "bfloat16"):
+        est = PoseEstimator(jen, arn, EstimatorConfig(precision=precision))
+        assert est.dtype == getattr(torch, precision)
+        out[precision] = est.estimate(est.rig(scene.cameras, scene.space, _size(scene)), heatmaps.clone())
+    a, b = out["float32"], out["bfloat16"]
+    assert len(a.poses) == len(b.poses) > 0
+    assert np.abs(a.root_peaks - b.root_peaks).max() < 5.0  # the same peaks, sub-voxel refined alike
+    # bfloat16 keeps 8 bits of mantissa: ARN's soft-argmax moves by millimetres, not voxels.
+    assert np.abs(a.poses.joints - b.poses.joints).max() < 20.0
+    assert next(jen.parameters()).dtype == torch.float32  # the caller's networks are left as they were

@@ -114,7 +114,7 @@ class ARN(nn.Module):
     def coarse(self, cubes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """cubes (P, J, n, n, n) -> (logits (P, J, n, n, n), offsets (P, J, 3) mm from the cube centre)."""
         c = self.config
-        logits = self.cube(cubes)
+        logits = self.cube(cubes).float()  # the expectation in float32 whatever the network ran in
         return logits, index_to_offset(soft_argmax3d(logits), c.cube_mm, c.cube_voxels)
 
     def fine(self, windows: torch.Tensor) -> torch.Tensor:

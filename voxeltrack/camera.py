@@ -155,6 +155,52 @@ def project_rig(
     return torch.stack([u, v], dim=-1), depth, (depth > 1.0) & in_fov & inside
 
 
+# Where ``grid_coordinates`` puts points a view does not see: outside [-1, 1] by more than a pixel, so that
+# ``grid_sample`` with zero padding reads 0 there and callers need not mask the samples.
+UNSEEN = -2.0
+
+
+def grid_coordinates(cameras: Sequence[Camera], points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``grid_sample`` coordinates (``normalized_pixels``) of points (N, 3) world mm in every view at once:
+    (grid (V, N, 2) float32, seen (V, N) bool as ``project_rig``'s). Unseen points get ``UNSEEN``.
+
+    Views without distortion (all of a synthetic rig's, most often) take a shorter path: the whole chain world
+    -> pixel -> normalised coordinate is one (3, 4) matrix per view, so a point costs a matmul row, two divisions
+    and the bounds tests, about 3x less than ``project_rig`` and the conversion.
+    """
+    V, N = len(cameras), points_world.shape[0]
+    grid = torch.empty(V, N, 2, dtype=torch.float32)
+    seen = torch.empty(V, N, dtype=torch.bool)
+    plain = [v for v, c in enumerate(cameras) if not c.dist.any()]
+    distorted = [v for v, c in enumerate(cameras) if c.dist.any()]
+    if plain:
+        grid[plain], seen[plain] = _undistorted_grid([cameras[v] for v in plain], points_world)
+    if distorted:
+        cams = [cameras[v] for v in distorted]
+        pixels, _, seen_d = project_rig(cams, points_world)
+        size = torch.as_tensor([c.image_size for c in cams], dtype=pixels.dtype)[:, None]  # (V', 1, 2)
+        grid[distorted] = ((pixels + 0.5) * (2.0 / size) - 1.0).to(torch.float32)
+        seen[distorted] = seen_d
+    grid.masked_fill_(~seen[..., None], UNSEEN)
+    return grid, seen
+
+
+def _undistorted_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    rows = []
+    for c in cameras:
+        w, h = c.image_size
+        # x_norm = (u + 0.5) * 2 / w - 1 with u = (K [R | t] X)_0 / z: fold that affine map into K's rows.
+        to_norm = np.array([[2 / w, 0, (1 - w) / w], [0, 2 / h, (1 - h) / h], [0, 0, 1]])
+        rows.append(to_norm @ c.K @ np.concatenate([c.R, c.t[:, None]], axis=1))
+    P = torch.as_tensor(np.concatenate(rows), dtype=points_world.dtype)  # (3V, 4)
+    hom = torch.addmm(P[:, 3:], P[:, :3], points_world.T).view(len(cameras), 3, -1)
+    depth = hom[:, 2]
+    inv = 1.0 / depth.clamp(min=1.0)
+    gx, gy = hom[:, 0] * inv, hom[:, 1] * inv
+    seen = (depth > 1.0) & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
+    return torch.stack([gx, gy], dim=-1).to(torch.float32), seen
+
+
 def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
     """Pixels (..., 2) -> grid_sample coordinates in [-1, 1] for ``align_corners=False`` (see module doc)."""
     w, h = camera.image_size

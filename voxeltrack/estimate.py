@@ -8,9 +8,9 @@ Coarse to fine, so that cost follows the people and the views rather than the vo
   over joints) is back-projected at every voxel (sampling locations computed once per rig); only voxels that
   pass the threshold get all 15 channels.
   JEN (sparse by default) runs on those active voxels; 3D NMS on its root channel gives the people.
-- Per person, ARN's 2 m cube at 125 mm and per-joint 250 mm windows at 31.25 mm (see ``arn.py``) are sampled
-  from the heatmaps directly at their own points: nothing is ever computed at 62.5 mm or finer over the whole
-  space.
+- Per person, ARN's 2 m cube at 125 mm (see ``arn.py``) and per-joint windows of 300 and 100 mm
+  (``heatmap_windows_mm``) are sampled from the heatmaps directly at their own points: nothing is ever computed
+  at 62.5 mm or finer over the whole space.
 
 Root rule, for every input (synthetic training included): the root (mid-hip) channel of the input heatmaps is the
 max of the two hip channels (``apply_root_rule``); detectors without a mid-hip need nothing else, and the 3D
@@ -19,6 +19,7 @@ networks learn to put the root between the hips.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -29,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, resample_into_windows, soft_argmax3d
-from .camera import Camera, project_rig
+from .camera import Camera
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
@@ -48,8 +49,12 @@ class EstimatorConfig:
     # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
     window_mode: Literal["learned", "heatmap"] = "heatmap"
     window_beta: float = 50.0
-    heatmap_windows_mm: tuple[float, ...] = (500.0, 250.0, 125.0)  # "heatmap" mode: one pass per size ...
-    heatmap_window_voxels: int = 8  # ... of this many points a side
+    # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60 then 20 mm apart).
+    # On 45 held-out validation frames (seeds 777/4242/99) two passes of 300 and 100 mm at 6^3 points beat
+    # three of 500/250/125 mm at 8^3: MPJPE 64.0 vs 68.3 mm, AP100 70.3 vs 67.7, AP25 16.0 vs 15.5, AP50
+    # 40.6 vs 41.2, at 35 vs 54 ms of ARN per frame. A 500 mm first window reaches other people's joints.
+    heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0)
+    heatmap_window_voxels: int = 6
     min_views: int = 2
     # Root volume: a voxel is a candidate only if at least this many views have a blob (>= ``threshold``) at its
     # projection. A mean over the views that see a voxel passes the threshold on one view's ray wherever only two
@@ -62,6 +67,19 @@ class EstimatorConfig:
     # root voxel size: 3 voxels at 200 mm, 5 at 125, 7 at 83.3, 9 at 62.5.
     peak_window_mm: float = 600.0
     arn: ARNConfig = field(default_factory=ARNConfig)
+    # The networks' arithmetic: "auto" is bfloat16 on CPUs with bfloat16 matrix units (AMX), where JEN's and
+    # ARN's convolutions run about 3x faster than in float32, and float32 elsewhere (where bfloat16 is slower).
+    # Geometry, sampling and soft-argmax stay float32 either way.
+    precision: Literal["auto", "float32", "bfloat16"] = "auto"
+
+
+def compute_dtype(precision: str) -> torch.dtype:
+    """The dtype the 3D networks run in for ``EstimatorConfig.precision``."""
+    if precision == "auto":
+        # A private probe, so guarded: without it, float32 is the safe answer.
+        probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
+        return torch.bfloat16 if probe is not None and probe() else torch.float32
+    return {"float32": torch.float32, "bfloat16": torch.bfloat16}[precision]
 
 
 def apply_root_rule(heatmaps: torch.Tensor) -> torch.Tensor:
@@ -77,7 +95,9 @@ class Rig:
     cameras: tuple[Camera, ...]
     space: Space  # the capture space
     root_space: Space  # the same box at root_voxel_mm
-    root_grid: SamplingGrid  # all root-volume voxel centres, (V, N, 2)
+    root_grid: SamplingGrid  # the root-volume voxel centres that at least ``min_views`` views see, (V, N, 2)
+    root_index: torch.Tensor  # (N,) their linear indices in ``root_space``
+    root_min_sum: torch.Tensor  # (N,) the sum over views at which each one's mean reaches the threshold
     heatmap_size: tuple[int, int]  # (w, h) of the heatmaps this rig was set up for
     root_pool: tuple[int, ...]  # per view: max-pool factor of the heatmaps for the root volume
     cube_pool: tuple[int, ...]  # per view: the same for ARN's cubes
@@ -106,19 +126,20 @@ def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Ten
 
 
 def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
-    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: several
-    times faster on CPU, and no padded copy of the maps is made (the partial last block is reduced apart)."""
+    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: two to
+    four times faster on CPU, and no padded copy of the maps is made (the partial last block is reduced apart)."""
     if k == 1:
         return maps
     C, h, w = maps.shape
     Hk, Wk = h // k, w // k
-    # Columns first: one pass over the full maps, then the rows of a k times smaller array.
-    cols = maps[:, :, : Wk * k].unflatten(2, (Wk, k)).amax(dim=3)  # (C, h, Wk)
-    if w % k:
-        cols = torch.cat([cols, maps[:, :, Wk * k :].amax(dim=2, keepdim=True)], dim=2)
-    out = cols[:, : Hk * k].unflatten(1, (Hk, k)).amax(dim=2)  # (C, Hk, W')
+    # Rows first: a max over k whole rows is elementwise over contiguous memory (vectorised), and leaves the
+    # slower reduction over k adjacent columns to an array k times smaller.
+    rows = maps[:, : Hk * k].unflatten(1, (Hk, k)).amax(dim=2)  # (C, Hk, w)
     if h % k:
-        out = torch.cat([out, cols[:, Hk * k :].amax(dim=1, keepdim=True)], dim=1)
+        rows = torch.cat([rows, maps[:, Hk * k :].amax(dim=1, keepdim=True)], dim=1)
+    out = rows[:, :, : Wk * k].unflatten(2, (Wk, k)).amax(dim=3)  # (C, H', Wk)
+    if w % k:
+        out = torch.cat([out, rows[:, :, Wk * k :].amax(dim=2, keepdim=True)], dim=2)
     return out
 
 
@@ -127,12 +148,17 @@ def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, h
         space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space
     )
     grid = sampling_grid(cameras, root_space.voxel_centers(torch.float64).reshape(-1, 3))
+    count = grid.seen.sum(0)
+    index = torch.nonzero(count >= config.min_views).squeeze(1)
+    count = count[index]
     cube_mm = config.arn.cube_mm / config.arn.cube_voxels
     return Rig(
         cameras=tuple(cameras),
         space=space,
         root_space=root_space,
-        root_grid=grid,
+        root_grid=SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous()),
+        root_index=index,
+        root_min_sum=config.threshold * count.float(),
         heatmap_size=heatmap_size,
         root_pool=pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool),
         cube_pool=pool_factors(cameras, space, heatmap_size, cube_mm, config.max_pool),
@@ -163,17 +189,14 @@ def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfi
             F.grid_sample(p.amax(dim=0)[None, None], grid.grid[v][None, None], align_corners=False)[0, 0, 0]
             for v, p in enumerate(pooled)
         ]
-    )  # (V, N)
-    per_view = per_view * grid.seen
-    count = grid.seen.sum(0)
-    mean = per_view.sum(0) / count.clamp(min=1)
+    )  # (V, N), 0 where a view does not see the voxel
     hits = (per_view >= config.threshold).sum(0)
-    active = (mean >= config.threshold) & (count >= config.min_views) & (hits >= config.min_hits)
+    active = (hits >= config.min_hits) & (per_view.sum(0) >= rig.root_min_sum)
     candidates = torch.nonzero(active).squeeze(1)  # (A0,)
-    sub = SamplingGrid(grid=grid.grid[:, candidates], seen=grid.seen[:, candidates])
+    sub = SamplingGrid(grid=grid.grid.index_select(1, candidates), seen=grid.seen.index_select(1, candidates))
     feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
     keep = feats.amax(dim=1) > 0
-    linear = candidates[keep]
+    linear = rig.root_index[candidates[keep]]
     X, Y, Z = rig.root_space.shape
     coords = torch.stack([linear // (Y * Z), (linear // Z) % Y, linear % Z], dim=-1)
     return coords, feats[keep]
@@ -196,7 +219,9 @@ def sample_cubes(
     grid = sampling_grid(cameras, points.reshape(-1, 3))
     feats = backproject(pooled, grid, min_views=config.min_views, threshold=config.threshold)  # (P n^3, J)
     P = centers.shape[0]
-    return feats.reshape(P, n, n, n, -1).permute(0, 4, 1, 2, 3).contiguous()
+    # A (P, J, n, n, n) view of (P, n, n, n, J) memory: channels-last, the layout ARN's convolutions run fastest
+    # in on CPU (see ``PoseEstimator``), so no copy is made here.
+    return feats.reshape(P, n, n, n, -1).permute(0, 4, 1, 2, 3)
 
 
 def sample_windows(
@@ -205,15 +230,13 @@ def sample_windows(
     """Each joint's own channel at its window points: points (P, J, M, 3) world -> (P, J, M), mean over views."""
     P, Jn, M = points.shape[:3]
     flat = points.permute(1, 0, 2, 3).reshape(Jn, P * M, 3).float()  # joint-major
-    pixels, _, seen_all = project_rig(cameras, flat.reshape(-1, 3))  # (V, J P M, 2), (V, J P M)
-    size = torch.as_tensor([c.image_size for c in cameras], dtype=pixels.dtype)[:, None]
-    grids = ((pixels + 0.5) * (2.0 / size) - 1.0).reshape(len(cameras), Jn, 1, P * M, 2)
-    seen = seen_all.reshape(len(cameras), Jn, P * M).to(torch.float32)
+    grid = sampling_grid(cameras, flat.reshape(-1, 3))  # (V, J P M, 2)
+    grids = grid.grid.reshape(len(cameras), Jn, 1, P * M, 2)
     total = torch.zeros(Jn, P * M)
     for v in range(len(cameras)):
-        s = F.grid_sample(heatmaps[v][:, None], grids[v], mode="bilinear", padding_mode="zeros", align_corners=False)
-        total += s[:, 0, 0] * seen[v]
-    count = seen.sum(0)
+        # Unseen points read 0 (see ``SamplingGrid``), so the sum over views needs no mask.
+        total += F.grid_sample(heatmaps[v][:, None], grids[v], padding_mode="zeros", align_corners=False)[:, 0, 0]
+    count = grid.seen.sum(0).reshape(Jn, P * M)
     mean = total / count.clamp(min=1) * (count >= min_views)
     return mean.reshape(Jn, P, M).permute(1, 0, 2)
 
@@ -250,6 +273,12 @@ class PoseEstimator:
         self.jen = jen.eval()
         self.arn = arn.eval()
         self.config = config or EstimatorConfig()
+        # The networks as run: in the compute dtype, and ARN channels-last, the layout its small 3D convolutions
+        # (and the U-Net's upsampling) run about twice as fast in on CPU. Copies, so the caller's stay as given.
+        self.dtype = compute_dtype(self.config.precision)
+        self._jen = copy.deepcopy(self.jen).to(self.dtype)
+        self._arn = copy.deepcopy(self.arn).to(self.dtype)
+        self._arn.to(memory_format=torch.channels_last_3d)  # type: ignore[call-overload]  # documented, not typed
 
     def rig(self, cameras: Sequence[Camera], space: Space, heatmap_size: tuple[int, int]) -> Rig:
         """The per-rig set-up for heatmaps of ``heatmap_size`` (w, h)."""
@@ -274,13 +303,13 @@ class PoseEstimator:
         mark("volume")
         shape = rig.root_space.shape
         if cfg.jen_mode == "sparse":
-            out = self.jen.forward_sparse(feats, coords, shape)
+            out = self._jen.forward_sparse(feats.to(self.dtype), coords, shape).float()
             root_heat = torch.zeros(shape)
             root_heat[coords[:, 0], coords[:, 1], coords[:, 2]] = out[:, ROOT]
         else:
             dense = torch.zeros(NUM_JOINTS, *shape)
             dense[:, coords[:, 0], coords[:, 1], coords[:, 2]] = feats.T
-            root_heat = self.jen.forward_dense(dense[None])[0, ROOT]
+            root_heat = self._jen.forward_dense(dense[None].to(self.dtype))[0, ROOT].float()
         mark("jen")
         # The sparse JEN's output is zero off the active set, so the maxima are found among those voxels alone.
         sites = coords if cfg.jen_mode == "sparse" else None
@@ -327,7 +356,7 @@ class PoseEstimator:
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
         cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
-        logits, offsets = self.arn.coarse(cubes)
+        logits, offsets = self._arn.coarse(cubes.to(self.dtype))
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
         joints = coarse
         if cfg.window_mode == "heatmap":

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .camera import Camera, project_rig
+from .camera import Camera, grid_coordinates
 
 # Features below this are set to zero: the paper's sparsity threshold.
 ACTIVE_THRESHOLD = 0.15
@@ -111,7 +111,8 @@ class SamplingGrid:
     """Where a set of world points falls in each view, computed once per rig and point set.
 
     ``grid`` (V, N, 2) holds grid_sample coordinates (align_corners=False), ``seen`` (V, N) whether the point is
-    in front of the camera and inside the image.
+    in front of the camera and inside the image. Unseen points sit outside the image (``camera.UNSEEN``), so
+    sampling a view with zero padding reads 0 there without a mask.
     """
 
     grid: torch.Tensor  # (V, N, 2)
@@ -127,9 +128,7 @@ def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> Samp
     points = points_world.reshape(-1, 3)
     if points.dtype != torch.float64:
         points = points.float()
-    pixels, _, seen = project_rig(cameras, points)  # (V, N, 2), (V, N)
-    size = torch.as_tensor([c.image_size for c in cameras], dtype=pixels.dtype)[:, None]  # (V, 1, 2)
-    grid = ((pixels + 0.5) * (2.0 / size) - 1.0).to(torch.float32)  # camera.normalized_pixels, all views
+    grid, seen = grid_coordinates(cameras, points)
     return SamplingGrid(grid=grid, seen=seen)
 
 
@@ -160,9 +159,8 @@ def backproject(
                 for v, h in enumerate(heatmaps)
             ]
         )  # (V, C, N)
-    seen = sampling.seen.to(sampled.dtype)  # (V, N)
-    total = (sampled * seen[:, None]).sum(0)  # (C, N)
-    count = seen.sum(0)  # (N,)
+    total = sampled.sum(0)  # (C, N): unseen points read 0 (see ``SamplingGrid``)
+    count = sampling.seen.sum(0)  # (N,)
     features = total / count.clamp(min=1)
     features = features * (count >= min_views)
     if threshold > 0:
