@@ -127,19 +127,21 @@ def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Ten
 
 def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
     """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: two to
-    four times faster on CPU, and no padded copy of the maps is made (the partial last block is reduced apart)."""
+    four times faster on CPU. The partial last block is reduced apart, into the same output: no padded copy."""
     if k == 1:
         return maps
     C, h, w = maps.shape
     Hk, Wk = h // k, w // k
     # Rows first: a max over k whole rows is elementwise over contiguous memory (vectorised), and leaves the
     # slower reduction over k adjacent columns to an array k times smaller.
-    rows = maps[:, : Hk * k].unflatten(1, (Hk, k)).amax(dim=2)  # (C, Hk, w)
+    rows = maps.new_empty(C, -(-h // k), w)
+    torch.amax(maps[:, : Hk * k].unflatten(1, (Hk, k)), dim=2, out=rows[:, :Hk])
     if h % k:
-        rows = torch.cat([rows, maps[:, Hk * k :].amax(dim=1, keepdim=True)], dim=1)
-    out = rows[:, :, : Wk * k].unflatten(2, (Wk, k)).amax(dim=3)  # (C, H', Wk)
+        torch.amax(maps[:, Hk * k :], dim=1, keepdim=True, out=rows[:, Hk:])
+    out = maps.new_empty(C, rows.shape[1], -(-w // k))
+    torch.amax(rows[:, :, : Wk * k].unflatten(2, (Wk, k)), dim=3, out=out[:, :, :Wk])
     if w % k:
-        out = torch.cat([out, rows[:, :, Wk * k :].amax(dim=2, keepdim=True)], dim=2)
+        torch.amax(rows[:, :, Wk * k :], dim=2, keepdim=True, out=out[:, :, Wk:])
     return out
 
 
