@@ -190,7 +190,19 @@ def run(
             num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)
         )
         rows.append(("court 30x17x4 m, 8 views, 10 people, JEN sparse", evaluate(estimator, court_set)))
+        return table(rows) + "\n" + court_ratio(estimator, room, court_set)
     return table(rows)
+
+
+def court_ratio(estimator: PoseEstimator, room: EvalSet, court: EvalSet, *, rounds: int = 5) -> str:
+    """The court's cost per frame over the room's, timed in alternating rounds: the machine's speed drifts
+    between the table's rows (by up to 1.4x here), which a ratio of two rows would take for the method's."""
+    times: dict[str, list[float]] = {"room": [], "court": []}
+    for _ in range(rounds):
+        for name, data in (("room", room), ("court", court)):
+            times[name].append(time_only(estimator, data, repeats=1)["total"])
+    r, c = float(np.median(times["room"])), float(np.median(times["court"]))
+    return f"court / room, {rounds} alternating rounds: {c:.1f} / {r:.1f} ms per frame = {c / r:.2f}x (target <= 3x)"
 
 
 def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int = 20) -> str:
