@@ -152,16 +152,24 @@ def speed_table(front_ends: dict[str, TfPoseFrontEnd], image: np.ndarray, camera
                 f"| {name} | {w}x{h} | {threads} | {net[0]:.0f} / {net[1]:.0f} | {cond[0]:.0f} / {cond[1]:.0f} "
                 f"| {col[0]:.0f} / {col[1]:.0f} | {net[0] + cond[0] + col[0]:.0f} | {os.getloadavg()[0]:.1f} |"
             )
-    torch.set_num_threads(2)
-    for name in ("short side 288", "short side 368"):
-        fe = front_ends[name]
-        fe.threads = 2
+
+
+def engine_label(fe: TfPoseFrontEnd) -> str:
+    return "OpenCV" if fe.engine == "opencv" else f"torch {str(fe.dtype).removeprefix('torch.')}"
+
+
+def batching_lines(model: Path, image: np.ndarray, *, camera: Camera, repeats: int) -> None:
+    """Whether one 5-view blob beats five single-view calls (OpenCV engine, 2 threads)."""
+    cv2.setNumThreads(2)
+    for short_side in (288, 368):
+        fe = TfPoseFrontEnd(model, short_side=short_side, appearance=None, engine="opencv")
+        assert fe.net is not None
         w, h = fe.input_size_for(camera.image_size)
         blob = np.repeat(cv2.resize(image, (w, h)).astype(np.float32).transpose(2, 0, 1)[None], 5, axis=0)
 
-        def batched(fe: TfPoseFrontEnd = fe, blob: np.ndarray = blob) -> None:
-            fe.net.setInput(blob)
-            fe.net.forward(fe.output)
+        def batched(net: cv2.dnn.Net = fe.net, blob: np.ndarray = blob, output: str = fe.output) -> None:
+            net.setInput(blob)
+            net.forward(output)
 
         batch = _timings_ms(batched, max(1, repeats // 2))
         single = _timings_ms(lambda fe=fe: fe.run_network(image), repeats)  # type: ignore[misc]
@@ -313,15 +321,23 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"short side {s}": TfPoseFrontEnd(model, short_side=s, appearance=None) for s in (240, 288, 320, 368, 432)
     }
     front_ends["fixed 432x368 (stretched)"] = TfPoseFrontEnd(model, input_size=(432, 368), appearance=None)
-    for k in (6, 4, 2):  # the default reads the part maps after 3 refinement stages of 6
-        front_ends[f"short side 288, {k} stages"] = TfPoseFrontEnd(model, stages=k, appearance=None)
     print(f"# 2D front end benchmark: {len(images)} images, {len(labels)} labelled visible people")
     if args.stages_only:
         stages_table(model, images)
         return
     if not args.skip_speed:
+        # Each size in both engines (the default picks one per CPU), and the default size at other stage counts.
+        timed: dict[str, TfPoseFrontEnd] = {}
+        for s in (240, 288, 320, 368):
+            for engine in ("opencv", "torch"):
+                fe = TfPoseFrontEnd(model, short_side=s, appearance=None, engine=engine)
+                timed[f"short side {s}, {engine_label(fe)}"] = fe
+        for k in (6, 4, 2):  # the default reads the part maps after 3 refinement stages of 6
+            fe = TfPoseFrontEnd(model, stages=k, appearance=None)
+            timed[f"short side 288, {k} stages, {engine_label(fe)}"] = fe
         first = next(iter(images))
-        speed_table(front_ends, images[first], cameras[first.split("/")[0]], args.repeats)
+        speed_table(timed, images[first], cameras[first.split("/")[0]], args.repeats)
+        batching_lines(model, images[first], camera=cameras[first.split("/")[0]], repeats=args.repeats)
     if args.speed_only:
         return
     stages_table(model, images)

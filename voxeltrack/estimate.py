@@ -34,6 +34,7 @@ from .camera import Camera
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
+from .precision import Precision, compute_dtype
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -70,16 +71,7 @@ class EstimatorConfig:
     # The networks' arithmetic: "auto" is bfloat16 on CPUs with bfloat16 matrix units (AMX), where JEN's and
     # ARN's convolutions run about 3x faster than in float32, and float32 elsewhere (where bfloat16 is slower).
     # Geometry, sampling and soft-argmax stay float32 either way.
-    precision: Literal["auto", "float32", "bfloat16"] = "auto"
-
-
-def compute_dtype(precision: str) -> torch.dtype:
-    """The dtype the 3D networks run in for ``EstimatorConfig.precision``."""
-    if precision == "auto":
-        # A private probe, so guarded: without it, float32 is the safe answer.
-        probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
-        return torch.bfloat16 if probe is not None and probe() else torch.float32
-    return {"float32": torch.float32, "bfloat16": torch.bfloat16}[precision]
+    precision: Precision = "auto"
 
 
 def apply_root_rule(heatmaps: torch.Tensor) -> torch.Tensor:
