@@ -256,10 +256,16 @@ class TfGraph:
 
     @torch.inference_mode()
     def run(
-        self, image: torch.Tensor, outputs: Sequence[str], *, dtype: torch.dtype = torch.float32
+        self,
+        image: torch.Tensor,
+        outputs: Sequence[str],
+        *,
+        dtype: torch.dtype = torch.float32,
+        float32_prefixes: tuple[str, ...] = (),
     ) -> list[torch.Tensor]:
         """image (1, 3, H, W) as the graph's ``image`` input (BGR, [0, 255]) -> the named nodes' outputs,
-        NCHW float32."""
+        NCHW float32. Convolutions run in ``dtype``, except those whose names start with one of
+        ``float32_prefixes``."""
         needed = self._needed(outputs)
         values: dict[str, torch.Tensor] = {}
         for name in self.order:
@@ -267,11 +273,12 @@ class TfGraph:
                 continue
             node = self.nodes[name]
             if node.op == "Placeholder":
-                values[name] = image.to(dtype).contiguous(memory_format=torch.channels_last)
+                values[name] = image.float().contiguous(memory_format=torch.channels_last)
             elif node.op in ("Conv2D", "DepthwiseConv2dNative"):
                 conv = self.convs[name]
-                weight, bias = self._weights(name, dtype)
-                x = _pad(values[node.inputs[0]], weight.shape[-1], conv.stride, conv.padding)
+                here = torch.float32 if name.startswith(float32_prefixes) else dtype
+                weight, bias = self._weights(name, here)
+                x = _pad(values[node.inputs[0]].to(here), weight.shape[-1], conv.stride, conv.padding)
                 values[name] = F.conv2d(x, weight, bias, stride=conv.stride, groups=conv.groups)
             elif node.op == "Relu":
                 values[name] = F.relu(values[self.alias.get(node.inputs[0], node.inputs[0])])
@@ -279,7 +286,8 @@ class TfGraph:
                 axis = int(self._const(node.inputs[-1]))
                 if axis not in (3, -1):
                     raise ValueError(f"{name}: concatenation along NHWC axis {axis}, not channels")
-                values[name] = torch.cat([values[self.alias.get(i, i)] for i in node.inputs[:-1]], dim=1)
+                parts = [values[self.alias.get(i, i)] for i in node.inputs[:-1]]
+                values[name] = torch.cat([p.to(parts[-1].dtype) for p in parts], dim=1)
             elif node.op == "MaxPool":
                 k, s = node.ksize[1], node.strides[1]
                 x = _pad(values[node.inputs[0]], k, s, node.padding, value=float("-inf"))

@@ -51,6 +51,12 @@ HEATMAP_OUTPUT = "Openpose/concat_stage7"
 NUM_STAGES = 6  # the graph's refinement stages; concat_stage7 joins the last one's part maps and PAFs
 FEATURE_OUTPUT = "feat_concat"
 NUM_PARTS = 18  # COCO-18 part maps come first in the output; then background, then 38 PAF channels
+# The torch engine keeps the first two MobileNet layers in float32 when it runs bfloat16: they see the raw
+# [0, 255] pixels (the graph's input scaling is folded into the first convolution), and in bfloat16 they were
+# what moved the peaks. Measured on the 20 Panoptic views at 512x288: all 645 of float32's confident peaks
+# kept (641 with every layer in bfloat16), median shift 0.03 map pixels (0.06), at 61 against 57 ms of
+# network (float32: 119).
+FLOAT32_LAYERS = ("MobilenetV1/Conv2d_0/", "MobilenetV1/Conv2d_1_")
 
 
 def stage_output(stages: int) -> str:
@@ -109,9 +115,10 @@ class TfPoseFrontEnd:
     - ``appearance``: the ``AppearanceModel`` (``features.py``) whose maps fill ``FrontEndOutput.features``
       (default ``ColourAppearance()``); None leaves them out and saves their cost.
     - ``engine``: ``"opencv"`` (default) runs the graph in OpenCV's DNN module, float32. ``"torch"`` runs
-      it in torch (``tfgraph.py``) at ``precision``: identical maps in float32, and on CPUs with AMX bfloat16,
-      whose network is about 2.4x faster but weakens faint joints: on the real demos it lost one person of
-      three in one Panoptic frame and one of five in pizza (docs/frontend2d.md), hence not the default.
+      it in torch (``tfgraph.py``) at ``precision``: identical maps in float32; on CPUs with AMX bfloat16
+      (``FLOAT32_LAYERS`` excepted), a network about 2x faster with the same confident peaks, but faint
+      blobs near the threshold come and go, and on the real demos the two faintest people (root scores 0.44
+      and 0.31) were lost (docs/frontend2d.md), hence not the default.
     """
 
     def __init__(
@@ -191,7 +198,7 @@ class TfPoseFrontEnd:
         if self.graph is not None:
             torch.set_num_threads(self.threads)
             names = [self.output, FEATURE_OUTPUT] if with_features else [self.output]
-            maps = self.graph.run(torch.from_numpy(blob), names, dtype=self.dtype)
+            maps = self.graph.run(torch.from_numpy(blob), names, dtype=self.dtype, float32_prefixes=FLOAT32_LAYERS)
             feat = maps[1][0].numpy() if with_features else np.zeros((0, 0, 0), np.float32)
             return maps[0][0, :NUM_PARTS].numpy(), feat
         assert self.net is not None
