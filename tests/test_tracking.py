@@ -142,3 +142,27 @@ def test_frames_must_increase_and_config_needs_a_cue():
         tracker.update(3, _poses((0.0, 0.0)))
     with pytest.raises(ValueError, match="at least one cue"):
         TrackerConfig(use_appearance=False, use_location=False)
+
+
+def test_weak_poses_only_continue_tracks_and_strong_ones_come_first():
+    tracker = Tracker(TrackerConfig(weak_streak=5))
+    for t in range(5):
+        tracker.update(t, _poses((0.0, 0.0), (3000.0, 0.0)))
+    # Frame 5: track 1's person fades (weak, nearby); a weak ghost far from everyone; track 2's person both as a
+    # strong pose and as a weak double a little nearer to its last position.
+    poses = _poses((60.0, 0.0), (-4000.0, 0.0), (3100.0, 0.0), (3010.0, 0.0))
+    links = tracker.update(5, poses, may_start=np.array([False, False, True, False]))
+    assert links.ids.tolist() == [1, 0, 2, 0]  # the ghost starts nothing, the strong pose beats its weak double
+    assert links.created == () and set(links.matched) == {(1, 0), (2, 2)}
+    kept = links.select(links.ids > 0)
+    assert kept.ids.tolist() == [1, 2] and set(kept.matched) == {(1, 0), (2, 1)}
+    assert kept.cost.shape == (2, 2) and kept.location_distance[0, 0] == pytest.approx(60.0)
+    # A track too young to have a streak, or one that missed the previous frame, takes no weak pose.
+    young = Tracker(TrackerConfig(weak_streak=5))
+    young.update(0, _poses((0.0, 0.0)))
+    assert young.update(1, _poses((50.0, 0.0)), may_start=np.array([False])).ids.tolist() == [0]
+    # A weak pose alone never starts a track.
+    fresh = Tracker().update(0, _poses((0.0, 0.0)), may_start=np.array([False]))
+    assert fresh.ids.tolist() == [0] and fresh.created == ()
+    with pytest.raises(ValueError, match="may_start"):
+        Tracker().update(0, _poses((0.0, 0.0)), may_start=np.array([True, False]))

@@ -10,7 +10,7 @@ store atomically at the end (a killed or cancelled run leaves the previous resul
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -22,6 +22,7 @@ from .heatmaps import render_candidates, render_keypoints
 from .io.results import FrameRecord, ResultsWriter, RunMeta
 from .io.session import Session
 from .occlusion import occlusion
+from .peaks import PeakConfig
 from .skeleton import NUM_JOINTS, ROOT
 from .tracking import Tracker, TrackerConfig
 from .train import load_weights
@@ -36,13 +37,33 @@ class Cancelled(Exception):
     """The run was asked to stop; nothing was published."""
 
 
+def _estimator_config() -> EstimatorConfig:
+    # Root peaks down to ``continue_score``, so that weak poses reach the tracker.
+    return EstimatorConfig(peaks=PeakConfig(threshold=0.15))
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    """``min_score``: poses from this root score on start tracks (the estimator's own threshold, 0.3).
+    ``continue_score``: poses from this score up to ``min_score`` only continue a track (``tracking.py``: the
+    second assignment) and are dropped otherwise; the estimator must report peaks this low. Set it to
+    ``min_score`` to track only strong poses."""
+
+    estimator: EstimatorConfig = field(default_factory=_estimator_config)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     weights: Path | None = None  # default: the shipped models
-    min_score: float = 0.3  # poses below this root score are not tracked
+    min_score: float = 0.3
+    continue_score: float = 0.15
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.continue_score <= self.min_score:
+            raise ValueError(f"need 0 <= continue_score <= min_score, got {self.continue_score}, {self.min_score}")
+        if self.estimator.peaks.threshold > self.continue_score:
+            raise ValueError(
+                f"the estimator reports roots from {self.estimator.peaks.threshold} only: lower its peak "
+                f"threshold to continue_score ({self.continue_score})"
+            )
 
 
 @dataclass(frozen=True)
@@ -130,6 +151,7 @@ def run_session(
             "estimator": asdict(cfg.estimator),
             "tracker": asdict(cfg.tracker),
             "min_score": cfg.min_score,
+            "continue_score": cfg.continue_score,
             "capture_space": {
                 "center_mm": session.space.center.tolist(),
                 "size_mm": session.space.size.tolist(),
@@ -162,11 +184,26 @@ def process_frame(
     estimator: PoseEstimator, rig: Rig, tracker: Tracker, item: FrameInput, cfg: PipelineConfig
 ) -> FrameRecord:
     est = estimator.estimate(rig, item.heatmaps)
-    keep = est.poses.scores >= cfg.min_score
+    keep = est.poses.scores >= cfg.continue_score
     poses = type(est.poses)(joints=est.poses.joints[keep], scores=est.poses.scores[keep])
+    # Weak poses take part in occlusion (they may be real people in front of others) and in the second
+    # assignment; those no track took are dropped from everything recorded.
     occ = occlusion(poses, rig.cameras)
     view_features = sample_features(item.features, rig.cameras, poses.joints[:, ROOT])
-    links = tracker.update(item.frame, poses, view_features=view_features, occlusion=occ)
+    links = tracker.update(
+        item.frame, poses, view_features=view_features, occlusion=occ, may_start=poses.scores >= cfg.min_score
+    )
+    tracked = links.ids > 0
+    if not tracked.all():
+        poses = type(poses)(joints=poses.joints[tracked], scores=poses.scores[tracked])
+        occ = replace(
+            occ,
+            weights=occ.weights[tracked],
+            visible_fraction=occ.visible_fraction[tracked],
+            boxes=occ.boxes[tracked],
+            depth=occ.depth[tracked],
+        )
+        links = links.select(tracked)
     return FrameRecord(
         frame=item.frame,
         poses=poses,

@@ -11,7 +11,13 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
 - Hungarian assignment (scipy's ``linear_sum_assignment``). Pairs beyond the gate get a large finite cost
   (scipy raises on infeasible ``inf`` matrices) and are dropped afterwards: "rejected by the gate". The gate
   is a mean-joint distance that grows with the frames the track went unseen, since its person kept walking.
-- Unmatched poses start new tracks (ids 1, 2, ... never reused). A track unmatched for more than
+- Weak poses (``may_start`` false; the pipeline's root scores between ``continue_score`` and ``min_score``)
+  only continue tracks: a second assignment, after the first has placed the strong poses, offers them the
+  tracks still unmatched that were matched in the previous frame, under the same costs and gate; a weak pose
+  nothing takes gets id 0 and is dropped.
+  ByteTrack's second association, in 3D: a person who fades for a few frames (seen by two views at the edge
+  of the space) keeps their track, while a faint ghost never starts one.
+- Unmatched strong poses start new tracks (ids 1, 2, ... never reused). A track unmatched for more than
   ``max_missed`` frames is retired for good. A matched track's feature becomes ``momentum * old + (1 -
   momentum) * new``, renormalised (FairMOT's linear blending).
 
@@ -21,7 +27,7 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -56,6 +62,7 @@ class TrackerConfig:
     appearance is unknown (no feature on either side) still falls back to its location cost.
     ``use_occlusion``: fuse per-view features with the occlusion weights; otherwise with equal weights over
     the views that see the root (the paper's "just adding them"). ``location_norm``: see ``LOCATION_NORMS``.
+    ``weak_streak``: a track takes a weak pose only after this many consecutive matched frames (module doc).
     """
 
     gate_mm: float = 500.0
@@ -66,6 +73,7 @@ class TrackerConfig:
     use_occlusion: bool = True
     use_location: bool = True
     location_norm: str = "gate"
+    weak_streak: int = 5
 
     def __post_init__(self) -> None:
         if self.location_norm not in LOCATION_NORMS:
@@ -76,6 +84,8 @@ class TrackerConfig:
             raise ValueError(f"gate_mm must be > 0 and gate_growth_mm >= 0, got {self.gate_mm}, {self.gate_growth_mm}")
         if self.max_missed < 0:
             raise ValueError(f"max_missed must be >= 0, got {self.max_missed}")
+        if self.weak_streak < 0:
+            raise ValueError(f"weak_streak must be >= 0, got {self.weak_streak}")
         if not 0.0 <= self.momentum <= 1.0:
             raise ValueError(f"momentum must be in [0, 1], got {self.momentum}")
 
@@ -85,8 +95,9 @@ class Links:
     """How one frame's poses were linked. Rows: the tracks that were candidates (``track_ids``, T); columns:
     the frame's poses (P). Distances in mm, costs unitless.
 
-    ``ids`` (P,): the track id each pose got. ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the
-    normalised distance, ``appearance_cost`` (T, P) cosine distance (NaN where a feature is missing;
+    ``ids`` (P,): the track id each pose got, 0 for a weak pose that continued no track.
+    ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the normalised distance, ``appearance_cost``
+    (T, P) cosine distance (NaN where a feature is missing;
     None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
     the pair was allowed, ``gate_mm`` (T,) each track's gate. ``matched`` / ``rejected``: (track id, pose
     index) pairs the assignment kept / proposed beyond the gate; ``created`` / ``retired``: track ids.
@@ -109,6 +120,27 @@ class Links:
     retired: tuple[int, ...]
     view_weights: np.ndarray | None  # (P, V)
     has_feature: np.ndarray  # (P,) bool
+
+    def select(self, keep: np.ndarray) -> Links:
+        """The same decisions restricted to the poses ``keep`` (P,) bool, pose indices renumbered."""
+        new_index = np.cumsum(keep) - 1
+
+        def pairs(items: tuple[tuple[int, int], ...]) -> tuple[tuple[int, int], ...]:
+            return tuple((t, int(new_index[c])) for t, c in items if keep[c])
+
+        return replace(
+            self,
+            ids=self.ids[keep],
+            location_distance=self.location_distance[:, keep],
+            location_cost=self.location_cost[:, keep],
+            appearance_cost=None if self.appearance_cost is None else self.appearance_cost[:, keep],
+            cost=self.cost[:, keep],
+            gate=self.gate[:, keep],
+            matched=pairs(self.matched),
+            rejected=pairs(self.rejected),
+            view_weights=None if self.view_weights is None else self.view_weights[keep],
+            has_feature=self.has_feature[keep],
+        )
 
     def to_json(self) -> dict:
         """A JSON-able dict (arrays as nested lists, NaN -> None)."""
@@ -149,6 +181,7 @@ class Track:
     last_frame: int
     feature: np.ndarray | None = None  # (d,) unit
     history: list[int] = field(default_factory=list)  # frames it was matched in
+    streak: int = 1  # consecutive frames matched, up to the last one
 
 
 class Tracker:
@@ -169,12 +202,14 @@ class Tracker:
         *,
         view_features: np.ndarray | None = None,
         occlusion: Occlusion | None = None,
+        may_start: np.ndarray | None = None,
     ) -> Links:
         """Link this frame's poses to the tracks.
 
         ``features`` (P, d): fused Re-ID features (a zero row: none for that pose). Or ``view_features``
         (P, V, d) sampled per view, fused here with ``occlusion.weights`` when ``config.use_occlusion`` (and
-        with equal weights otherwise).
+        with equal weights otherwise). ``may_start`` (P,) bool: the strong poses (default: all); the others
+        only continue tracks (see the module doc).
         """
         cfg = self.config
         if self._last_frame is not None and frame <= self._last_frame:
@@ -221,9 +256,20 @@ class Tracker:
         rejected: list[tuple[int, int]] = []
         ids = np.zeros(P, dtype=np.int64)
         matched_rows = np.zeros(T, dtype=bool)
-        if T and P:
-            rows, cols = linear_sum_assignment(np.where(gate, cost, _FORBIDDEN))
-            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+        strong = np.ones(P, dtype=bool) if may_start is None else np.asarray(may_start, dtype=bool)
+        if strong.shape != (P,):
+            raise ValueError(f"may_start must be (P,) with P = {P}, got {strong.shape}")
+        # Round 1: every track against the strong poses. Round 2: the tracks left that were matched in each of
+        # the last ``weak_streak`` frames against the weak poses: a stale track's grown gate would reach faint
+        # ghosts, and a ghost's own track (a few sporadic frames) would live on through them.
+        continuous = (gap == 1) & np.array([t.streak >= cfg.weak_streak for t in tracks], dtype=bool)
+        for columns, eligible in ((np.flatnonzero(strong), None), (np.flatnonzero(~strong), continuous)):
+            rows_left = np.flatnonzero(~matched_rows if eligible is None else ~matched_rows & eligible)
+            if not (len(rows_left) and len(columns)):
+                continue
+            sub = np.where(gate, cost, _FORBIDDEN)[np.ix_(rows_left, columns)]
+            rows, cols = linear_sum_assignment(sub)
+            for r, c in zip(rows_left[rows].tolist(), columns[cols].tolist(), strict=True):
                 track = tracks[r]
                 if not gate[r, c]:
                     rejected.append((track.id, c))
@@ -231,6 +277,7 @@ class Tracker:
                 matched.append((track.id, c))
                 matched_rows[r] = True
                 ids[c] = track.id
+                track.streak = track.streak + 1 if track.last_frame == frame - 1 else 1
                 track.pose = poses.joints[c].copy()
                 track.last_frame = frame
                 track.history.append(frame)
@@ -246,7 +293,7 @@ class Tracker:
             else:
                 still_active.append(track)
         created: list[int] = []
-        for c in np.flatnonzero(ids == 0).tolist():
+        for c in np.flatnonzero((ids == 0) & strong).tolist():
             feature = fused[c].copy() if fused is not None and has_feature[c] else None
             track = Track(id=self._next_id, pose=poses.joints[c].copy(), last_frame=frame, feature=feature)
             track.history.append(frame)
