@@ -166,7 +166,7 @@ def grid_coordinates(cameras: Sequence[Camera], points_world: torch.Tensor) -> t
 
     Views without distortion (all of a synthetic rig's, most often) take a shorter path: the whole chain world
     -> pixel -> normalised coordinate is one (3, 4) matrix per view, so a point costs a matmul row, two divisions
-    and the bounds tests, about 3x less than ``project_rig`` and the conversion.
+    and the bounds tests, about 2.5x less than ``project_rig`` and the conversion.
     """
     V, N = len(cameras), points_world.shape[0]
     grid = torch.empty(V, N, 2, dtype=torch.float32)
