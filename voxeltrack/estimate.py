@@ -68,8 +68,9 @@ class EstimatorConfig:
     # root voxel size: 3 voxels at 200 mm, 5 at 125, 7 at 83.3, 9 at 62.5.
     peak_window_mm: float = 600.0
     arn: ARNConfig = field(default_factory=ARNConfig)
-    # The networks' arithmetic (``precision.py``): "auto" is bfloat16 on CPUs with AMX, where the sparse JEN
-    # runs about 1.5x and ARN's cube network about 3x faster than in float32, and float32 elsewhere.
+    # The networks' arithmetic (``precision.py``): "auto" is bfloat16 on CPUs with AMX, where the sparse JEN on
+    # a court's ~19 k voxels ran about 1.5x and one of ARN's 3D convolutions 3.4x faster than in float32, and
+    # float32 elsewhere.
     precision: Precision = "auto"
 
 
