@@ -108,3 +108,11 @@ def test_no_poses_gives_empty_occlusion():
     occ = occlusion(Poses3D.empty(), [_camera()])
     assert occ.weights.shape == (0, 1) and occ.boxes.shape == (0, 1, 4)
     assert occlusion_masks(occ, 0).shape == (0, 97, 129)
+
+
+def test_select_keeps_the_chosen_poses_rows():
+    occ = occlusion(_poses((3000.0, 0.0), (6000.0, 0.0)), [_camera()])
+    kept = occ.select(np.array([False, True]))
+    assert kept.weights.shape == (1, 1) and kept.boxes.shape == (1, 1, 4)
+    assert np.array_equal(kept.weights, occ.weights[1:]) and np.array_equal(kept.depth, occ.depth[1:])
+    assert np.array_equal(kept.visible_fraction, occ.visible_fraction[1:], equal_nan=True)

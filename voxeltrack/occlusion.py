@@ -17,7 +17,7 @@ so they match the weights.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,6 +47,16 @@ class Occlusion:
     depth: np.ndarray  # (P, V) mm
     image_sizes: tuple[tuple[int, int], ...]  # (V,) of (W, H), the images the boxes belong to
     scale: float  # raster cells per image pixel used for the fractions
+
+    def select(self, keep: np.ndarray) -> Occlusion:
+        """The same occlusion for the poses ``keep`` (P,) bool only (the weights stay as computed with all)."""
+        return replace(
+            self,
+            weights=self.weights[keep],
+            visible_fraction=self.visible_fraction[keep],
+            boxes=self.boxes[keep],
+            depth=self.depth[keep],
+        )
 
     @property
     def in_view(self) -> np.ndarray:

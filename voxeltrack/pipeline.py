@@ -10,7 +10,7 @@ store atomically at the end (a killed or cancelled run leaves the previous resul
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -37,9 +37,12 @@ class Cancelled(Exception):
     """The run was asked to stop; nothing was published."""
 
 
+CONTINUE_SCORE = 0.15  # ``PipelineConfig.continue_score``'s default
+
+
 def _estimator_config() -> EstimatorConfig:
     # Root peaks down to ``continue_score``, so that weak poses reach the tracker.
-    return EstimatorConfig(peaks=PeakConfig(threshold=0.15))
+    return EstimatorConfig(peaks=PeakConfig(threshold=CONTINUE_SCORE))
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class PipelineConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     weights: Path | None = None  # default: the shipped models
     min_score: float = 0.3
-    continue_score: float = 0.15
+    continue_score: float = CONTINUE_SCORE
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -196,13 +199,7 @@ def process_frame(
     tracked = links.ids > 0
     if not tracked.all():
         poses = type(poses)(joints=poses.joints[tracked], scores=poses.scores[tracked])
-        occ = replace(
-            occ,
-            weights=occ.weights[tracked],
-            visible_fraction=occ.visible_fraction[tracked],
-            boxes=occ.boxes[tracked],
-            depth=occ.depth[tracked],
-        )
+        occ = occ.select(tracked)
         links = links.select(tracked)
     return FrameRecord(
         frame=item.frame,

@@ -13,8 +13,8 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
   is a mean-joint distance that grows with the frames the track went unseen, since its person kept walking.
 - Weak poses (``may_start`` false; the pipeline's root scores between ``continue_score`` and ``min_score``)
   only continue tracks: a second assignment, after the first has placed the strong poses, offers them the
-  tracks still unmatched that were matched in the previous frame, under the same costs and gate; a weak pose
-  nothing takes gets id 0 and is dropped.
+  tracks still unmatched that were matched in each of the last ``weak_streak`` frames, under the same costs
+  and gate; a weak pose nothing takes gets id 0 and is dropped.
   ByteTrack's second association, in 3D: a person who fades for a few frames (seen by two views at the edge
   of the space) keeps their track, while a faint ghost never starts one.
 - Unmatched strong poses start new tracks (ids 1, 2, ... never reused). A track unmatched for more than
@@ -263,11 +263,12 @@ class Tracker:
         # the last ``weak_streak`` frames against the weak poses: a stale track's grown gate would reach faint
         # ghosts, and a ghost's own track (a few sporadic frames) would live on through them.
         continuous = (gap == 1) & np.array([t.streak >= cfg.weak_streak for t in tracks], dtype=bool)
+        allowed = np.where(gate, cost, _FORBIDDEN)
         for columns, eligible in ((np.flatnonzero(strong), None), (np.flatnonzero(~strong), continuous)):
             rows_left = np.flatnonzero(~matched_rows if eligible is None else ~matched_rows & eligible)
             if not (len(rows_left) and len(columns)):
                 continue
-            sub = np.where(gate, cost, _FORBIDDEN)[np.ix_(rows_left, columns)]
+            sub = allowed[np.ix_(rows_left, columns)]
             rows, cols = linear_sum_assignment(sub)
             for r, c in zip(rows_left[rows].tolist(), columns[cols].tolist(), strict=True):
                 track = tracks[r]
