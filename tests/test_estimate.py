@@ -92,8 +92,9 @@ def test_a_blob_in_one_view_activates_no_voxel(estimator):
     hm[0] = scene.heatmaps[0]
     rig = estimator.rig(scene.cameras, scene.space, _size(scene))
     assert len(estimator.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) == 0
-    lone = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, min_hits=1))
-    assert len(lone.estimate(rig, apply_root_rule(hm.clone())).voxel_coords) > 0
+    lone = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, min_hits=1, min_hit_fraction=0.0))
+    lone_rig = lone.rig(scene.cameras, scene.space, _size(scene))  # the rig holds the per-voxel hit counts
+    assert len(lone.estimate(lone_rig, apply_root_rule(hm.clone())).voxel_coords) > 0
 
 
 def test_bfloat16_networks_find_the_same_people_as_float32():
@@ -113,3 +114,31 @@ def test_bfloat16_networks_find_the_same_people_as_float32():
     # bfloat16 keeps 8 bits of mantissa: ARN's soft-argmax moves by millimetres, not voxels.
     assert np.abs(a.poses.joints - b.poses.joints).max() < 20.0
     assert next(jen.parameters()).dtype == torch.float32  # the caller's networks are left as they were
+
+
+def test_a_voxel_needs_blobs_in_half_the_views_that_see_it(estimator):
+    """Two views' blobs among six views: a crossing of two rays. Where five or six views see a voxel, two hits
+    are not half of them, so only voxels that at most four views see can be active; without the share rule,
+    voxels that all six see are."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(31)
+    cams = random_rig(rng, num_cameras=6)
+    scene = make_scene(rng, cams, floor_space(), num_people=1, corruption=Corruption.clean())
+    hm = torch.zeros_like(scene.heatmaps)
+    hm[:2] = scene.heatmaps[:2]
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
+    seen = torch.zeros(rig.root_space.num_voxels, dtype=torch.int64)
+    seen[rig.root_index] = rig.root_grid.seen.sum(0)
+    X, Y, Z = rig.root_space.shape
+
+    def seen_by(est) -> np.ndarray:
+        c = torch.as_tensor(est.voxel_coords)
+        return seen[c[:, 0] * Y * Z + c[:, 1] * Z + c[:, 2]].numpy()
+
+    shared = seen_by(estimator.estimate(rig, apply_root_rule(hm.clone())))
+    assert np.all(shared <= 4)
+    plain = PoseEstimator(estimator.jen, estimator.arn, replace(estimator.config, min_hit_fraction=0.0))
+    assert np.any(
+        seen_by(plain.estimate(plain.rig(scene.cameras, scene.space, _size(scene)), apply_root_rule(hm.clone()))) >= 5
+    )

@@ -111,11 +111,12 @@ class ARN(nn.Module):
         self.cube = CubeNet(self.config.width)
         self.window = WindowNet()
 
-    def coarse(self, cubes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """cubes (P, J, n, n, n) -> (logits (P, J, n, n, n), offsets (P, J, 3) mm from the cube centre)."""
+    def coarse(self, cubes: torch.Tensor, *, sharpness: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+        """cubes (P, J, n, n, n) -> (logits (P, J, n, n, n), offsets (P, J, 3) mm from the cube centre): the
+        soft-argmax of ``sharpness`` times the logits (training uses 1; see ``EstimatorConfig.cube_sharpness``)."""
         c = self.config
         logits = self.cube(cubes).float()  # the expectation in float32 whatever the network ran in
-        return logits, index_to_offset(soft_argmax3d(logits), c.cube_mm, c.cube_voxels)
+        return logits, index_to_offset(soft_argmax3d(sharpness * logits), c.cube_mm, c.cube_voxels)
 
     def fine(self, windows: torch.Tensor) -> torch.Tensor:
         """windows (P, J, 2, m, m, m) -> offsets (P, J, 3) mm from each window's centre."""

@@ -49,6 +49,12 @@ class EstimatorConfig:
     # Default "heatmap": on held-out validation scenes (seed 777) it beat the learned window step (AP50 46.0 vs
     # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
     window_mode: Literal["learned", "heatmap"] = "heatmap"
+    # ARN step 1 at inference: the soft-argmax of this times the cube logits (training: 1). Where a joint's
+    # heatmap has two modes (an occluded wrist, a limb near someone else's) the plain expectation lands between
+    # them; sharper, it follows the stronger. On 75 held-out validation frames (seeds 777/4242/99): 4 against 1
+    # gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3, MPJPE 57.0 vs 58.6 mm (8: 10.9, 49.2, 82.2,
+    # 57.7; argmax then a local 5^3 soft-argmax: 10.3, 49.7, 81.0, 57.7).
+    cube_sharpness: float = 4.0
     window_beta: float = 50.0
     # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60 then 20 mm apart).
     # On 45 held-out validation frames (seeds 777/4242/99) two passes of 300 and 100 mm at 6^3 points beat
@@ -61,6 +67,12 @@ class EstimatorConfig:
     # projection. A mean over the views that see a voxel passes the threshold on one view's ray wherever only two
     # views see it, which on a large court made most of the active set out of lone rays.
     min_hits: int = 2
+    # ... and in at least this share of the views that see it. Ray crossings of a few views are what fill a large
+    # space with candidates: on the benchmark's 30 m court (8 views, 10 people) 86-92% of them lay more than
+    # 600 mm from anyone, most where only 2 or 3 views agreed. Half the views cut those by 38-42% and kept
+    # 99.8-100% of the voxels within 300 mm of a person; court AP and recall held (``bench 3d``), and rigs of up
+    # to 4 views are unchanged (2 of 3 or 4 is still enough).
+    min_hit_fraction: float = 0.5
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
     peaks: PeakConfig = field(default_factory=PeakConfig)
@@ -82,7 +94,8 @@ def apply_root_rule(heatmaps: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class Rig:
-    """What a rig needs once, not per frame: the root volume's space and its sampling locations."""
+    """What a rig needs once, not per frame: the root volume's space, its sampling locations and per-voxel
+    thresholds, for the ``EstimatorConfig`` it was made with (``PoseEstimator.rig``)."""
 
     cameras: tuple[Camera, ...]
     space: Space  # the capture space
@@ -90,6 +103,7 @@ class Rig:
     root_grid: SamplingGrid  # the root-volume voxel centres that at least ``min_views`` views see, (V, N, 2)
     root_index: torch.Tensor  # (N,) their linear indices in ``root_space``
     root_min_sum: torch.Tensor  # (N,) the sum over views at which each one's mean reaches the threshold
+    root_min_hits: torch.Tensor  # (N,) how many views must have a blob at each one (``min_hits``, ``min_hit_fraction``)
     heatmap_size: tuple[int, int]  # (w, h) of the heatmaps this rig was set up for
     root_pool: tuple[int, ...]  # per view: max-pool factor of the heatmaps for the root volume
     cube_pool: tuple[int, ...]  # per view: the same for ARN's cubes
@@ -153,6 +167,7 @@ def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, h
         root_grid=SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous()),
         root_index=index,
         root_min_sum=config.threshold * count.float(),
+        root_min_hits=torch.ceil(config.min_hit_fraction * count - 1e-6).clamp(min=config.min_hits).to(torch.uint8),
         heatmap_size=heatmap_size,
         root_pool=pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool),
         cube_pool=pool_factors(cameras, space, heatmap_size, cube_mm, config.max_pool),
@@ -176,7 +191,7 @@ class Estimate:
 def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from per-view pooled heatmaps."""
     # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold in
-    # the mean and in at least ``min_hits`` single views.
+    # the mean and in enough single views (``Rig.root_min_hits``).
     grid = rig.root_grid
     per_view = torch.stack(
         [
@@ -184,8 +199,9 @@ def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfi
             for v, p in enumerate(pooled)
         ]
     )  # (V, N), 0 where a view does not see the voxel
-    hits = (per_view >= config.threshold).sum(0)
-    active = (hits >= config.min_hits) & (per_view.sum(0) >= rig.root_min_sum)
+    # Counted in uint8 (a rig has far fewer than 256 views): summing the bools as int64 took twice as long.
+    hits = (per_view >= config.threshold).view(torch.uint8).sum(0, dtype=torch.uint8)
+    active = (hits >= rig.root_min_hits) & (per_view.sum(0) >= rig.root_min_sum)
     candidates = torch.nonzero(active).squeeze(1)  # (A0,)
     sub = SamplingGrid(grid=grid.grid.index_select(1, candidates), seen=grid.seen.index_select(1, candidates))
     feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
@@ -350,7 +366,7 @@ class PoseEstimator:
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
         cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
-        logits, offsets = self._arn.coarse(cubes.to(self.dtype))
+        logits, offsets = self._arn.coarse(cubes.to(self.dtype), sharpness=cfg.cube_sharpness)
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
         joints = coarse
         if cfg.window_mode == "heatmap":
