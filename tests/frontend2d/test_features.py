@@ -104,3 +104,18 @@ def test_colour_features_separate_the_labelled_panoptic_people():
         rows.append(sample_maps(maps_of[o["image"]], torch.tensor([o["root_px"]]), (1920, 1080))[0].numpy())
     auc = identity_auc(np.stack(rows), labels)
     assert auc["all"] > 0.8  # measured 0.885 (stride 16) and 0.904 (stride 8); chance is 0.5
+
+
+def test_area_resize_takes_the_integer_path_only_where_the_image_divides():
+    from voxeltrack.frontend2d.features import _area_resize
+
+    rng = np.random.default_rng(0)
+    ys, xs = np.mgrid[:1080, :1920]
+    image = np.clip(np.stack([xs / 8, ys / 5, (xs + ys) / 12], -1) % 256 + rng.normal(0, 8, (1080, 1920, 3)), 0, 255)
+    image = image.astype(np.uint8)
+    direct = cv2.resize(image, (120, 68), interpolation=cv2.INTER_AREA).astype(int)
+    assert np.abs(_area_resize(image, (120, 68)).astype(int) - direct).mean() < 0.5
+    odd = np.ascontiguousarray(image[:1078, :1918])  # not divisible by 4: one plain area resize
+    np.testing.assert_array_equal(
+        _area_resize(odd, (120, 68)), cv2.resize(odd, (120, 68), interpolation=cv2.INTER_AREA)
+    )

@@ -41,6 +41,20 @@ def test_find_peaks_drops_peaks_below_threshold():
     assert find_peaks(heat[None], threshold=0.1)[0].shape == (0, 3)
 
 
+def test_find_peaks_treats_every_channel_on_its_own():
+    """All channels go through OpenCV's filters at once; each must come out as if it had been alone."""
+    rng = np.random.default_rng(3)
+    blobs = [
+        [_gaussian((37, 64), *rng.uniform(3, 60, 2), 1.5, rng.uniform(0.4, 1.0)) for _ in range(3)] for _ in range(18)
+    ]
+    maps = np.stack([np.maximum.reduce(b) for b in blobs])  # three blobs per channel, near the borders too
+    maps += 0.1 * rng.random(maps.shape, dtype=np.float32)
+    together = find_peaks(maps, threshold=0.3)
+    assert sum(len(p) for p in together) > 30
+    for c, peaks in enumerate(together):
+        np.testing.assert_array_equal(peaks, find_peaks(maps[c : c + 1], threshold=0.3)[0])
+
+
 def test_coco_peaks_map_coarse_pixels_to_image_pixels_by_the_tiling_convention():
     parts = np.zeros((18, 46, 82), np.float32)
     parts[1] = _gaussian((46, 82), 30.0, 20.0, 1.0, 0.9)
