@@ -66,8 +66,8 @@ class ColourAppearance:
     width: float = 0.0675
     height: float = 0.1125
     offset: float = 0.0675
-    # 16, not 8: per-view cost about 10 ms instead of 25 (docs/frontend2d.md), the same fused per-person
-    # separation (ROC AUC 0.990), slightly lower across single observations (0.885 against 0.904).
+    # 16, not 8: per-view cost 9 ms instead of 30 (docs/frontend2d.md), as good a fused per-person
+    # separation (ROC AUC 0.995 against 0.990), slightly lower across single observations (0.888 against 0.904).
     stride: int = 16
     needs_tfpose_backbone: ClassVar[bool] = False
 
