@@ -51,9 +51,11 @@ class EstimatorConfig:
     window_mode: Literal["learned", "heatmap"] = "heatmap"
     # ARN step 1 at inference: the soft-argmax of this times the cube logits (training: 1). Where a joint's
     # heatmap has two modes (an occluded wrist, a limb near someone else's) the plain expectation lands between
-    # them; sharper, it follows the stronger. On 75 held-out validation frames (seeds 777/4242/99): 4 against 1
-    # gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3, MPJPE 57.0 vs 58.6 mm (8: 10.9, 49.2, 82.2,
-    # 57.7; argmax then a local 5^3 soft-argmax: 10.3, 49.7, 81.0, 57.7).
+    # them; sharper, it follows the stronger. On 75 held-out validation frames (random rigs, seeds 777/4242/99)
+    # 4 against 1 gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3 (2: 9.9, 49.7, 81.8; 8: 10.9,
+    # 49.2, 82.2). On the real rigs' synthetic scenes it is a wash (AP50 over 20 frames each: Panoptic 34.8 vs
+    # 27.3, Shelf 16.4 vs 19.8, pizza 44.6 vs 52.0), and on the real Panoptic images the joints reproject closer
+    # to the 2D peaks (8.8 vs 9.5 px median).
     cube_sharpness: float = 4.0
     window_beta: float = 50.0
     # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60 then 20 mm apart).
@@ -71,7 +73,8 @@ class EstimatorConfig:
     # space with candidates: on the benchmark's 30 m court (8 views, 10 people) 86-92% of them lay more than
     # 600 mm from anyone, most where only 2 or 3 views agreed. Half the views cut those by 38-42% and kept
     # 99.8-100% of the voxels within 300 mm of a person; court AP and recall held (``bench 3d``), and rigs of up
-    # to 4 views are unchanged (2 of 3 or 4 is still enough).
+    # to 4 views are unchanged (2 of 3 or 4 is still enough). Fewer ghosts also mean fewer ghost tracks: the
+    # 5-view synthetic demo's MOTA rose from 78.8 to 87.6 (IDF1 90.1 to 94.0).
     min_hit_fraction: float = 0.5
     threshold: float = ACTIVE_THRESHOLD
     jen_mode: Literal["sparse", "dense"] = "sparse"
