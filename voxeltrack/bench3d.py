@@ -20,7 +20,7 @@ import torch
 from .camera import Camera
 from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
 from .jen import JEN
-from .metrics import ap_mpjpe
+from .metrics import ap_mpjpe, paper15_to_shelf14, pcp3d
 from .skeleton import ROOT
 from .synthetic import Corruption, Scene, floor_space, make_scene, random_rig, sample_poses
 from .train import load_weights, resolution_jen_path
@@ -96,6 +96,7 @@ class EvalResult:
     ap: dict[int, float]
     mpjpe: float
     recall_500: float
+    pcp: float  # PCP3D, all true poses (see ``evaluate``)
     ms: dict[str, float]  # median per frame per stage
     arn_ms_per_person: float
     peak_rss_mb: float
@@ -124,11 +125,21 @@ def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
             per_person.append(est.timings_ms["arn"] / len(est.poses))
     result = ap_mpjpe(preds, scores, gts)
     ms = {k: float(np.median(v)) for k, v in timings.items()}
+    # PCP3D by the Shelf/Campus protocol, with every true pose its own actor: the share of correct limbs over
+    # all the people, each matched to its best prediction.
+    actors = np.full((sum(len(g) for g in gts), len(gts), 14, 3), np.nan)
+    a = 0
+    for t, g in enumerate(gts):
+        for pose in g:
+            actors[a, t] = paper15_to_shelf14(pose[None])[0]
+            a += 1
+    pcp = float(np.nanmean(pcp3d(actors, preds).per_actor)) if a else float("nan")
     ms["total"] = float(np.median(np.sum([timings[k] for k in timings], axis=0)))
     return EvalResult(
         ap={k: 100 * v for k, v in result.ap.items()},
         mpjpe=result.mpjpe,
         recall_500=100 * result.recall_500,
+        pcp=100 * pcp,
         ms=ms,
         arn_ms_per_person=float(np.median(per_person)) if per_person else float("nan"),
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -137,13 +148,14 @@ def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
 
 def table(rows: list[tuple[str, EvalResult]]) -> str:
     head = (
-        f"{'configuration':<44} {'AP25':>6} {'AP50':>6} {'AP100':>6} {'MPJPE':>8} {'rec500':>7} "
+        f"{'configuration':<44} {'AP25':>6} {'AP50':>6} {'AP100':>6} {'MPJPE':>8} {'rec500':>7} {'PCP3D':>6} "
         f"{'volume':>7} {'JEN':>7} {'peaks':>6} {'ARN':>7} {'ARN/p':>6} {'total':>7} {'RSS MB':>7}"
     )
     lines = [head, "-" * len(head)]
     for name, r in rows:
         lines.append(
             f"{name:<44} {r.ap[25]:6.2f} {r.ap[50]:6.2f} {r.ap[100]:6.2f} {r.mpjpe:6.2f}mm {r.recall_500:7.2f} "
+            f"{r.pcp:6.1f} "
             f"{r.ms['volume']:7.1f} {r.ms['jen']:7.1f} {r.ms['peaks']:6.1f} {r.ms['arn']:7.1f} "
             f"{r.arn_ms_per_person:6.1f} {r.ms['total']:7.1f} {r.peak_rss_mb:7.0f}"
         )

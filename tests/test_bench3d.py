@@ -1,0 +1,30 @@
+"""The 3D benchmark's scoring on a small clean set: the numbers it prints must come from the predictions."""
+
+from dataclasses import replace
+
+import torch
+
+from voxeltrack.bench3d import evaluate, held_out_set, table
+from voxeltrack.estimate import PoseEstimator
+from voxeltrack.synthetic import Corruption
+from voxeltrack.train import load_weights
+
+
+def test_a_clean_set_scores_well_and_the_table_prints_every_measure():
+    jen, arn, _ = load_weights()
+    data = held_out_set(num_frames=2, corruption=Corruption.clean())
+    result = evaluate(PoseEstimator(jen, arn), data)
+    assert result.recall_500 == 100.0
+    assert result.pcp > 80.0 and result.ap[100] > 50.0
+    head, _, row, _ = table([("clean", result)]).splitlines()
+    assert head.split()[1:7] == ["AP25", "AP50", "AP100", "MPJPE", "rec500", "PCP3D"]
+    assert f"{result.pcp:.1f}" in row.split()
+
+
+def test_missed_people_count_against_pcp3d():
+    """A detector that finds nobody: every true pose scores all its limbs wrong, not NaN."""
+    jen, arn, _ = load_weights()
+    data = held_out_set(num_frames=1, corruption=Corruption.clean())
+    blind = replace(data, scenes=tuple(replace(s, heatmaps=torch.zeros_like(s.heatmaps)) for s in data.scenes))
+    result = evaluate(PoseEstimator(jen, arn), blind)
+    assert result.pcp == 0.0 and result.recall_500 == 0.0
