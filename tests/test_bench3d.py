@@ -28,3 +28,11 @@ def test_missed_people_count_against_pcp3d():
     blind = replace(data, scenes=tuple(replace(s, heatmaps=torch.zeros_like(s.heatmaps)) for s in data.scenes))
     result = evaluate(PoseEstimator(jen, arn), blind)
     assert result.pcp == 0.0 and result.recall_500 == 0.0
+
+
+def test_the_noise_reference_grows_with_the_noise_and_is_exact_without():
+    from voxeltrack.bench3d import noise_floor
+
+    data = held_out_set(num_frames=2)
+    assert noise_floor(data, 0.0)[0] < 1e-6
+    assert noise_floor(data, 0.3)[0] < noise_floor(data, 1.2)[0]

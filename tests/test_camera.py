@@ -97,3 +97,32 @@ def test_grid_coordinates_equal_normalised_projection_for_plain_and_distorted_vi
         assert 0 < int(s.sum()) < len(pts)  # both cases occur
         assert torch.allclose(grid[v][s], normalized_pixels(cam, p[s]).float(), atol=1e-5)
         assert bool((grid[v][~s] == UNSEEN).all())  # unseen points sample as zero padding
+
+
+def test_triangulate_recovers_points_from_distorted_views_and_needs_two():
+    from voxeltrack.camera import project_rig, triangulate
+
+    cams = [
+        Camera(
+            name=f"c{i}",
+            K=base.K,
+            R=base.R,
+            t=base.t,
+            image_size=base.image_size,
+            dist=np.array([-0.2, 0.07, 0.001, -0.0005, -0.01]) * (i % 2),
+        )
+        for i, base in enumerate(
+            look_at(f"c{i}", np.array(centre), np.array([0.0, 0.0, 900.0]), focal=1000.0, image_size=(1032, 776))
+            for i, centre in enumerate([(4000, -3000, 2500), (-4000, -2500, 2000), (0, 4500, 2800)])
+        )
+    ]
+    rng = np.random.default_rng(1)
+    points = rng.uniform([-1500, -1500, 0], [1500, 1500, 1800], (50, 3))
+    pixels, _, seen = project_rig(cams, torch.from_numpy(points))
+    assert bool(seen.all())
+    used = np.ones((3, 50), bool)
+    used[1:, 0] = False  # point 0: one view only
+    used[2, 1] = False  # point 1: two views
+    out = triangulate(cams, pixels.numpy(), used)
+    assert np.isnan(out[0]).all()
+    assert np.abs(out[1:] - points[1:]).max() < 1e-3

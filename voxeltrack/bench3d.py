@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from .camera import Camera
+from .camera import Camera, project_rig, triangulate
 from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
 from .jen import JEN
 from .metrics import ap_mpjpe, paper15_to_shelf14, pcp3d
@@ -202,8 +202,40 @@ def run(
             num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)
         )
         rows.append(("court 30x17x4 m, 8 views, 10 people, JEN sparse", evaluate(estimator, court_set)))
-        return table(rows) + "\n" + court_ratio(estimator, room, court_set)
-    return table(rows)
+        return "\n".join([table(rows), court_ratio(estimator, room, court_set), floor_line(room, court_set)])
+    return "\n".join([table(rows), floor_line(room)])
+
+
+def floor_line(*sets: EvalSet) -> str:
+    noise = Corruption.default().pixel_noise
+    parts = []
+    for data, name in zip(sets, ("room", "court"), strict=False):
+        mean, median = noise_floor(data, noise)
+        parts.append(f"{name} {mean:.1f} mm (median {median:.1f})")
+    return (
+        f"keypoint noise alone ({noise} heatmap px), the true joints triangulated from every view that sees them: "
+        + ", ".join(parts)
+    )
+
+
+def noise_floor(data: EvalSet, pixel_noise: float, *, seed: int = 0) -> tuple[float, float]:
+    """(mean, median) mm error of the true joints triangulated (DLT) from their projections plus Gaussian noise
+    of ``pixel_noise`` heatmap px, in every view that sees them: what plain triangulation reaches at the set's
+    keypoint noise alone when it knows which blob is which joint of whom, before occlusion, swaps or missed
+    joints. A reference, not a bound: priors can beat DLT where two nearly parallel rays see a joint."""
+    rng = np.random.default_rng(seed)
+    errors = []
+    for scene in data.scenes:
+        points = scene.poses.reshape(-1, 3)
+        pixels, _, seen = project_rig(data.cameras, torch.from_numpy(points))
+        h, w = scene.heatmaps.shape[-2:]
+        scale = np.array([[c.image_size[0] / w, c.image_size[1] / h] for c in data.cameras])[:, None, :]
+        noisy = pixels.numpy() + rng.normal(0.0, pixel_noise, pixels.shape) * scale
+        out = triangulate(data.cameras, noisy, seen.numpy())
+        found = ~np.isnan(out[:, 0])
+        errors.append(np.linalg.norm(out[found] - points[found], axis=-1))
+    e = np.concatenate(errors)
+    return float(e.mean()), float(np.median(e))
 
 
 def court_ratio(estimator: PoseEstimator, room: EvalSet, court: EvalSet, *, rounds: int = 5) -> str:

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 import torch
 
-from .camera import Camera, project
+from .camera import Camera, project, triangulate
 from .frontend2d.features import (
     AppearanceModel,
     ColourAppearance,
@@ -259,13 +259,9 @@ def _triangulation_rms(per_person: dict[tuple[str, str], list[tuple[Camera, np.n
     for views in per_person.values():
         if len(views) < 3:
             continue
-        rows = []
-        for camera, uv in views:
-            x, y = cv2.undistortPoints(uv.reshape(1, 1, 2), camera.K, camera.dist).reshape(2)
-            P = np.hstack([camera.R, camera.t[:, None]])
-            rows += [x * P[2] - P[0], y * P[2] - P[1]]
-        X = np.linalg.svd(np.array(rows))[2][-1]
-        point = torch.tensor(X[:3] / X[3])[None]
+        cams = [camera for camera, _ in views]
+        pixels = np.stack([uv.reshape(1, 2) for _, uv in views])  # (V, 1, 2)
+        point = torch.tensor(triangulate(cams, pixels, np.ones((len(views), 1), bool)))
         for camera, uv in views:
             errors.append(float(np.linalg.norm(project(camera, point)[0][0].numpy() - uv)) ** 2)
     return float(np.sqrt(np.mean(errors))) if errors else float("nan")

@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 import torch
 
@@ -199,6 +200,24 @@ def _undistorted_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> 
     gx, gy = hom[:, 0] * inv, hom[:, 1] * inv
     seen = (depth > 1.0) & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
     return torch.stack([gx, gy], dim=-1).to(torch.float32), seen
+
+
+def triangulate(cameras: Sequence[Camera], pixels: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation: pixels (V, N, 2) of N points in each camera's image, ``used`` (V, N) bool
+    -> world points (N, 3) mm; NaN where fewer than two views are used. Pixels are undistorted first."""
+    V, N = used.shape
+    rows = np.zeros((N, 2 * V, 4))
+    for v, cam in enumerate(cameras):
+        xy = cv2.undistortPoints(np.asarray(pixels[v], np.float64).reshape(-1, 1, 2), cam.K, cam.dist).reshape(N, 2)
+        P = np.hstack([cam.R, cam.t[:, None]])  # normalised camera coordinates
+        w = used[v].astype(np.float64)[:, None]
+        rows[:, 2 * v] = w * (xy[:, :1] * P[2] - P[0])
+        rows[:, 2 * v + 1] = w * (xy[:, 1:] * P[2] - P[1])
+    X = np.linalg.svd(rows)[2][:, -1]  # (N, 4): the null vector of each point's rows
+    with np.errstate(invalid="ignore", divide="ignore"):
+        points = X[:, :3] / X[:, 3:]
+    points[used.sum(0) < 2] = np.nan
+    return points
 
 
 def normalized_pixels(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:
