@@ -8,7 +8,7 @@ Coarse to fine, so that cost follows the people and the views rather than the vo
   over joints) is back-projected at every voxel (sampling locations computed once per rig); only voxels that
   pass the threshold get all 15 channels.
   JEN (sparse by default) runs on those active voxels; 3D NMS on its root channel gives the people.
-- Per person, ARN's 2 m cube at 125 mm (see ``arn.py``) and per-joint windows of 300 and 100 mm
+- Per person, ARN's 2 m cube at 125 mm (see ``arn.py``) and per-joint windows of 300, 100 and 40 mm
   (``heatmap_windows_mm``) are sampled from the heatmaps directly at their own points: nothing is ever computed
   at 62.5 mm or finer over the whole space.
 
@@ -58,11 +58,15 @@ class EstimatorConfig:
     # to the 2D peaks (8.8 vs 9.5 px median).
     cube_sharpness: float = 4.0
     window_beta: float = 50.0
-    # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60 then 20 mm apart).
-    # On 45 held-out validation frames (seeds 777/4242/99) two passes of 300 and 100 mm at 6^3 points beat
-    # three of 500/250/125 mm at 8^3: MPJPE 64.0 vs 68.3 mm, AP100 70.3 vs 67.7, AP25 16.0 vs 15.5, AP50
-    # 40.6 vs 41.2, at 35 vs 54 ms of ARN per frame. A 500 mm first window reaches other people's joints.
-    heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0)
+    # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60, 20, 8 mm apart).
+    # On 45 held-out validation frames (seeds 777/4242/99) passes of 300 and 100 mm at 6^3 points beat three of
+    # 500/250/125 mm at 8^3: MPJPE 64.0 vs 68.3 mm, AP100 70.3 vs 67.7, AP25 16.0 vs 15.5, AP50 40.6 vs 41.2, at
+    # 35 vs 54 ms of ARN per frame. A 500 mm first window reaches other people's joints. The 40 mm pass is for
+    # cameras close to the people, whose blobs are narrow in millimetres: on synthetic scenes of the Panoptic
+    # demo's rig (HD cameras 2.6-3.3 m away; 20 frames, clean heatmaps) MPJPE 12.4 vs 17.3 mm, with the default
+    # corruption 49.9 vs 50.9 mm; the validation frames' AP and MPJPE did not move, and on the real Panoptic
+    # images the joints reproject closer to the 2D peaks (8.5 vs 8.8 px median).
+    heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0, 40.0)
     heatmap_window_voxels: int = 6
     min_views: int = 2
     # Root volume: a voxel is a candidate only if at least this many views have a blob (>= ``threshold``) at its
