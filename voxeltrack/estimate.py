@@ -49,14 +49,6 @@ class EstimatorConfig:
     # Default "heatmap": on held-out validation scenes (seed 777) it beat the learned window step (AP50 46.0 vs
     # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
     window_mode: Literal["learned", "heatmap"] = "heatmap"
-    # ARN step 1 at inference: the soft-argmax of this times the cube logits (training: 1). Where a joint's
-    # heatmap has two modes (an occluded wrist, a limb near someone else's) the plain expectation lands between
-    # them; sharper, it follows the stronger. On 75 held-out validation frames (random rigs, seeds 777/4242/99)
-    # 4 against 1 gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3 (2: 9.9, 49.7, 81.8; 8: 10.9,
-    # 49.2, 82.2). On the real rigs' synthetic scenes it is a wash (AP50 over 20 frames each: Panoptic 34.8 vs
-    # 27.3, Shelf 16.4 vs 19.8, pizza 44.6 vs 52.0), and on the real Panoptic images the joints reproject closer
-    # to the 2D peaks (8.8 vs 9.5 px median).
-    cube_sharpness: float = 4.0
     window_beta: float = 50.0
     # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60, 20, 8 mm apart).
     # On 45 held-out validation frames (seeds 777/4242/99) passes of 300 and 100 mm at 6^3 points beat three of
@@ -68,6 +60,14 @@ class EstimatorConfig:
     # images the joints reproject closer to the 2D peaks (8.5 vs 8.8 px median).
     heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0, 40.0)
     heatmap_window_voxels: int = 6
+    # ARN step 1 at inference: the soft-argmax of this times the cube logits (training: 1). Where a joint's
+    # heatmap has two modes (an occluded wrist, a limb near someone else's) the plain expectation lands between
+    # them; sharper, it follows the stronger. On 75 held-out validation frames (random rigs, seeds 777/4242/99)
+    # 4 against 1 gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3 (2: 9.9, 49.7, 81.8; 8: 10.9,
+    # 49.2, 82.2). On the real rigs' synthetic scenes it is a wash (AP50 over 20 frames each: Panoptic 34.8 vs
+    # 27.3, Shelf 16.4 vs 19.8, pizza 44.6 vs 52.0), and on the real Panoptic images the joints reproject closer
+    # to the 2D peaks (8.8 vs 9.5 px median).
+    cube_sharpness: float = 4.0
     min_views: int = 2
     # Root volume: a voxel is a candidate only if at least this many views have a blob (>= ``threshold``) at its
     # projection. A mean over the views that see a voxel passes the threshold on one view's ray wherever only two
@@ -159,6 +159,8 @@ def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, heatmap_size: tuple[int, int]) -> Rig:
+    if len(cameras) > 255:
+        raise ValueError(f"{len(cameras)} cameras: the root volume counts views in uint8, at most 255")
     root_space = Space.with_voxel_size(
         space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space
     )
