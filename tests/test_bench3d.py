@@ -31,8 +31,8 @@ def test_missed_people_count_against_pcp3d():
 
 
 def test_the_noise_reference_grows_with_the_noise_and_is_exact_without():
-    from voxeltrack.bench3d import noise_floor
+    from voxeltrack.bench3d import keypoint_noise_error
 
     data = held_out_set(num_frames=2)
-    assert noise_floor(data, 0.0)[0] < 1e-6
-    assert noise_floor(data, 0.3)[0] < noise_floor(data, 1.2)[0]
+    assert keypoint_noise_error(data, 0.0)[0] < 1e-6
+    assert keypoint_noise_error(data, 0.3)[0] < keypoint_noise_error(data, 1.2)[0]

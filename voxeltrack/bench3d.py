@@ -202,15 +202,15 @@ def run(
             num_frames=max(5, num_frames // 2), num_people=10, num_cameras=8, space_size=(30000, 17000, 4000)
         )
         rows.append(("court 30x17x4 m, 8 views, 10 people, JEN sparse", evaluate(estimator, court_set)))
-        return "\n".join([table(rows), court_ratio(estimator, room, court_set), floor_line(room, court_set)])
-    return "\n".join([table(rows), floor_line(room)])
+        return "\n".join([table(rows), court_ratio(estimator, room, court_set), noise_line(room, court_set)])
+    return "\n".join([table(rows), noise_line(room)])
 
 
-def floor_line(*sets: EvalSet) -> str:
+def noise_line(*sets: EvalSet) -> str:
     noise = Corruption.default().pixel_noise
     parts = []
     for data, name in zip(sets, ("room", "court"), strict=False):
-        mean, median = noise_floor(data, noise)
+        mean, median = keypoint_noise_error(data, noise)
         parts.append(f"{name} {mean:.1f} mm (median {median:.1f})")
     return (
         f"keypoint noise alone ({noise} heatmap px), the true joints triangulated from every view that sees them: "
@@ -218,7 +218,7 @@ def floor_line(*sets: EvalSet) -> str:
     )
 
 
-def noise_floor(data: EvalSet, pixel_noise: float, *, seed: int = 0) -> tuple[float, float]:
+def keypoint_noise_error(data: EvalSet, pixel_noise: float, *, seed: int = 0) -> tuple[float, float]:
     """(mean, median) mm error of the true joints triangulated (DLT) from their projections plus Gaussian noise
     of ``pixel_noise`` heatmap px, in every view that sees them: what plain triangulation reaches at the set's
     keypoint noise alone when it knows which blob is which joint of whom, before occlusion, swaps or missed

@@ -206,6 +206,8 @@ def triangulate(cameras: Sequence[Camera], pixels: np.ndarray, used: np.ndarray)
     """Linear (DLT) triangulation: pixels (V, N, 2) of N points in each camera's image, ``used`` (V, N) bool
     -> world points (N, 3) mm; NaN where fewer than two views are used. Pixels are undistorted first."""
     V, N = used.shape
+    if N == 0:
+        return np.zeros((0, 3))
     rows = np.zeros((N, 2 * V, 4))
     for v, cam in enumerate(cameras):
         xy = cv2.undistortPoints(np.asarray(pixels[v], np.float64).reshape(-1, 1, 2), cam.K, cam.dist).reshape(N, 2)
