@@ -31,10 +31,12 @@ import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, resample_into_windows, soft_argmax3d
 from .camera import Camera
+from .io.detections import FrameDetections
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
 from .precision import Precision, compute_dtype
+from .refine import RefineConfig, refine
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -87,6 +89,9 @@ class EstimatorConfig:
     # root voxel size: 3 voxels at 200 mm, 5 at 125, 7 at 83.3, 9 at 62.5.
     peak_window_mm: float = 600.0
     arn: ARNConfig = field(default_factory=ARNConfig)
+    # After ARN, when the frame's 2D detections are given: assignment, consensus triangulation, body prior,
+    # ghost and duplicate suppression (``refine.py``).
+    refine: RefineConfig = field(default_factory=RefineConfig)
     # The networks' arithmetic (``precision.py``): "auto" is bfloat16 on CPUs with AMX, where the sparse JEN on
     # a court's ~19 k voxels ran about 1.5x and one of ARN's 3D convolutions 3.4x faster than in float32, and
     # float32 elsewhere.
@@ -304,8 +309,11 @@ class PoseEstimator:
         return make_rig(cameras, space, self.config, heatmap_size)
 
     @torch.inference_mode()
-    def estimate(self, rig: Rig, heatmaps: torch.Tensor) -> Estimate:
-        """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``."""
+    def estimate(
+        self, rig: Rig, heatmaps: torch.Tensor, *, views: Sequence[FrameDetections] | None = None
+    ) -> Estimate:
+        """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``; ``views``: the frame's 2D
+        detections the heatmaps show, one per camera (image pixels), for the refinement (``refine.py``)."""
         cfg = self.config
         if heatmaps.shape[0] != len(rig.cameras) or heatmaps.shape[1] != NUM_JOINTS:
             raise ValueError(
@@ -336,14 +344,19 @@ class PoseEstimator:
         index, scores = find_peaks(root_heat, replace(cfg.peaks, kernel=kernel), sites=sites)
         centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
         mark("peaks")
-        joints = self.joints_at(rig, heatmaps, centers)
+        joints = self.joints_at(rig, heatmaps, centers).numpy().astype(np.float64)
         mark("arn")
+        if views is not None and cfg.refine.enabled:
+            refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
+            joints, keep = refined.joints, torch.from_numpy(refined.keep)
+            centers, scores = centers[keep], scores[keep]
+            mark("refine")
 
         names = list(t)
         timings = {n: (t[n] - t[p]) * 1000 for p, n in zip(names, names[1:], strict=False)}
         values, joint = feats.max(dim=1) if feats.shape[0] else (feats.new_zeros(0), coords.new_zeros(0))
         return Estimate(
-            poses=Poses3D(joints=joints.numpy().astype(np.float64), scores=scores.numpy()),
+            poses=Poses3D(joints=joints, scores=scores.numpy()),
             root_peaks=centers.numpy().astype(np.float64),
             root_scores=scores.numpy(),
             voxel_coords=coords.numpy(),

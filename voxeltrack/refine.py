@@ -1,0 +1,512 @@
+"""Pose refinement from the frame's 2D detections: the 3D estimate decides whose detection is whose, the
+detections give the precision.
+
+ARN's joints are soft-argmaxes of heatmaps averaged over the views. Where a joint is hidden in some views, the
+average there holds a neighbour's blob or nothing, and the estimate is pulled towards it: on real rigs the
+median joint matched triangulation while the tails (ankles, wrists, the nose) and cross-person confusions
+carried the error. The detections the heatmaps were made from are still at hand, so per frame:
+
+1. Duplicates among ARN's poses (most joints within ``duplicate_mm``) are dropped, the lower score first.
+2. Every pose is projected into every view, and detections are assigned to poses with mutual exclusion
+   (Hungarian, gated in millimetres at the person's depth): grouped 2D people as wholes, by the median distance
+   of their joints to the pose's projections, so a neighbour's wrist can never be taken from a 2D person; then
+   the ungrouped candidates joint type by joint type, to whoever still lacks that joint in that view.
+3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
+   the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint).
+4. Each joint is re-solved by a consensus triangulation: the ARN joint and the two-view triangulation of every
+   pair of observing views are hypotheses; the one whose inliers (reprojection within ``inlier_mm``) weigh most
+   wins, and the weighted DLT of its inliers replaces the joint if it moved less than ``max_shift_mm``.
+   Joints that fewer than two views agree on stay as ARN put them.
+5. A refined joint that makes one of its bones implausibly long or short is put back (body prior).
+6. Poses that fewer than ``min_support_views`` views support (``min_support_joints`` joints assigned there)
+   are dropped as ghosts, and duplicates are suppressed again on the refined joints.
+
+Steps 2-5 run ``iterations`` times, each assignment from the last refinement. Distances in world mm; pixels in
+each camera's full image (camera.py's conventions).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .camera import Camera
+from .io.detections import FrameDetections
+from .occlusion import project_views
+from .skeleton import BONES, J, NUM_JOINTS, ROOT
+
+# Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
+# the adult 1st-99th percentiles, so only an estimate that took someone else's joint or a wild ray leaves them.
+_BONE_RANGE_MM = {
+    ("neck", "nose"): (60.0, 350.0),
+    ("neck", "mid_hip"): (300.0, 800.0),
+    ("neck", "l_shoulder"): (80.0, 300.0),
+    ("l_shoulder", "l_elbow"): (170.0, 420.0),
+    ("l_elbow", "l_wrist"): (150.0, 380.0),
+    ("neck", "r_shoulder"): (80.0, 300.0),
+    ("r_shoulder", "r_elbow"): (170.0, 420.0),
+    ("r_elbow", "r_wrist"): (150.0, 380.0),
+    ("mid_hip", "l_hip"): (50.0, 220.0),
+    ("l_hip", "l_knee"): (280.0, 600.0),
+    ("l_knee", "l_ankle"): (270.0, 580.0),
+    ("mid_hip", "r_hip"): (50.0, 220.0),
+    ("r_hip", "r_knee"): (280.0, 600.0),
+    ("r_knee", "r_ankle"): (270.0, 580.0),
+}
+_BONE_LO = np.array([_BONE_RANGE_MM[(n1, n2)][0] for n1, n2 in _BONE_RANGE_MM])
+_BONE_HI = np.array([_BONE_RANGE_MM[(n1, n2)][1] for n1, n2 in _BONE_RANGE_MM])
+assert [(J[a], J[b]) for a, b in _BONE_RANGE_MM] == list(BONES), "bone ranges must follow skeleton.BONES"
+_BONE_A = np.array([a for a, _ in BONES])
+_BONE_B = np.array([b for _, b in BONES])
+
+_FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
+_NEAR_MM = 100.0  # a pose joint nearer the camera than this projects meaninglessly
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the refinement. Distances in mm; pixel distances are taken in mm at the pose's depth
+    (pixels x depth / focal length), so one setting means the same on every camera."""
+
+    enabled: bool = True
+    iterations: int = 2
+    person_gate_mm: float = 300.0  # a 2D person is assigned to a pose if its joints' median distance is under
+    person_min_joints: int = 3  # ... over at least this many joints both have
+    candidate_gate_mm: float = 250.0  # an ungrouped candidate is assigned to a pose's joint within this
+    joint_gate_mm: float = 300.0  # a 3D joint triangulated from candidates goes to a pose's joint within this
+    joint_nms_mm: float = 120.0  # two such 3D joints of one type closer than this are one
+    inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this
+    max_shift_mm: float = 400.0  # a joint solved from ungrouped candidates moves at most this far per pass
+    # ... and one solved from grouped 2D people this far: the person assignment vouches for whose joint it is,
+    # and in a close group ARN's whole pose can straddle two people (median 12 mm, yet 400-900 mm on some).
+    person_max_shift_mm: float = 1000.0
+    # Ties between hypotheses (two views each, one with a swapped or borrowed joint) go to the one near the
+    # joint as it came in: a bonus of this many views' weight, falling off as a Gaussian of ``prior_mm``.
+    prior_bonus: float = 0.0
+    inlier_bonus: float = 0.0  # added to a hypothesis' score per inlier view, beside the inliers' weights
+    prior_mm: float = 100.0
+    hidden_weight: float = 0.25  # weight of an observation behind a nearer pose's box
+    occluder_margin_mm: float = 150.0  # ... a pose at least this much nearer the camera
+    min_score: float = 0.05  # detections scored below this are ignored
+    # A pose is a ghost unless this many views' 2D people give it at least ``min_support_joints`` joints, or
+    # the tree places ``min_tree_joints`` of its joints from candidates (measured on close groups of the Shelf
+    # rig, ungrouped candidates: ghosts got 0-3 such joints, real people mostly 8-14).
+    min_support_views: int = 2
+    min_support_joints: int = 4
+    min_tree_joints: int = 4
+    duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not 0.0 <= self.hidden_weight <= 1.0:
+            raise ValueError(f"hidden_weight must be in [0, 1], got {self.hidden_weight}")
+
+
+@dataclass(frozen=True)
+class Refined:
+    """What refinement made of P input poses: ``keep`` (P,) bool, the poses it kept (ghosts and duplicates
+    dropped); for the kept ones, ``joints`` (P', J, 3) world mm and ``views`` (P', J) how many views the final
+    solve of each joint used (0: the joint as ARN put it)."""
+
+    keep: np.ndarray  # (P,) bool
+    joints: np.ndarray  # (P', J, 3)
+    views: np.ndarray  # (P', J) int
+
+
+@dataclass(frozen=True)
+class _Rig:
+    """Per-view arrays the solver reuses: K (V, 3, 3), R (V, 3, 3), t (V, 3), focal (V,), P (V, 3, 4) in
+    normalised camera coordinates."""
+
+    cameras: tuple[Camera, ...]
+    focal: np.ndarray
+    P: np.ndarray
+
+    @classmethod
+    def of(cls, cameras: Sequence[Camera]) -> _Rig:
+        cams = tuple(cameras)
+        focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in cams])
+        P = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])
+        return cls(cams, focal, P)
+
+
+def refine(
+    cameras: Sequence[Camera],
+    joints: np.ndarray,
+    scores: np.ndarray,
+    views: Sequence[FrameDetections],
+    config: RefineConfig = RefineConfig(),  # noqa: B008 (frozen, so sharing the default is safe)
+) -> Refined:
+    """Refine poses ``joints`` (P, J, 3) world mm with root ``scores`` (P,) from one frame's detections,
+    one ``FrameDetections`` per camera (image pixels, paper joints). See the module doc for the steps."""
+    if len(views) != len(cameras):
+        raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
+    P = joints.shape[0]
+    if P == 0:
+        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int))
+    rig = _Rig.of(cameras)
+    keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
+    initial = joints.astype(np.float64)
+    current = initial.copy()
+    used = np.zeros(current.shape[:2], int)
+    for _ in range(config.iterations):
+        # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
+        idx = np.flatnonzero(keep)
+        obs, weight, grouped, real = _assign(rig, current[idx], views, config)
+        solved, solved_used = _solve(rig, current[idx], obs, weight, grouped, config)
+        solved = _bone_prior(solved, initial[idx])
+        solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
+        current[idx], used[idx] = solved, solved_used
+        keep[idx[~real]] = False
+    # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
+    # detections. The higher score survives.
+    keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
+    return Refined(keep=keep, joints=current[keep], views=used[keep])
+
+
+def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray, limit_mm: float) -> np.ndarray:
+    """``alive`` less every pose whose median joint distance to a higher-ranked live pose is under the limit."""
+    alive = alive.copy()
+    order = np.argsort(-rank, kind="stable")
+    d = np.median(np.linalg.norm(joints[:, None] - joints[None], axis=-1), axis=-1)  # (P, P)
+    for i, p in enumerate(order):
+        if not alive[p]:
+            continue
+        for q in order[i + 1 :]:
+            if alive[q] and d[p, q] < limit_mm:
+                alive[q] = False
+    return alive
+
+
+def _assign(
+    rig: _Rig, joints: np.ndarray, views: Sequence[FrameDetections], cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
+    their weights (V, P, J), whether each came from a grouped 2D person (V, P, J) and each pose's support
+    (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``)."""
+    V, (P, Jn) = len(rig.cameras), joints.shape[:2]
+    pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
+    pixels = pixels.reshape(V, P, Jn, 2)
+    depth = depth.reshape(V, P, Jn)
+    ok = in_fov.reshape(V, P, Jn) & (depth > _NEAR_MM)
+    mm_per_px = np.where(ok, depth, np.nan) / rig.focal[:, None, None]  # (V, P, J)
+    hidden = _behind_nearer(pixels, depth, ok, cfg.occluder_margin_mm)
+    obs = np.full((V, P, Jn, 2), np.nan)
+    weight = np.zeros((V, P, Jn))
+    grouped = np.zeros((V, P, Jn), bool)
+    for v, det in enumerate(views):
+        people = det.people
+        if len(people):
+            kp = people[:, :, :2]  # (D, J, 2)
+            valid = people[:, :, 2] >= cfg.min_score  # (D, J)
+            dist = np.linalg.norm(pixels[v][:, None] - kp[None], axis=-1) * mm_per_px[v][:, None]  # (P, D, J)
+            both = valid[None] & ok[v][:, None]
+            dist = np.where(both, dist, np.nan)
+            enough = both.sum(-1) >= cfg.person_min_joints
+            with np.errstate(all="ignore"):
+                cost = np.where(enough, np.nanmedian(np.where(enough[..., None], dist, 0.0), axis=-1), np.inf)
+            for p, d in _gated_match(cost, cfg.person_gate_mm):
+                take = valid[d] & ok[v, p]
+                obs[v, p, take] = kp[d, take]
+                weight[v, p, take] = people[d, take, 2]
+                grouped[v, p, take] = True
+    found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg)
+    for v, det in enumerate(views):
+        for j, cand in enumerate(det.candidates):
+            cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
+            # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate
+            # near the projection may be a neighbour's, and would only vote against them.
+            free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j]  # (P,)
+            if not len(cand) or not free.any():
+                continue
+            cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
+            cost = np.where(free[:, None], cost, np.inf)
+            for p, c in _gated_match(cost, cfg.candidate_gate_mm):
+                obs[v, p, j] = cand[c, :2]
+                weight[v, p, j] = cand[c, 2]
+    # Support: views whose 2D person gave the pose ``min_support_joints`` joints, and the joints the tree
+    # placed from candidates. A lone candidate near a projection is no support: a ghost finds those too.
+    views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
+    real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
+    weight = np.where(hidden, weight * cfg.hidden_weight, weight)
+    return obs, weight, grouped, real
+
+
+# Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
+# joints stay one person's: a child joint must sit a plausible bone length from its parent's (already decided)
+# position. Anchors (no parent) go by distance to the pose's own joint alone.
+_TREE: tuple[tuple[str, str | None], ...] = (
+    ("neck", None),
+    ("l_hip", None),
+    ("r_hip", None),
+    ("nose", "neck"),
+    ("l_shoulder", "neck"),
+    ("r_shoulder", "neck"),
+    ("l_elbow", "l_shoulder"),
+    ("r_elbow", "r_shoulder"),
+    ("l_wrist", "l_elbow"),
+    ("r_wrist", "r_elbow"),
+    ("l_knee", "l_hip"),
+    ("r_knee", "r_hip"),
+    ("l_ankle", "l_knee"),
+    ("r_ankle", "r_knee"),
+)
+# The hips' bones in this tree run to the neck (the mid-hip is derived): the torso's range, widened by a hip.
+_TREE_RANGE_MM = {**_BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("neck", "r_hip"): (300.0, 850.0)}
+
+
+def _assign_joint_points(
+    rig: _Rig,
+    views: Sequence[FrameDetections],
+    obs: np.ndarray,
+    weight: np.ndarray,
+    grouped: np.ndarray,
+    joints: np.ndarray,
+    ok: np.ndarray,
+    cfg: RefineConfig,
+) -> np.ndarray:
+    """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
+    (``_joint_points``) and match them to the poses (Hungarian) by distance to the pose's joint (gated at
+    ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint; the
+    candidates behind a match fill that pose's observations in the views that have none yet. In place;
+    returns (P, J) whether each pose joint got a 3D joint."""
+    V, P, Jn = weight.shape
+    placed = joints.copy()
+    found = np.zeros((P, Jn), bool)
+    for name, parent in _TREE:
+        j = J[name]
+        cands = [_usable(det.candidates[j], cfg.min_score) for det in views]
+        need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
+        if sum(len(c) > 0 for c in cands) < 2 or not need.any():
+            continue
+        points, members = _joint_points(rig, cands, cfg)
+        if not len(points):
+            continue
+        allowed = need[:, None] & (np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm)
+        expected = joints[:, j]
+        if parent is not None:
+            # A child is expected where the pose's own bone vector puts it from the parent as placed: ARN's
+            # limb shapes are better than its absolute positions when a whole pose sits off its person.
+            k = J[parent]
+            expected = placed[:, k] + (joints[:, j] - joints[:, k])
+            lo, hi = _TREE_RANGE_MM[(parent, name)]
+            bone = np.linalg.norm(placed[:, k][:, None] - points[None], axis=-1)
+            allowed &= (bone >= lo) & (bone <= hi)
+        cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M)
+        for p, m in _gated_match(np.where(allowed, cost, np.inf), cfg.joint_gate_mm):
+            placed[p, j] = points[m]
+            found[p, j] = True
+            for v in np.flatnonzero((members[:, m] >= 0) & np.isnan(obs[:, p, j, 0])):
+                c = cands[v][members[v, m]]
+                obs[v, p, j] = c[:2]
+                weight[v, p, j] = c[2]
+    return found
+
+
+def _usable(cand: np.ndarray, min_score: float) -> np.ndarray:
+    return cand[cand[:, 2] >= min_score] if len(cand) else np.zeros((0, 3))
+
+
+def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score): every pair of
+    candidates in two views whose rays meet (within ``inlier_mm``) is a hypothesis; each takes the nearest
+    candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and joints
+    within ``joint_nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
+    DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
+    V = len(cands)
+    xy = [_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(cands)]
+    hyps = []
+    for a, b in combinations(range(V), 2):
+        na, nb = len(cands[a]), len(cands[b])
+        if not na or not nb:
+            continue
+        ia, ib = np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
+        pair_xy = np.zeros((V, na * nb, 2))
+        pair_xy[a], pair_xy[b] = xy[a][ia], xy[b][ib]
+        w = np.zeros((V, 1, na * nb))
+        w[a], w[b] = 1.0, 1.0
+        X = _dlt(rig.P, pair_xy, w)[0]
+        err = _reprojection_mm(rig, X[None], pair_xy)[:, 0]  # (V, n)
+        hyps.append(X[(err[a] < cfg.inlier_mm) & (err[b] < cfg.inlier_mm)])
+    if not hyps or not sum(len(h) for h in hyps):
+        return np.zeros((0, 3)), np.zeros((V, 0), int)
+    H = np.concatenate(hyps)  # (K, 3)
+    K = len(H)
+    members = np.full((V, K), -1)
+    gain = np.zeros((V, K))
+    for v in range(V):
+        if not len(cands[v]):
+            continue
+        cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
+        z = cam[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1) * z[:, None]  # (K, N)
+        d = np.where((z > _NEAR_MM)[:, None], d, np.inf)
+        near = d.argmin(1)
+        hit = d[np.arange(K), near] < cfg.inlier_mm
+        members[v, hit] = near[hit]
+        gain[v, hit] = cands[v][near[hit], 2]
+    order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
+    taken = [np.zeros(len(c), bool) for c in cands]
+    kept: list[np.ndarray] = []
+    kept_members: list[np.ndarray] = []
+    for k in order:
+        mine = members[:, k].copy()
+        for v in range(V):
+            if mine[v] >= 0 and taken[v][mine[v]]:
+                mine[v] = -1
+        if (mine >= 0).sum() < 2:
+            continue
+        if kept and np.min(np.linalg.norm(np.stack(kept) - H[k], axis=-1)) < cfg.joint_nms_mm:
+            continue
+        pts = np.zeros((V, 1, 2))
+        w = np.zeros((V, 1, 1))
+        for v in np.flatnonzero(mine >= 0):
+            pts[v, 0] = xy[v][mine[v]]
+            w[v, 0, 0] = cands[v][mine[v], 2]
+            taken[v][mine[v]] = True
+        kept.append(_dlt(rig.P, pts, w)[0, 0])
+        kept_members.append(mine)
+    if not kept:
+        return np.zeros((0, 3)), np.zeros((V, 0), int)
+    return np.stack(kept), np.stack(kept_members, axis=1)
+
+
+def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
+    """Undistorted normalised image coordinates (N, 2) of pixels (N, 2)."""
+    if not len(pixels):
+        return np.zeros((0, 2))
+    pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
+    return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
+
+
+def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
+    """Hungarian matching of rows to columns of ``cost`` (NaN/inf: forbidden), pairs over ``gate`` dropped."""
+    allowed = np.isfinite(cost) & (cost <= gate)
+    if not allowed.any():
+        return []
+    rows, cols = linear_sum_assignment(np.where(allowed, cost, _FORBIDDEN))
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if allowed[r, c]]
+
+
+def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin_mm: float) -> np.ndarray:
+    """(V, P, J) whether each pose joint projects inside the joint box of another pose nearer the camera."""
+    u, v = pixels[..., 0], pixels[..., 1]
+    inf = np.inf
+    lo_u, hi_u = np.where(ok, u, inf).min(-1), np.where(ok, u, -inf).max(-1)  # (V, Q)
+    lo_v, hi_v = np.where(ok, v, inf).min(-1), np.where(ok, v, -inf).max(-1)
+    count = ok.sum(-1)
+    body = np.where(count > 0, np.where(ok, depth, 0.0).sum(-1) / np.maximum(count, 1), inf)  # (V, Q)
+    inside = (u[..., None] >= lo_u[:, None, None]) & (u[..., None] <= hi_u[:, None, None])
+    inside &= (v[..., None] >= lo_v[:, None, None]) & (v[..., None] <= hi_v[:, None, None])  # (V, P, J, Q)
+    nearer = body[:, None, None, :] + margin_mm < depth[..., None]
+    Pn = pixels.shape[1]
+    other = ~np.eye(Pn, dtype=bool)[None, :, None, :]
+    return np.any(inside & nearer & other, axis=-1) & ok
+
+
+def _solve(
+    rig: _Rig, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, grouped: np.ndarray, cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Consensus triangulation of every joint (module doc, step 4) from ``initial`` (P, J, 3) -> joints
+    (P, J, 3), views used (P, J)."""
+    V, P, Jn = weight.shape
+    N = P * Jn
+    has = (weight > 0).reshape(V, N)
+    # Undistorted, normalised image coordinates of every observation: (V, N, 2).
+    xy = np.zeros((V, N, 2))
+    flat = obs.reshape(V, N, 2)
+    for v, cam in enumerate(rig.cameras):
+        xy[v, has[v]] = _normalised(cam, flat[v, has[v]])
+    w = weight.reshape(V, N)
+    X0 = initial.reshape(N, 3)
+    pairs = list(combinations(range(V), 2))
+    hyps = [X0]
+    if pairs:
+        a = np.array([p[0] for p in pairs])
+        b = np.array([p[1] for p in pairs])
+        pair_used = np.zeros((V, len(pairs), N), bool)
+        pair_used[a, np.arange(len(pairs))] = has[a]
+        pair_used[b, np.arange(len(pairs))] = has[b]
+        X2 = _dlt(rig.P, xy, pair_used.astype(np.float64))  # (pairs, N, 3), NaN where a view lacks
+        hyps.extend(X2)
+    H = np.stack(hyps)  # (1 + pairs, N, 3)
+    err = _reprojection_mm(rig, H, xy)  # (V, 1 + pairs, N)
+    inlier = (err < cfg.inlier_mm) & has[:, None]
+    score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
+    limit = np.where(grouped.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
+    shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
+    score = score + cfg.inlier_bonus * inlier.sum(0) + cfg.prior_bonus * np.exp(-0.5 * (shift / cfg.prior_mm) ** 2)
+    score = np.where(np.isnan(H[..., 0]) | (shift > limit), -1.0, score)
+    # Ties go to the hypothesis with more inlier views, then to ARN's own joint (index 0).
+    n_in = inlier.sum(0)
+    best = np.argmax(score + 1e-3 * n_in, axis=0)  # (N,)
+    chosen = inlier[:, best, np.arange(N)]  # (V, N)
+    enough = chosen.sum(0) >= 2
+    X = _dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
+    moved = np.linalg.norm(X - X0, axis=-1)
+    good = enough & np.isfinite(moved) & (moved <= limit)
+    out = np.where(good[:, None], X, X0).reshape(P, Jn, 3)
+    used = np.where(good, chosen.sum(0), 0).reshape(P, Jn)
+    return out, used
+
+
+def _dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted DLT: cameras P (V, 3, 4) in normalised coordinates, points xy (V, N, 2), weights (V, H, N)
+    -> (H, N, 3) world points, NaN where fewer than two views have weight."""
+    V, Hn, N = w.shape
+    rows = np.empty((Hn, N, 2 * V, 4))
+    for v in range(V):
+        wv = w[v][..., None]  # (H, N, 1)
+        rows[:, :, 2 * v] = wv * (xy[v, :, 0, None] * P[v, 2] - P[v, 0])[None]
+        rows[:, :, 2 * v + 1] = wv * (xy[v, :, 1, None] * P[v, 2] - P[v, 1])[None]
+    # The null vector of A is the eigenvector of A^T A with the smallest eigenvalue: a 4x4 eigh per point is
+    # several times cheaper than an SVD of the (2V, 4) rows.
+    ata = np.einsum("hnri,hnrj->hnij", rows, rows)
+    _, vecs = np.linalg.eigh(ata)
+    X = vecs[..., 0]  # (H, N, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pts = X[..., :3] / X[..., 3:]
+    pts[(w > 0).sum(0) < 2] = np.nan
+    return pts
+
+
+def _reprojection_mm(rig: _Rig, points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Distance (V, H, N) in mm at the point's depth between points (H, N, 3) and observations xy (V, N, 2)
+    in undistorted normalised coordinates (inf for a point behind a camera or NaN)."""
+    cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
+    z = cam[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        proj = cam[..., :2] / z[..., None]
+        err = np.linalg.norm(proj - xy[:, None], axis=-1) * z  # normalised offset x depth = mm at the point
+    return np.where(z > _NEAR_MM, err, np.inf)
+
+
+def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """Where a bone of a refined pose leaves the plausible range, put back ARN's joint at one of its ends if
+    that makes every bone of that joint plausible (the end that moved more first); otherwise leave the pose.
+    A refined joint next to a bad ARN joint is kept: the bad neighbour, not the refinement, breaks the bone."""
+    out = joints.copy()
+    length = np.linalg.norm(out[:, _BONE_A] - out[:, _BONE_B], axis=-1)  # (P, B)
+    bad = (length < _BONE_LO) | (length > _BONE_HI)
+    moved = np.linalg.norm(out - initial, axis=-1)  # (P, J)
+    for p, b in zip(*np.nonzero(bad), strict=True):
+        ends = (_BONE_A[b], _BONE_B[b])
+        for j in sorted(ends, key=lambda k: -moved[p, k]):
+            if moved[p, j] == 0.0:
+                continue
+            trial = out[p].copy()
+            trial[j] = initial[p, j]
+            mine = (_BONE_A == j) | (_BONE_B == j)
+            lengths = np.linalg.norm(trial[_BONE_A[mine]] - trial[_BONE_B[mine]], axis=-1)
+            if np.all((lengths >= _BONE_LO[mine]) & (lengths <= _BONE_HI[mine])):
+                out[p] = trial
+                moved[p, j] = 0.0
+                break
+    return out
