@@ -31,6 +31,7 @@ import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, resample_into_windows, soft_argmax3d
 from .camera import Camera
+from .io.detections import FrameDetections
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
@@ -304,8 +305,9 @@ class PoseEstimator:
         return make_rig(cameras, space, self.config, heatmap_size)
 
     @torch.inference_mode()
-    def estimate(self, rig: Rig, heatmaps: torch.Tensor) -> Estimate:
-        """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``."""
+    def estimate(self, rig: Rig, heatmaps: torch.Tensor, *, views: Sequence[FrameDetections] | None = None) -> Estimate:
+        """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``; ``views``: the frame's
+        detections per camera that the heatmaps were rendered from, where there are any (not used yet)."""
         cfg = self.config
         if heatmaps.shape[0] != len(rig.cameras) or heatmaps.shape[1] != NUM_JOINTS:
             raise ValueError(

@@ -18,7 +18,9 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .camera import to_heatmap_pixels
+from .camera import Camera, to_heatmap_pixels
+from .io.detections import FrameDetections
+from .skeleton import JOINTS
 
 # Blobs are cut off at this many sigmas (exp(-4.5) = 1.1 % of the peak at the window's edge).
 WINDOW_SIGMAS = 3.0
@@ -159,3 +161,32 @@ def render_candidates(
     channels = torch.repeat_interleave(torch.arange(J), torch.tensor([len(c) for c in per_joint]))  # (N,)
     pixels_h = to_heatmap_pixels(points[:, :2], image_size, heatmap_size)  # (N, 2)
     return render_blobs(pixels_h, points[:, 2], channels, num_channels=J, heatmap_size=heatmap_size, sigma=sigma)
+
+
+# Blob width of rendered detections, in pixels of each view's own 1/4-resolution heatmap: what the 3D networks
+# were trained on.
+DETECTION_SIGMA = 2.0
+
+
+def frame_heatmaps(
+    cameras: Sequence[Camera], views: Sequence[FrameDetections | None], heatmap_size: tuple[int, int]
+) -> torch.Tensor:
+    """One frame's detections, one ``FrameDetections`` per camera (None: nothing detected), as heatmaps
+    (V, 15, h, w) of the common ``heatmap_size`` (w, h): every candidate and every person's keypoint a Gaussian
+    of amplitude = score, ``DETECTION_SIGMA`` wide in the view's own 1/4 pixels (along x), clamped to [0, 1].
+    The root channel is left as rendered (``estimate.apply_root_rule`` is the caller's)."""
+    if len(views) != len(cameras):
+        raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
+    w, h = heatmap_size
+    maps = []
+    for cam, fd in zip(cameras, views, strict=True):
+        if fd is None:
+            maps.append(torch.zeros(len(JOINTS), h, w))
+            continue
+        sigma = DETECTION_SIGMA * w / max(1, round(cam.image_size[0] / 4))
+        m = render_candidates(fd.candidates, image_size=cam.image_size, heatmap_size=heatmap_size, sigma=sigma)
+        if len(fd.people):
+            people = render_keypoints(fd.people, image_size=cam.image_size, heatmap_size=heatmap_size, sigma=sigma)
+            m = torch.maximum(m, people)
+        maps.append(m.clamp_(0, 1))
+    return torch.stack(maps)

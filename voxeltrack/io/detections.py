@@ -56,6 +56,12 @@ class FrameDetections:
         return peaks
 
 
+def ungrouped(view: FrameDetections) -> FrameDetections:
+    """The same detections without their grouping into people (the paper's bottom-up input): every detected
+    keypoint (score > 0) of every person becomes a candidate of its joint, beside the existing candidates."""
+    return FrameDetections(people=np.zeros((0, NUM_JOINTS, 3)), candidates=view.joint_peaks())
+
+
 @dataclass(frozen=True)
 class Detections:
     """All detections of one camera. ``image_size`` (W, H) in pixels; ``frames`` maps a frame number (from 0
@@ -362,4 +368,5 @@ __all__ = [
     "load_openpose_folder",
     "load_coco_results",
     "detections_from_arrays",
+    "ungrouped",
 ]

@@ -3,12 +3,15 @@
 Works on the true projections of a scene's people in every view and returns what a detector would report:
 keypoints (score 0 = not detected), false blobs, and a per-view blob width. Pixel magnitudes are in the
 camera's own heatmap pixels (a quarter of its image, ``heatmaps.heatmap_size_for``), the unit of ``sigma``, so
-that one setting means the same on a 360x288 and a 1920x1080 camera.
+that one setting means the same on a 360x288 and a 1920x1080 camera; with ``pixel_unit="image"`` (the
+``realistic`` preset) the keypoint noise, outliers and double detections are instead stated in pixels of a
+1920-wide image, scaled by each camera's width / 1920, as detector errors on real footage are quoted.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -52,6 +55,15 @@ class Corruption:
     outlier_rate: float = 0.02  # a keypoint lands far off ...
     outlier_noise: float = 6.0  # ... with this std, heatmap px
     sigma_range: tuple[float, float] = (1.5, 3.0)  # blob width per view, heatmap px
+    # Failures of grouping detectors on crowded footage; all off by default, so ``default()`` draws as before.
+    pixel_unit: Literal["heatmap", "image"] = "heatmap"  # unit of pixel_noise, outlier_noise, double_offset
+    take_nearer: float = 0.0  # a joint hidden by a nearer person, or near that person's same joint in the ...
+    confusion_radius: float = 0.0  # ... image (px, ``pixel_unit``), is reported at the nearer person's joint
+    double_detection: float = 0.0  # a detected joint gets a second, ungrouped peak ...
+    double_offset: tuple[float, float] = (5.0, 40.0)  # ... this far off (px, ``pixel_unit``) ...
+    double_score: tuple[float, float] = (0.4, 0.9)  # ... at this share of its score
+    lower_leg_dropout: float = 0.0  # per person and view: the ankles (half the time the knees too) are missed
+    back_swap: float = 0.0  # a person seen from behind (nose farther than the neck) has left and right swapped
 
     @classmethod
     def clean(cls) -> Corruption:
@@ -76,21 +88,44 @@ class Corruption:
         """Failures at rates like an OpenPose-style detector's on multi-person footage."""
         return cls()
 
+    @classmethod
+    def realistic(cls) -> Corruption:
+        """Failures as grouping detectors make them on crowded real footage, in image pixels: a few px of
+        noise at 1920x1080, heavy depth occlusion, hidden joints taken from the nearer person, double peaks,
+        missed lower legs and left/right swaps of people seen from behind (the development sets' setting)."""
+        return cls(
+            occluded_drop=0.7,
+            occluder_width=0.85,
+            swap_person=0.02,
+            swap_limb=0.04,
+            pixel_unit="image",
+            pixel_noise=3.0,
+            outlier_noise=25.0,
+            take_nearer=0.5,
+            confusion_radius=25.0,
+            double_detection=0.05,
+            lower_leg_dropout=0.1,
+            back_swap=0.3,
+        )
+
 
 @dataclass(frozen=True)
 class Detections:
     """What the corrupted detector reports, in each camera's own image pixels.
 
-    ``keypoints`` (V, P, J, 3) as (x, y, score), score 0 = not detected; ``false_blobs`` (N, 5) as
-    (view, joint, x, y, score); ``sigma`` (V,) blob width in the camera's own heatmap pixels; ``hidden``
-    (V, P, J) whether the joint lies behind a nearer person or its own body, whether or not the corruption
-    let that change the detection.
+    ``keypoints`` (V, P, J, 3) as (x, y, score), score 0 = not detected, grouped per true person as a
+    grouping detector reports them; ``false_blobs`` (N, 5) as (view, joint, x, y, score), peaks that belong to
+    no person (false blobs and double detections); ``sigma`` (V,) blob width in the camera's own heatmap
+    pixels; ``hidden`` (V, P, J) whether the joint lies behind a nearer person or its own body, whether or not
+    the corruption let that change the detection; ``taken`` (V, P, J) the keypoint was reported at another
+    person's same joint (``take_nearer``), before any left/right swap.
     """
 
     keypoints: np.ndarray  # (V, P, J, 3)
     false_blobs: np.ndarray  # (N, 5)
     sigma: np.ndarray  # (V,)
     hidden: np.ndarray  # (V, P, J) bool
+    taken: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), dtype=bool))  # (V, P, J) bool
 
 
 def hidden_joints(
@@ -116,6 +151,38 @@ def hidden_joints(
     P = pixels.shape[1]
     other = ~np.eye(P, dtype=bool)[None, :, None, :]  # (1, P, 1, Q)
     return np.any(inside & nearer & other, axis=-1) & in_view
+
+
+def nearer_person(
+    pixels: np.ndarray,
+    depth: np.ndarray,
+    in_view: np.ndarray,
+    *,
+    occluder_width: float = 0.7,
+    radius_px: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """(V, P, J) int: for each joint, the nearest other person (-1: none) whose body is nearer the camera and
+    either hides it (inside that person's narrowed box, as ``hidden_joints``) or has the same joint in view
+    within ``radius_px`` image px ((V,) or a scalar) of it. pixels (V, P, J, 2), depth (V, P, J) mm."""
+    V, P, NJ = in_view.shape
+    u, v = pixels[..., 0], pixels[..., 1]
+    lo_u, hi_u = np.where(in_view, u, np.inf).min(axis=2), np.where(in_view, u, -np.inf).max(axis=2)  # (V, Q)
+    lo_v, hi_v = np.where(in_view, v, np.inf).min(axis=2), np.where(in_view, v, -np.inf).max(axis=2)
+    count = in_view.sum(axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        body_depth = np.where(count > 0, np.where(in_view, depth, 0.0).sum(axis=2) / count, np.inf)  # (V, Q)
+        mid, half = (lo_u + hi_u) / 2, (hi_u - lo_u) / 2 * occluder_width
+    pu, pv = u[..., None], v[..., None]  # (V, P, J, 1)
+    inside = (np.abs(pu - mid[:, None, None]) <= half[:, None, None]) & (pv >= lo_v[:, None, None])
+    inside &= pv <= hi_v[:, None, None]  # (V, P, J, Q)
+    gap = np.linalg.norm(pixels[:, :, None] - pixels[:, None], axis=-1).transpose(0, 1, 3, 2)  # (V, P, J, Q)
+    radius = np.broadcast_to(np.asarray(radius_px, dtype=np.float64), (V,))[:, None, None, None]
+    close = (gap <= radius) & in_view.transpose(0, 2, 1)[:, None]  # the other's same joint in view and close
+    nearer = body_depth[:, None, None, :] + _OCCLUSION_DEPTH_MARGIN < depth[..., None]
+    other = ~np.eye(P, dtype=bool)[None, :, None, :]
+    ok = (inside | close) & nearer & other & in_view[..., None]
+    by_depth = np.where(ok, body_depth[:, None, None, :], np.inf)
+    return np.where(ok.any(axis=-1), by_depth.argmin(axis=-1), -1)
 
 
 def self_hidden_joints(pixels: np.ndarray, depth: np.ndarray, in_view: np.ndarray) -> np.ndarray:
@@ -168,6 +235,30 @@ def corrupt(
         score = np.where(rng.random((V, P, NJ)) < c.joint_dropout, 0.0, score)
     if c.view_dropout > 0:
         score = np.where(rng.random((V, P, 1)) < c.view_dropout, 0.0, score)
+    # Image px per unit of the pixel magnitudes, per view and axis.
+    image_unit = np.repeat(image_sizes[:, :1] / 1920.0, 2, axis=1)  # (V, 2)
+    unit = image_unit if c.pixel_unit == "image" else heatmap_scale
+    if c.lower_leg_dropout > 0:
+        legs = rng.random((V, P, 1)) < c.lower_leg_dropout
+        knees_too = rng.random((V, P, 1)) < 0.5
+        for side in ("l", "r"):
+            score[..., J[f"{side}_ankle"]] = np.where(legs[..., 0], 0.0, score[..., J[f"{side}_ankle"]])
+            score[..., J[f"{side}_knee"]] = np.where((legs & knees_too)[..., 0], 0.0, score[..., J[f"{side}_knee"]])
+    taken = np.zeros(in_view.shape, dtype=bool)
+    source = pixels
+    if c.take_nearer > 0 and P > 1:
+        # A grouping detector hands the hidden joint the occluder's blob: its place and about its strength.
+        q = nearer_person(
+            pixels, depth, in_view, occluder_width=c.occluder_width, radius_px=c.confusion_radius * unit[:, 0]
+        )
+        taken = (q >= 0) & (rng.random((V, P, NJ)) < c.take_nearer)
+        qi = np.maximum(q, 0)
+        joint = np.arange(NJ)[None, None]
+        view = np.arange(V)[:, None, None]
+        from_q = pixels[view, qi, joint]  # (V, P, J, 2)
+        taken &= score[view, qi, joint] > 0
+        source = np.where(taken[..., None], from_q, pixels)
+        score = np.where(taken, score[view, qi, joint], score)
     # Swaps relabel joints: channel j shows what sits at joint perm[j].
     perm = np.broadcast_to(np.arange(NJ), (V, P, NJ)).copy()
     if c.swap_limb > 0:
@@ -180,9 +271,13 @@ def corrupt(
     if c.swap_person > 0:
         m = rng.random((V, P, 1)) < c.swap_person
         perm = np.where(m, np.take_along_axis(perm, np.broadcast_to(np.array(FLIP), perm.shape), axis=2), perm)
-    xy = np.take_along_axis(pixels, perm[..., None], axis=2)  # (V, P, J, 2)
+    if c.back_swap > 0:
+        from_behind = depth[:, :, J["nose"]] > depth[:, :, J["neck"]]  # (V, P): the person faces away
+        m = (from_behind & (rng.random((V, P)) < c.back_swap))[..., None]
+        perm = np.where(m, np.take_along_axis(perm, np.broadcast_to(np.array(FLIP), perm.shape), axis=2), perm)
+    xy = np.take_along_axis(source, perm[..., None], axis=2)  # (V, P, J, 2)
     score = np.take_along_axis(score, perm, axis=2)
-    scale = heatmap_scale[:, None, None, :]  # (V, 1, 1, 2) image px per heatmap px
+    scale = unit[:, None, None, :]  # (V, 1, 1, 2) image px per unit of the pixel magnitudes
     if c.pixel_noise > 0:
         xy = xy + rng.normal(0, c.pixel_noise, xy.shape) * scale
     if c.outlier_rate > 0:
@@ -191,8 +286,20 @@ def corrupt(
     keypoints = np.concatenate([xy, score[..., None]], axis=-1)
     false_blobs = _false_blobs(rng, c, pixels, in_view, image_sizes=image_sizes, heatmap_scale=heatmap_scale)
     sigma = np.asarray(rng.uniform(*c.sigma_range, V))
+    if c.double_detection > 0:
+        false_blobs = np.concatenate([false_blobs, _doubles(rng, c, keypoints, unit)], axis=0)
     hidden = by_others | by_self
-    return Detections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden)
+    return Detections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden, taken=taken)
+
+
+def _doubles(rng: np.random.Generator, c: Corruption, keypoints: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """(N, 5) second peaks beside detected keypoints (V, P, J, 3), ``double_offset`` units away."""
+    view, person, joint = np.nonzero((keypoints[..., 2] > 0) & (rng.random(keypoints.shape[:3]) < c.double_detection))
+    angle = rng.uniform(0, 2 * np.pi, view.size)
+    offset = rng.uniform(*c.double_offset, view.size)[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    xy = keypoints[view, person, joint, :2] + offset * unit[view]
+    score = keypoints[view, person, joint, 2] * rng.uniform(*c.double_score, view.size)
+    return np.column_stack([view, joint, xy, score])
 
 
 def _false_blobs(rng, c: Corruption, pixels, in_view, *, image_sizes, heatmap_scale) -> np.ndarray:

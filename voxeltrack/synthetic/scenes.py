@@ -4,19 +4,26 @@ All views of a scene share one heatmap size (w, h), ``heatmap_size_for`` of the 
 stack into one (V, J, h, w) tensor; sampling goes through ``camera.normalized_pixels``, which does not depend
 on the heatmap's resolution. A blob's width is set per camera so that it is ``sigma`` pixels of that camera's
 own quarter-resolution heatmap (anisotropic in the shared heatmap when the aspect ratios differ).
+
+Every scene also carries its corrupted detections as a grouping detector would report them
+(``Scene.detections``); with ``render="detections"`` its heatmaps are those detections rendered as
+``voxeltrack run`` renders a detections session (``heatmaps.frame_heatmaps``), so a development set measures
+what a user's run would see.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
 from ..camera import Camera, project, to_heatmap_pixels
-from ..heatmaps import heatmap_size_for, render_blobs
-from ..skeleton import BONES, NUM_JOINTS, ROOT
+from ..heatmaps import frame_heatmaps, heatmap_size_for, render_blobs
+from ..io.detections import FrameDetections
+from ..skeleton import BONES, NUM_JOINTS, ROOT, J
 from ..volume import Space
 from .bodies import sample_poses
 from .corruption import Corruption, corrupt
@@ -31,7 +38,11 @@ class Scene:
     """One synthetic frame. ``poses`` (P, 15, 3) world mm; ``heatmaps`` (V, 15, h, w) in [0, 1], float32;
     ``pixels`` (V, P, 15, 2) the true projections in each camera's image pixels; ``in_view`` (V, P, 15) in
     front of the camera and inside its image; ``visible`` (V, P, 15) in view and not hidden behind a nearer
-    person or the person's own body (``corruption.hidden_joints``, ``self_hidden_joints``)."""
+    person or the person's own body (``corruption.hidden_joints``, ``self_hidden_joints``); ``detections``
+    one ``FrameDetections`` per view in the camera's own image pixels: ``people`` the corrupted keypoints of
+    each true person the view detects (at least one joint scored; grouping errors included), ``candidates``
+    the peaks of no person (false blobs, double detections); ``taken`` (V, P, 15) a keypoint reported at
+    another person's joint."""
 
     poses: np.ndarray  # (P, J, 3) world mm
     heatmaps: torch.Tensor  # (V, J, h, w)
@@ -40,6 +51,8 @@ class Scene:
     pixels: np.ndarray  # (V, P, J, 2)
     visible: np.ndarray  # (V, P, J) bool
     in_view: np.ndarray  # (V, P, J) bool
+    detections: tuple[FrameDetections, ...] = ()
+    taken: np.ndarray | None = None  # (V, P, J) bool
 
 
 @dataclass(frozen=True)
@@ -53,6 +66,13 @@ class Placement:
     min_gap: float = 150.0  # between any joints or bone midpoints of two people, 3D: no interpenetration
     min_views: int = 2  # the root must be seen by this many cameras
     attempts: int = 30
+    face_partner: float = 0.0  # chance that a person put next to someone turns to face them (+-20 degrees)
+
+    @classmethod
+    def close_groups(cls) -> Placement:
+        """Groups of people 0.4-1.2 m apart, most facing a neighbour (talking, handing over, reaching
+        across), the rest passing by in any heading."""
+        return cls(close_pair_rate=1.0, close_range=(400.0, 1200.0), face_partner=0.6, min_gap=120.0)
 
 
 def _body_points(pose: np.ndarray) -> np.ndarray:
@@ -85,6 +105,11 @@ def place_people(
             angle = rng.uniform(0, 2 * np.pi, n)
             d = rng.uniform(*placement.close_range, n)
             xy = np.where(near[:, None], partner + d[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1), xy)
+        turn = np.zeros(n)  # degrees about the vertical through the root
+        if roots and placement.close_pair_rate > 0 and placement.face_partner > 0:
+            face = near & (rng.random(n) < placement.face_partner)
+            to_partner = np.degrees(np.arctan2(partner[:, 1] - xy[:, 1], partner[:, 0] - xy[:, 0]))
+            turn = np.where(face, to_partner + rng.normal(0, 20, n) - _heading(pose), 0.0)
         ok = np.all(np.abs(xy) <= half, axis=1)
         if roots:
             gaps = np.linalg.norm(xy[:, None] - np.stack(roots)[None, :, :2], axis=-1)  # (n, placed)
@@ -97,20 +122,35 @@ def place_people(
             _, _, seen = rig.project(space.space_to_world(root))
             ok[tried] = seen.sum(axis=0) >= placement.min_views
         offset = np.array([0.0, 0.0, floor_z])
-        cloud = _body_points(pose)
         for i in np.flatnonzero(ok):
-            moved = cloud + offset + np.array([xy[i, 0], xy[i, 1], 0.0])
+            turned = _turned(pose, turn[i])
+            moved = _body_points(turned) + offset + np.array([xy[i, 0], xy[i, 1], 0.0])
             if clouds:
                 others = np.concatenate(clouds, axis=0)
                 if np.min(np.linalg.norm(moved[:, None] - others[None], axis=-1)) < placement.min_gap:
                     continue
-            placed.append(pose + offset + np.array([xy[i, 0], xy[i, 1], 0.0]))
+            placed.append(turned + offset + np.array([xy[i, 0], xy[i, 1], 0.0]))
             clouds.append(moved)
             roots.append(placed[-1][ROOT])
             break
     if not placed:
         return np.zeros((0, NUM_JOINTS, 3))
     return space.space_to_world(np.stack(placed))
+
+
+def _heading(pose: np.ndarray) -> float:
+    """Degrees of a root-centred pose's forward direction (its left hip -> right hip turned by -90 degrees)."""
+    left = pose[J["l_hip"], :2] - pose[J["r_hip"], :2]
+    return float(np.degrees(np.arctan2(-left[0], left[1])))
+
+
+def _turned(pose: np.ndarray, degrees: float) -> np.ndarray:
+    """A root-centred pose (J, 3) turned about the vertical through x = y = 0."""
+    if degrees == 0.0:
+        return pose
+    a = np.radians(degrees)
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return pose @ R.T
 
 
 def default_floor_z(space: Space) -> float:
@@ -131,13 +171,16 @@ def make_scene(
     floor_z: float | None = None,
     placement: Placement = Placement(),  # noqa: B008
     rig: RigArrays | None = None,
+    render: Literal["blobs", "detections"] = "blobs",
 ) -> Scene:
     """A random frame of ``num_people`` people in ``space`` seen by ``cameras``.
 
     ``poses``: root-centred poses (>= num_people, 15, 3) from ``sample_poses`` to use instead of sampling
     (draw them in bulk: sampling a few at a time costs about a tenth of the scene). ``rig``:
     ``RigArrays.of(cameras)``, passed to save restacking it every scene. The corruption's ``sigma_range`` sets
-    the blob widths, in each camera's own heatmap pixels.
+    the blob widths, in each camera's own heatmap pixels. ``render="detections"``: the heatmaps are
+    ``frame_heatmaps`` of ``Scene.detections`` at the common size of all views (what ``voxeltrack run`` builds
+    from a detections session; the corruption's ``sigma_range`` is then not used).
     """
     cameras = tuple(cameras)
     if not cameras:
@@ -168,6 +211,20 @@ def make_scene(
 
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
+    views = _frame_detections(kp, detections.false_blobs, V)
+    if render == "detections":
+        common = (int(own[:, 0].max()), int(own[:, 1].max()))
+        return Scene(
+            poses=world,
+            heatmaps=frame_heatmaps(cameras, views, common),
+            cameras=cameras,
+            space=space,
+            pixels=pixels,
+            visible=in_view & ~detections.hidden,
+            in_view=in_view,
+            detections=views,
+            taken=detections.taken,
+        )
     blobs_xy = [to_heatmap_pixels(kp[v, ..., :2].reshape(-1, 2), cameras[v].image_size, (w, h)) for v in range(V)]
     channels = [np.full(P * NUM_JOINTS, v * NUM_JOINTS) + np.tile(np.arange(NUM_JOINTS), P) for v in range(V)]
     widths = [np.broadcast_to(sigma_xy[v], (P * NUM_JOINTS, 2)) for v in range(V)]
@@ -197,4 +254,18 @@ def make_scene(
         pixels=pixels,
         visible=in_view & ~detections.hidden,
         in_view=in_view,
+        detections=views,
+        taken=detections.taken,
     )
+
+
+def _frame_detections(keypoints: np.ndarray, false_blobs: np.ndarray, num_views: int) -> tuple[FrameDetections, ...]:
+    """Per view: a row for every person with a scored joint, and the false blobs as candidates per joint."""
+    view = false_blobs[:, 0].astype(np.int64)
+    joint = false_blobs[:, 1].astype(np.int64)
+    out = []
+    for v in range(num_views):
+        people = keypoints[v][(keypoints[v, :, :, 2] > 0).any(axis=1)]
+        candidates = [false_blobs[(view == v) & (joint == j), 2:5] for j in range(NUM_JOINTS)]
+        out.append(FrameDetections(people=people.astype(np.float64), candidates=candidates))
+    return tuple(out)
