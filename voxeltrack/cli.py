@@ -110,15 +110,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         jen, arn, _ = load_weights(args.weights)
         estimator = PoseEstimator(jen, arn)
-        print(run(estimator, num_frames=args.frames, threads=args.threads))
         from .training_run import default_shared
 
-        data = default_shared() / "data"
-        if data.is_dir():
-            from .bench3d import generalisation
+        if not args.devsets:
+            print(run(estimator, num_frames=args.frames, threads=args.threads))
+            data = default_shared() / "data"
+            if data.is_dir():
+                from .bench3d import generalisation
 
+                print()
+                print(generalisation(estimator, data, num_frames=max(5, args.frames // 2)))
             print()
-            print(generalisation(estimator, data, num_frames=max(5, args.frames // 2)))
+        from . import bench_devsets
+
+        shared = args.shared or default_shared()
+        print(bench_devsets.run(estimator, shared if shared.is_dir() else None, num_frames=min(args.frames, 20)))
     if args.what in ("real", "all"):
         from .realdata import overlay_report, panoptic_demo_session, pizza_demo_session
         from .training_run import default_shared
@@ -250,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--weights", type=Path, default=None)
     b.add_argument("--out", default=None, help="where `bench real` writes its sessions and overlay PNGs")
+    b.add_argument("--devsets", action="store_true", help="`bench 3d`: only the development sets' table")
+    b.add_argument("--shared", type=Path, default=None, help="`bench 3d --devsets`: the shared data folder")
     b.set_defaults(func=cmd_bench)
 
     t = sub.add_parser("train", help="train the 3D networks on synthetic data")

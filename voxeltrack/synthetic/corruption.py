@@ -94,18 +94,17 @@ class Corruption:
         noise at 1920x1080, heavy depth occlusion, hidden joints taken from the nearer person, double peaks,
         missed lower legs and left/right swaps of people seen from behind (the development sets' setting)."""
         return cls(
-            occluded_drop=0.7,
-            occluder_width=0.85,
+            occluder_width=0.8,
             swap_person=0.02,
-            swap_limb=0.04,
+            swap_limb=0.03,
             pixel_unit="image",
             pixel_noise=3.0,
             outlier_noise=25.0,
-            take_nearer=0.5,
-            confusion_radius=25.0,
+            take_nearer=0.3,
+            confusion_radius=15.0,
             double_detection=0.05,
-            lower_leg_dropout=0.1,
-            back_swap=0.3,
+            lower_leg_dropout=0.08,
+            back_swap=0.15,
         )
 
 

@@ -1,0 +1,204 @@
+"""A reference on the same detections: associate grouped 2D people across views, then triangulate them.
+
+No learning and no volume: every detected 2D person (a ``FrameDetections.people`` row) becomes a set of rays
+(pixels undistorted, from the camera centre); two people in two views are the same person when their joints'
+rays pass close to each other (the mean closest distance between the rays of the joints both detected, mm:
+the epipolar distance in world units). People are clustered greedily from the closest pair up, at most one
+2D person per view in a cluster and every pair of a cluster within the gate on average; each cluster seen in
+two or more views is triangulated joint by joint by score-weighted DLT, dropping the view of worst
+reprojection error while it exceeds ``outlier_px`` and three or more views remain. It needs the grouping;
+ungrouped candidates are outside its reach.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .io.detections import FrameDetections
+from .poses import Poses3D
+from .skeleton import BONES, FLIP, NUM_JOINTS, J
+
+# The joints of an arm and a leg, left then right.
+_SIDE_GROUPS = tuple(
+    ([J[f"l_{n}"] for n in names], [J[f"r_{n}"] for n in names])
+    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
+)
+
+
+@dataclass(frozen=True)
+class TriangulationConfig:
+    gate_mm: float = 100.0  # median ray distance under which two 2D people are one person
+    min_score: float = 0.1  # keypoints scored below are not used
+    min_common: int = 3  # joints two 2D people must share to be compared
+    outlier_px: float = 40.0  # reprojection error (px of a 1920-wide image) beyond which a view is dropped
+
+
+@dataclass(frozen=True)
+class _Person2D:
+    view: int
+    origin: np.ndarray  # (3,) camera centre, world mm
+    rays: np.ndarray  # (15, 3) unit directions, world
+    normalized: np.ndarray  # (15, 2) undistorted normalised image coordinates
+    score: np.ndarray  # (15,) 0 where not used
+
+
+def _people_2d(cameras: Sequence[Camera], views: Sequence[FrameDetections], cfg: TriangulationConfig):
+    out = []
+    for v, (cam, fd) in enumerate(zip(cameras, views, strict=True)):
+        for row in fd.people:
+            xy = cv2.undistortPoints(row[:, :2].reshape(-1, 1, 2).astype(np.float64), cam.K, cam.dist).reshape(-1, 2)
+            d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ cam.R  # R^T [x, y, 1]: world directions
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            score = np.where(row[:, 2] >= cfg.min_score, row[:, 2], 0.0)
+            out.append(_Person2D(v, cam.center, d, xy, score))
+    return out
+
+
+def _ray_distance(a: _Person2D, b: _Person2D, min_common: int) -> float:
+    """Mean closest distance (mm) between the rays of the joints both people have; inf when too few."""
+    common = (a.score > 0) & (b.score > 0)
+    if common.sum() < min_common:
+        return float("inf")
+    n = np.cross(a.rays[common], b.rays[common])  # (K, 3)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-6  # parallel rays say nothing about depth
+    if ok.sum() < min_common:
+        return float("inf")
+    return float(np.median(np.abs((n[ok] / norm[ok, None]) @ (b.origin - a.origin))))
+
+
+def _cluster(people: list[_Person2D], cfg: TriangulationConfig) -> list[list[int]]:
+    n = len(people)
+    dist = np.full((n, n), np.inf)
+    for i in range(n):
+        for k in range(i + 1, n):
+            if people[i].view != people[k].view:
+                dist[i, k] = dist[k, i] = _ray_distance(people[i], people[k], cfg.min_common)
+    cluster_of = list(range(n))
+    members: dict[int, list[int]] = {i: [i] for i in range(n)}
+    order = np.dstack(np.unravel_index(np.argsort(dist, axis=None), dist.shape))[0]
+    for i, k in order:
+        if dist[i, k] >= cfg.gate_mm:
+            break
+        a, b = cluster_of[i], cluster_of[k]
+        if a == b or {people[m].view for m in members[a]} & {people[m].view for m in members[b]}:
+            continue
+        cross = dist[np.ix_(members[a], members[b])]
+        if np.mean(cross[np.isfinite(cross)]) >= cfg.gate_mm:
+            continue
+        for m in members[b]:
+            cluster_of[m] = a
+        members[a] += members.pop(b)
+    return [m for m in members.values() if len({people[i].view for i in m}) >= 2]
+
+
+def _weighted_dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """P (V, 3, 4) normalised projections, xy (V, J, 2), weights w (V, J) -> (J, 3); NaN under two views."""
+    rows = np.concatenate(
+        [
+            w[..., None] * (xy[..., :1] * P[:, None, 2] - P[:, None, 0]),
+            w[..., None] * (xy[..., 1:] * P[:, None, 2] - P[:, None, 1]),
+        ],
+        axis=0,
+    )  # (2V, J, 4)
+    X = np.linalg.svd(rows.transpose(1, 0, 2))[2][:, -1]  # (J, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        points = X[:, :3] / X[:, 3:]
+    points[(w > 0).sum(axis=0) < 2] = np.nan
+    return points
+
+
+def triangulate_people(
+    cameras: Sequence[Camera], views: Sequence[FrameDetections], config: TriangulationConfig | None = None
+) -> Poses3D:
+    """Poses (world mm) of the grouped 2D people in ``views`` (one per camera, image pixels). A pose's score is
+    its mean used keypoint score times the share of views that see it; joints seen in fewer than two views
+    take their parent joint's position (the pose stays complete, as the metrics need)."""
+    cfg = config or TriangulationConfig()
+    people = _people_2d(cameras, views, cfg)
+    poses, scores = [], []
+    for members in _cluster(people, cfg):
+        group = [people[i] for i in members]
+        cams = [cameras[p.view] for p in group]
+        P = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])  # (K, 3, 4)
+        xy = np.stack([p.normalized for p in group])  # (K, 15, 2)
+        w = np.stack([p.score for p in group])  # (K, 15)
+        limit = np.array([cfg.outlier_px * c.image_size[0] / 1920.0 / c.K[0, 0] for c in cams])[:, None]  # (K, 1)
+        joints, used = _robust_dlt(P, xy, w, limit)
+        # A view that reports an arm or a leg with left and right swapped (people seen from behind): swap it
+        # back where the other side's 3D joints explain it better, then solve again.
+        if _unswap(P, joints, xy, w):
+            joints, used = _robust_dlt(P, xy, w, limit)
+        w = np.where(used, w, 0.0)
+        if np.isnan(joints).all():
+            continue
+        poses.append(_fill_missing(joints))
+        used = w > 0
+        scores.append(float(w[used].mean() * len(group) / len(cameras)) if used.any() else 0.0)
+    if not poses:
+        return Poses3D.empty()
+    return Poses3D(joints=np.stack(poses), scores=np.array(scores))
+
+
+def _robust_dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted DLT, dropping per joint the view of worst reprojection error (over ``limit`` (K, 1),
+    normalised units) while three or more views remain. -> joints (J, 3), views used (K, J) bool."""
+    w = w.copy()
+    joints = _weighted_dlt(P, xy, w)
+    j = np.arange(NUM_JOINTS)
+    for _ in range(len(P) - 2):
+        error = np.where(w > 0, _reprojection(P, joints, xy), -np.inf)  # (K, 15) normalised units
+        worst = np.argmax(error / limit, axis=0)  # (15,)
+        drop = (error[worst, j] > limit[worst, 0]) & ((w > 0).sum(axis=0) >= 3)
+        if not drop.any():
+            break
+        w[worst[drop], j[drop]] = 0.0
+        joints = _weighted_dlt(P, xy, w)
+    return joints, w > 0
+
+
+def _unswap(P: np.ndarray, joints: np.ndarray, xy: np.ndarray, w: np.ndarray) -> bool:
+    """Swap, in place in ``xy`` and ``w``, the sides of a view's arm or leg whose keypoints reproject at
+    most half as far from the other side's joints as from their own; True when anything was swapped."""
+    error_own = _reprojection(P, joints, xy)  # (K, 15)
+    error_flip = _reprojection(P, joints[list(FLIP)], xy)  # keypoint j against joint FLIP[j]
+    changed = False
+    for left, right in _SIDE_GROUPS:
+        both = (w[:, left] > 0) & (w[:, right] > 0)  # (K, 3)
+        own = np.where(both, error_own[:, left] + error_own[:, right], 0.0).sum(axis=1)
+        flip = np.where(both, error_flip[:, left] + error_flip[:, right], 0.0).sum(axis=1)
+        swap = np.isfinite(own) & both.any(axis=1) & (flip < 0.5 * own)
+        for k in np.flatnonzero(swap):
+            xy[k, left + right] = xy[k, right + left]
+            w[k, left + right] = w[k, right + left]
+            changed = True
+    return changed
+
+
+def _reprojection(P: np.ndarray, joints: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(K, J) distance in normalised image units between ``joints`` (J, 3) projected by P and ``xy``."""
+    X = np.concatenate([joints, np.ones((len(joints), 1))], axis=1)  # (J, 4)
+    cam = np.einsum("kij,nj->kni", P, np.nan_to_num(X))  # (K, J, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.linalg.norm(cam[..., :2] / cam[..., 2:] - xy, axis=-1)
+    return np.where(np.isnan(joints[:, 0])[None], 0.0, np.nan_to_num(err, nan=np.inf))
+
+
+def _fill_missing(joints: np.ndarray) -> np.ndarray:
+    """NaN joints take a neighbour's position along the skeleton (repeated until none is left)."""
+    out = joints.copy()
+    for _ in range(NUM_JOINTS):
+        missing = np.isnan(out[:, 0])
+        if not missing.any():
+            break
+        for a, b in BONES:
+            if missing[b] and not np.isnan(out[a, 0]):
+                out[b] = out[a]
+            elif missing[a] and not np.isnan(out[b, 0]):
+                out[a] = out[b]
+    return out
