@@ -137,7 +137,7 @@ def triangulate_people(
         w = np.where(used, w, 0.0)
         if np.isnan(joints).all():
             continue
-        poses.append(_fill_missing(joints))
+        poses.append(_fill_missing(joints, [p.origin for p in group], np.stack([p.rays for p in group]), w))
         used = w > 0
         scores.append(float(w[used].mean() * len(group) / len(cameras)) if used.any() else 0.0)
     if not poses:
@@ -189,16 +189,21 @@ def _reprojection(P: np.ndarray, joints: np.ndarray, xy: np.ndarray) -> np.ndarr
     return np.where(np.isnan(joints[:, 0])[None], 0.0, np.nan_to_num(err, nan=np.inf))
 
 
-def _fill_missing(joints: np.ndarray) -> np.ndarray:
-    """NaN joints take a neighbour's position along the skeleton (repeated until none is left)."""
+def _fill_missing(joints: np.ndarray, origins: list[np.ndarray], rays: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """NaN joints from a neighbour along the skeleton (repeated until none is left): the point of the joint's
+    one ray nearest the neighbour where a single view saw it, else the neighbour's position. rays (K, J, 3)."""
     out = joints.copy()
     for _ in range(NUM_JOINTS):
         missing = np.isnan(out[:, 0])
         if not missing.any():
             break
         for a, b in BONES:
-            if missing[b] and not np.isnan(out[a, 0]):
-                out[b] = out[a]
-            elif missing[a] and not np.isnan(out[b, 0]):
-                out[a] = out[b]
+            for joint, other in ((b, a), (a, b)):
+                if missing[joint] and not np.isnan(out[other, 0]):
+                    out[joint] = out[other]
+                    seen = np.flatnonzero(w[:, joint] > 0)
+                    if len(seen) == 1:
+                        o, d = origins[seen[0]], rays[seen[0], joint]
+                        out[joint] = o + max(0.0, float((out[other] - o) @ d)) * d
+                    missing[joint] = False
     return out
