@@ -7,7 +7,8 @@ rendered from those detections as ``voxeltrack run`` renders a detections sessio
 
 - close groups (Shelf, Campus, Panoptic, pizza rigs): two to four people 0.4-1.2 m apart, most facing a
   neighbour (``Placement.close_groups``);
-- Panoptic-like: the Panoptic demo's five HD cameras, three people placed as anywhere in the room;
+- Panoptic-like: the Panoptic demo's five HD cameras, three people anywhere in the middle of the room, with
+  the default corruption and with the realistic one;
 - court: 28 x 15 m, 8 cameras (a held-out random rig), 10 people in close groups.
 
 Every set is scored twice, with the detections grouped into people (what OpenPose or a top-down detector
@@ -128,11 +129,20 @@ def dev_sets(shared_dir: Path | None, *, num_frames: int = 20) -> list[DevSet]:
         sets.append(dev_set("campus, close groups", rigs["campus"], num_frames=num_frames))
     if "panoptic" in rigs:
         sets.append(dev_set("panoptic, close groups", rigs["panoptic"], num_frames=num_frames))
-        sets.append(
-            dev_set(
-                "panoptic-like, 3 people", rigs["panoptic"], num_frames=num_frames, people=(3, 3), placement=Placement()
+        # Panoptic-like: three people where the five HD cameras all look (2 m inside the fitted space's walls,
+        # as in the Panoptic captures), with the default corruption (point 3's target) and the realistic one.
+        central = Placement(wall_margin=2000.0)
+        for label, corruption in (("default", Corruption.default()), ("realistic", Corruption.realistic())):
+            sets.append(
+                dev_set(
+                    f"panoptic-like, 3 people, {label}",
+                    rigs["panoptic"],
+                    num_frames=num_frames,
+                    people=(3, 3),
+                    placement=central,
+                    corruption=corruption,
+                )
             )
-        )
     if shared_dir is not None and (shared_dir / "data" / "pizza_demo").is_dir():
         from .io.calibration import load_calibration
         from .realdata import pizza_demo_session
