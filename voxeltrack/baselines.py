@@ -2,12 +2,14 @@
 
 No learning and no volume: every detected 2D person (a ``FrameDetections.people`` row) becomes a set of rays
 (pixels undistorted, from the camera centre); two people in two views are the same person when their joints'
-rays pass close to each other (the mean closest distance between the rays of the joints both detected, mm:
-the epipolar distance in world units). People are clustered greedily from the closest pair up, at most one
-2D person per view in a cluster and every pair of a cluster within the gate on average; each cluster seen in
-two or more views is triangulated joint by joint by score-weighted DLT, dropping the view of worst
-reprojection error while it exceeds ``outlier_px`` and three or more views remain. It needs the grouping;
-ungrouped candidates are outside its reach.
+rays pass close to each other (the median over the joints both detected of the closest distance between
+their rays, in pixels at the joint's depth: an epipolar distance). People are clustered greedily from the
+closest pair up, at most one 2D person per view in a cluster and every pair of a cluster within the gate on
+average. Each cluster seen in two or more views is triangulated joint by joint by score-weighted DLT,
+dropping the view of worst reprojection error while it exceeds ``outlier_px`` and three or more views remain;
+a view whose arm or leg fits the other side better is swapped back first. It needs the grouping; ungrouped
+candidates are outside its reach. Known weakness: on a wide court with ten people, wrong pairs can be as close
+as true ones (people along each other's epipolar lines), so clusters split or mix there.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ _SIDE_GROUPS = tuple(
 
 @dataclass(frozen=True)
 class TriangulationConfig:
-    gate_mm: float = 100.0  # median ray distance under which two 2D people are one person
+    gate_px: float = 40.0  # epipolar distance (px of a 1920-wide image) under which two 2D people are one person
     min_score: float = 0.1  # keypoints scored below are not used
     min_common: int = 3  # joints two 2D people must share to be compared
     outlier_px: float = 40.0  # reprojection error (px of a 1920-wide image) beyond which a view is dropped
@@ -42,6 +44,7 @@ class TriangulationConfig:
 class _Person2D:
     view: int
     origin: np.ndarray  # (3,) camera centre, world mm
+    focal: float  # px of a 1920-wide image
     rays: np.ndarray  # (15, 3) unit directions, world
     normalized: np.ndarray  # (15, 2) undistorted normalised image coordinates
     score: np.ndarray  # (15,) 0 where not used
@@ -55,21 +58,34 @@ def _people_2d(cameras: Sequence[Camera], views: Sequence[FrameDetections], cfg:
             d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ cam.R  # R^T [x, y, 1]: world directions
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             score = np.where(row[:, 2] >= cfg.min_score, row[:, 2], 0.0)
-            out.append(_Person2D(v, cam.center, d, xy, score))
+            out.append(_Person2D(v, cam.center, float(cam.K[0, 0]) * 1920.0 / cam.image_size[0], d, xy, score))
     return out
 
 
 def _ray_distance(a: _Person2D, b: _Person2D, min_common: int) -> float:
-    """Mean closest distance (mm) between the rays of the joints both people have; inf when too few."""
+    """Median over the joints both people have of the closest distance between their rays, as pixels of a
+    1920-wide image at the joint's depth in each view (mean of the two): an epipolar distance that means the
+    same near and far from the cameras. inf when they share too few joints or the points lie behind a camera."""
     common = (a.score > 0) & (b.score > 0)
     if common.sum() < min_common:
         return float("inf")
-    n = np.cross(a.rays[common], b.rays[common])  # (K, 3)
-    norm = np.linalg.norm(n, axis=1)
-    ok = norm > 1e-6  # parallel rays say nothing about depth
+    da, db = a.rays[common], b.rays[common]  # (K, 3) unit
+    w0 = a.origin - b.origin
+    c = np.einsum("kd,kd->k", da, db)
+    denom = 1.0 - c * c
+    ok = denom > 1e-9  # parallel rays say nothing about depth
     if ok.sum() < min_common:
         return float("inf")
-    return float(np.median(np.abs((n[ok] / norm[ok, None]) @ (b.origin - a.origin))))
+    da, db, c, denom = da[ok], db[ok], c[ok], denom[ok]
+    d, e = da @ w0, db @ w0
+    s = (c * e - d) / denom  # depth along a's ray, mm
+    t = (e - c * d) / denom  # ... along b's
+    if np.median(s) <= 0 or np.median(t) <= 0:
+        return float("inf")
+    gap = np.linalg.norm((a.origin + s[:, None] * da) - (b.origin + t[:, None] * db), axis=1)  # mm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px = 0.5 * gap * (a.focal / np.abs(s) + b.focal / np.abs(t))
+    return float(np.median(px))
 
 
 def _cluster(people: list[_Person2D], cfg: TriangulationConfig) -> list[list[int]]:
@@ -83,13 +99,13 @@ def _cluster(people: list[_Person2D], cfg: TriangulationConfig) -> list[list[int
     members: dict[int, list[int]] = {i: [i] for i in range(n)}
     order = np.dstack(np.unravel_index(np.argsort(dist, axis=None), dist.shape))[0]
     for i, k in order:
-        if dist[i, k] >= cfg.gate_mm:
+        if dist[i, k] >= cfg.gate_px:
             break
         a, b = cluster_of[i], cluster_of[k]
         if a == b or {people[m].view for m in members[a]} & {people[m].view for m in members[b]}:
             continue
         cross = dist[np.ix_(members[a], members[b])]
-        if np.mean(cross[np.isfinite(cross)]) >= cfg.gate_mm:
+        if np.mean(cross[np.isfinite(cross)]) >= cfg.gate_px:
             continue
         for m in members[b]:
             cluster_of[m] = a
