@@ -183,3 +183,17 @@ def test_frame_heatmaps_are_what_a_detections_run_renders(tmp_path):
     ours = apply_root_rule(frame_heatmaps(session.cameras, scene.detections, size))
     assert (int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2])) == size
     torch.testing.assert_close(item.heatmaps, ours, atol=2e-3, rtol=0)  # the file keeps 3 decimals
+
+
+def test_people_rows_come_in_a_random_order_and_name_their_true_person():
+    cams, space = _shelf()
+    rng = np.random.default_rng(8)
+    orders = []
+    for _ in range(4):
+        scene = make_scene(rng, cams, space, num_people=4, corruption=Corruption.clean(), placement=Placement())
+        for v, (view, owner) in enumerate(zip(scene.detections, scene.row_person, strict=True)):
+            visible = np.flatnonzero(scene.in_view[v].any(axis=1))
+            assert sorted(owner.tolist()) == visible.tolist()
+            np.testing.assert_allclose(view.people[:, :, :2], scene.pixels[v, owner])
+            orders.append(owner.tolist() == sorted(owner.tolist()))
+    assert not all(orders)

@@ -42,7 +42,8 @@ class Scene:
     one ``FrameDetections`` per view in the camera's own image pixels: ``people`` the corrupted keypoints of
     each true person the view detects (at least one joint scored; grouping errors included), ``candidates``
     the peaks of no person (false blobs, double detections); ``taken`` (V, P, 15) a keypoint reported at
-    another person's joint."""
+    another person's joint; ``row_person`` the true person behind each row (rows come in a random order per
+    view, as a detector's do, so that no method can pair people across views by their order)."""
 
     poses: np.ndarray  # (P, J, 3) world mm
     heatmaps: torch.Tensor  # (V, J, h, w)
@@ -53,6 +54,7 @@ class Scene:
     in_view: np.ndarray  # (V, P, J) bool
     detections: tuple[FrameDetections, ...] = ()
     taken: np.ndarray | None = None  # (V, P, J) bool
+    row_person: tuple[np.ndarray, ...] = ()  # per view (P_det,) int: the true person of each people row
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,8 @@ def make_scene(
 
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
-    views = _frame_detections(kp, detections.false_blobs, V)
+    # A child stream orders the rows, leaving the scene's own draws (and the older sets' numbers) as they were.
+    views, row_person = _frame_detections(rng.spawn(1)[0], kp, detections.false_blobs, V)
     if render == "detections":
         common = (int(own[:, 0].max()), int(own[:, 1].max()))
         return Scene(
@@ -224,6 +227,7 @@ def make_scene(
             in_view=in_view,
             detections=views,
             taken=detections.taken,
+            row_person=row_person,
         )
     blobs_xy = [to_heatmap_pixels(kp[v, ..., :2].reshape(-1, 2), cameras[v].image_size, (w, h)) for v in range(V)]
     channels = [np.full(P * NUM_JOINTS, v * NUM_JOINTS) + np.tile(np.arange(NUM_JOINTS), P) for v in range(V)]
@@ -256,16 +260,22 @@ def make_scene(
         in_view=in_view,
         detections=views,
         taken=detections.taken,
+        row_person=row_person,
     )
 
 
-def _frame_detections(keypoints: np.ndarray, false_blobs: np.ndarray, num_views: int) -> tuple[FrameDetections, ...]:
-    """Per view: a row for every person with a scored joint, and the false blobs as candidates per joint."""
+def _frame_detections(
+    rng: np.random.Generator, keypoints: np.ndarray, false_blobs: np.ndarray, num_views: int
+) -> tuple[tuple[FrameDetections, ...], tuple[np.ndarray, ...]]:
+    """Per view: a row for every person with a scored joint, in a random order, and the false blobs as
+    candidates per joint; and the true person of each row."""
     view = false_blobs[:, 0].astype(np.int64)
     joint = false_blobs[:, 1].astype(np.int64)
-    out = []
+    out, owners = [], []
     for v in range(num_views):
-        people = keypoints[v][(keypoints[v, :, :, 2] > 0).any(axis=1)]
+        detected = np.flatnonzero((keypoints[v, :, :, 2] > 0).any(axis=1))
+        detected = detected[rng.permutation(len(detected))]
         candidates = [false_blobs[(view == v) & (joint == j), 2:5] for j in range(NUM_JOINTS)]
-        out.append(FrameDetections(people=people.astype(np.float64), candidates=candidates))
-    return tuple(out)
+        out.append(FrameDetections(people=keypoints[v, detected].astype(np.float64), candidates=candidates))
+        owners.append(detected)
+    return tuple(out), tuple(owners)
