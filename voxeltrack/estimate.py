@@ -309,9 +309,7 @@ class PoseEstimator:
         return make_rig(cameras, space, self.config, heatmap_size)
 
     @torch.inference_mode()
-    def estimate(
-        self, rig: Rig, heatmaps: torch.Tensor, *, views: Sequence[FrameDetections] | None = None
-    ) -> Estimate:
+    def estimate(self, rig: Rig, heatmaps: torch.Tensor, *, views: Sequence[FrameDetections] | None = None) -> Estimate:
         """heatmaps (V, J, h, w) in [0, 1], root channel per ``apply_root_rule``; ``views``: the frame's 2D
         detections the heatmaps show, one per camera (image pixels), for the refinement (``refine.py``)."""
         cfg = self.config

@@ -9,28 +9,32 @@ store atomically at the end (a killed or cancelled run leaves the previous resul
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from .appearance import sample_features
+from .camera import Camera
 from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule
-from .frontend2d.frontend import FrontEnd, heatmap_size
-from .heatmaps import render_candidates, render_keypoints
+from .frontend2d.frontend import FrontEnd, find_peaks, heatmap_size
+from .heatmaps import frame_heatmaps
+from .io.detections import FrameDetections
 from .io.results import FrameRecord, ResultsWriter, RunMeta
 from .io.session import Session
 from .occlusion import occlusion
 from .peaks import PeakConfig
-from .skeleton import NUM_JOINTS, ROOT
+from .skeleton import ROOT
 from .tracking import Tracker, TrackerConfig
 from .train import load_weights
 from .volume import Space
 
 Progress = Callable[[str, int, int], None]
 
-_SIGMA = 2.0  # heatmap pixels at each view's own 1/4 resolution: what the 3D networks were trained on
+# Front-end heatmap peaks below this are not detections for the refinement (the root volume's own threshold).
+_PEAK_THRESHOLD = 0.15
 
 
 class Cancelled(Exception):
@@ -74,38 +78,42 @@ class FrameInput:
     frame: int
     heatmaps: torch.Tensor  # (V, 15, h, w)
     features: torch.Tensor | None  # (V, d, h', w') appearance maps, or None
+    views: tuple[FrameDetections, ...]  # (V,) the 2D detections the heatmaps show, image pixels (``refine.py``)
 
 
 def detection_heatmaps(session: Session) -> Iterator[FrameInput]:
-    """Heatmaps rendered from the session's detections: people and candidates as Gaussians, amplitude = score."""
+    """Heatmaps rendered from the session's detections (``heatmaps.frame_heatmaps``), with the detections."""
     assert session.detections is not None
     size = heatmap_size([c.image_size for c in session.cameras])
+    empty = FrameDetections()
     for frame in range(session.num_frames):
-        views = []
-        for cam in session.cameras:
-            det = session.detections[cam.name]
-            # Blobs as wide, in each view's own 1/4-resolution pixels, as in training.
-            sigma = _SIGMA * size[0] / max(1, round(cam.image_size[0] / 4))
-            fd = det.frames.get(frame)
-            if fd is None:
-                views.append(torch.zeros(NUM_JOINTS, size[1], size[0]))
-                continue
-            maps = render_candidates(fd.candidates, image_size=cam.image_size, heatmap_size=size, sigma=sigma)
-            if len(fd.people):
-                people = render_keypoints(fd.people, image_size=cam.image_size, heatmap_size=size, sigma=sigma)
-                maps = torch.maximum(maps, people)
-            views.append(maps.clamp_(0, 1))
-        yield FrameInput(frame, apply_root_rule(torch.stack(views)), None)
+        views = tuple(session.detections[c.name].frames.get(frame, empty) for c in session.cameras)
+        yield FrameInput(frame, apply_root_rule(frame_heatmaps(session.cameras, views, size)), None, views)
 
 
 def frontend_heatmaps(session: Session, frontend: FrontEnd) -> Iterator[FrameInput]:
-    """Heatmaps and appearance maps from images or videos through the 2D front end."""
+    """Heatmaps and appearance maps from images or videos through the 2D front end; the detections for the
+    refinement are the heatmaps' own peaks, ungrouped (any front end gives heatmaps, not all give people)."""
     from .io.video import open_frames
 
     with open_frames(session) as frames:
         for frame, images in frames:
             out = frontend.process(images, session.cameras)
-            yield FrameInput(frame, apply_root_rule(out.heatmaps.clone()), out.features)
+            heatmaps = apply_root_rule(out.heatmaps.clone())
+            yield FrameInput(frame, heatmaps, out.features, heatmap_peaks(heatmaps, session.cameras))
+
+
+def heatmap_peaks(heatmaps: torch.Tensor, cameras: Sequence[Camera]) -> tuple[FrameDetections, ...]:
+    """Each view's heatmap peaks (V, 15, h, w) as ungrouped candidates in its image pixels."""
+    h, w = heatmaps.shape[-2:]
+    out = []
+    for maps, cam in zip(heatmaps.numpy(), cameras, strict=True):
+        peaks = find_peaks(maps, threshold=_PEAK_THRESHOLD)
+        W, H = cam.image_size
+        scale = np.array([W / w, H / h, 1.0])
+        shift = np.array([0.5 * W / w - 0.5, 0.5 * H / h - 0.5, 0.0])  # heatmap -> image pixel centres
+        out.append(FrameDetections(candidates=[p * scale + shift for p in peaks]))
+    return tuple(out)
 
 
 def default_frontend() -> FrontEnd:
@@ -186,7 +194,7 @@ def root_space_of(session: Session, config: EstimatorConfig) -> Space:
 def process_frame(
     estimator: PoseEstimator, rig: Rig, tracker: Tracker, item: FrameInput, cfg: PipelineConfig
 ) -> FrameRecord:
-    est = estimator.estimate(rig, item.heatmaps)
+    est = estimator.estimate(rig, item.heatmaps, views=item.views)
     keep = est.poses.scores >= cfg.continue_score
     poses = type(est.poses)(joints=est.poses.joints[keep], scores=est.poses.scores[keep])
     # Weak poses take part in occlusion (they may be real people in front of others) and in the second

@@ -38,7 +38,7 @@ from scipy.optimize import linear_sum_assignment
 from .camera import Camera
 from .io.detections import FrameDetections
 from .occlusion import project_views
-from .skeleton import BONES, J, NUM_JOINTS, ROOT
+from .skeleton import BONES, NUM_JOINTS, ROOT, J
 
 # Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
 # the adult 1st-99th percentiles, so only an estimate that took someone else's joint or a wild ray leaves them.
@@ -81,9 +81,9 @@ class RefineConfig:
     joint_gate_mm: float = 300.0  # a 3D joint triangulated from candidates goes to a pose's joint within this
     joint_nms_mm: float = 120.0  # two such 3D joints of one type closer than this are one
     inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this
-    max_shift_mm: float = 400.0  # a joint solved from ungrouped candidates moves at most this far per pass
-    # ... and one solved from grouped 2D people this far: the person assignment vouches for whose joint it is,
-    # and in a close group ARN's whole pose can straddle two people (median 12 mm, yet 400-900 mm on some).
+    max_shift_mm: float = 400.0  # a joint solved from lone candidates moves at most this far per pass
+    # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
+    # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
     person_max_shift_mm: float = 1000.0
     # Ties between hypotheses (two views each, one with a swapped or borrowed joint) go to the one near the
     # joint as it came in: a bonus of this many views' weight, falling off as a Gaussian of ``prior_mm``.
@@ -158,8 +158,8 @@ def refine(
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, grouped, real = _assign(rig, current[idx], views, config)
-        solved, solved_used = _solve(rig, current[idx], obs, weight, grouped, config)
+        obs, weight, vouched, real = _assign(rig, current[idx], views, config)
+        solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
@@ -188,7 +188,7 @@ def _assign(
     rig: _Rig, joints: np.ndarray, views: Sequence[FrameDetections], cfg: RefineConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
-    their weights (V, P, J), whether each came from a grouped 2D person (V, P, J) and each pose's support
+    their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
     (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``)."""
     V, (P, Jn) = len(rig.cameras), joints.shape[:2]
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
@@ -223,6 +223,11 @@ def _assign(
             # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate
             # near the projection may be a neighbour's, and would only vote against them.
             free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j]  # (P,)
+            if len(cand) and free.any():
+                # ... nor one another pose already holds in this view.
+                held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
+                if len(held):
+                    cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
             if not len(cand) or not free.any():
                 continue
             cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
@@ -235,7 +240,8 @@ def _assign(
     views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
     real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
-    return obs, weight, grouped, real
+    # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
+    return obs, weight, grouped | found[None], real
 
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
@@ -288,7 +294,8 @@ def _assign_joint_points(
         points, members = _joint_points(rig, cands, cfg)
         if not len(points):
             continue
-        allowed = need[:, None] & (np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm)
+        near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
+        plausible = np.ones_like(near)
         expected = joints[:, j]
         if parent is not None:
             # A child is expected where the pose's own bone vector puts it from the parent as placed: ARN's
@@ -297,15 +304,22 @@ def _assign_joint_points(
             expected = placed[:, k] + (joints[:, j] - joints[:, k])
             lo, hi = _TREE_RANGE_MM[(parent, name)]
             bone = np.linalg.norm(placed[:, k][:, None] - points[None], axis=-1)
-            allowed &= (bone >= lo) & (bone <= hi)
+            plausible = (bone >= lo) & (bone <= hi)
         cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M)
-        for p, m in _gated_match(np.where(allowed, cost, np.inf), cfg.joint_gate_mm):
-            placed[p, j] = points[m]
-            found[p, j] = True
-            for v in np.flatnonzero((members[:, m] >= 0) & np.isnan(obs[:, p, j, 0])):
-                c = cands[v][members[v, m]]
-                obs[v, p, j] = c[:2]
-                weight[v, p, j] = c[2]
+        # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
+        # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
+        # neighbour's, whose joint the neighbour has just taken; its own is what is left).
+        taken = np.zeros(len(points), bool)
+        for allowed, gate in ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm)):
+            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None]
+            for p, m in _gated_match(np.where(allowed, cost, np.inf), gate):
+                taken[m] = True
+                placed[p, j] = points[m]
+                found[p, j] = True
+                for v in np.flatnonzero((members[:, m] >= 0) & np.isnan(obs[:, p, j, 0])):
+                    c = cands[v][members[v, m]]
+                    obs[v, p, j] = c[:2]
+                    weight[v, p, j] = c[2]
     return found
 
 
@@ -412,7 +426,7 @@ def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin
 
 
 def _solve(
-    rig: _Rig, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, grouped: np.ndarray, cfg: RefineConfig
+    rig: _Rig, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, vouched: np.ndarray, cfg: RefineConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Consensus triangulation of every joint (module doc, step 4) from ``initial`` (P, J, 3) -> joints
     (P, J, 3), views used (P, J)."""
@@ -440,7 +454,7 @@ def _solve(
     err = _reprojection_mm(rig, H, xy)  # (V, 1 + pairs, N)
     inlier = (err < cfg.inlier_mm) & has[:, None]
     score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
-    limit = np.where(grouped.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
+    limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
     shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
     score = score + cfg.inlier_bonus * inlier.sum(0) + cfg.prior_bonus * np.exp(-0.5 * (shift / cfg.prior_mm) ** 2)
     score = np.where(np.isnan(H[..., 0]) | (shift > limit), -1.0, score)
@@ -503,7 +517,7 @@ def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
                 continue
             trial = out[p].copy()
             trial[j] = initial[p, j]
-            mine = (_BONE_A == j) | (_BONE_B == j)
+            mine = (j == _BONE_A) | (j == _BONE_B)
             lengths = np.linalg.norm(trial[_BONE_A[mine]] - trial[_BONE_B[mine]], axis=-1)
             if np.all((lengths >= _BONE_LO[mine]) & (lengths <= _BONE_HI[mine])):
                 out[p] = trial

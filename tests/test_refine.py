@@ -1,0 +1,112 @@
+"""Refinement from 2D detections: whose detection is whose, consensus triangulation, ghosts and duplicates."""
+
+import numpy as np
+import pytest
+
+from voxeltrack.camera import look_at
+from voxeltrack.io.detections import FrameDetections, ungrouped
+from voxeltrack.occlusion import project_views
+from voxeltrack.refine import RefineConfig, refine
+from voxeltrack.skeleton import NUM_JOINTS, J
+from voxeltrack.synthetic import sample_poses
+
+
+def _ring(num: int = 5, radius: float = 5000.0):
+    """Cameras on a ring at 2.5 m height looking at the origin, 1920x1080."""
+    return [
+        look_at(
+            f"c{i}",
+            np.array([radius * np.cos(a), radius * np.sin(a), 2500.0]),
+            np.array([0.0, 0.0, 1000.0]),
+            focal=1400.0,
+            image_size=(1920, 1080),
+        )
+        for i, a in enumerate(np.linspace(0, 2 * np.pi, num, endpoint=False))
+    ]
+
+
+def _people(offsets):
+    """Standing people (feet on z = 0) with their roots at the given (x, y) offsets, mm."""
+    poses = sample_poses(np.random.default_rng(0), len(offsets), activities={"standing": 1.0})
+    return np.stack([p + np.array([x, y, 0.0]) for p, (x, y) in zip(poses, offsets, strict=True)])
+
+
+def _detections(cameras, world, hidden=None):
+    """Exact grouped detections of every person in every view; ``hidden`` (V, P, J) joints not detected."""
+    V, P = len(cameras), len(world)
+    pixels = project_views(cameras, world.reshape(-1, 3))[0].reshape(V, P, NUM_JOINTS, 2)
+    score = np.ones((V, P, NUM_JOINTS))
+    if hidden is not None:
+        score[hidden] = 0.0
+    return [FrameDetections(people=np.concatenate([pixels[v], score[v][..., None]], axis=-1)) for v in range(V)]
+
+
+def _cross_person(joints, world):
+    """Joints (P, J) nearer another person's same joint than their own person's (poses matched by order)."""
+    d = np.linalg.norm(joints[:, None] - world[None], axis=-1)  # (P, G, J)
+    own = d[np.arange(len(joints)), np.arange(len(joints))]
+    return np.sum(d.min(axis=1) < own)
+
+
+@pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
+def test_close_pair_with_occluded_views_recovered_without_cross_person_joints(grouping):
+    cameras = _ring()
+    world = _people([(-250.0, 0.0), (250.0, 0.0)])  # roots 0.5 m apart
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:3, 1, [J["r_wrist"], J["r_elbow"], J["r_knee"], J["r_ankle"]]] = True  # person 1 hidden in 3 views
+    views = _detections(cameras, world, hidden)
+    if grouping == "ungrouped":
+        views = [ungrouped(v) for v in views]
+    # ARN's failure mode: person 1's hidden right arm pulled onto person 0's, and both poses 100 mm off.
+    arn = world + np.array([100.0, 0.0, 0.0])
+    arn[1, [J["r_wrist"], J["r_elbow"]]] = world[0, [J["r_wrist"], J["r_elbow"]]] + 30.0
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert _cross_person(out.joints, world) == 0
+    err = np.linalg.norm(out.joints - world, axis=-1)
+    seen = (~hidden).sum(0) >= 2  # (P, J) joints at least two views detect
+    assert np.all(err[seen] < 5.0), err
+
+
+def test_consensus_ignores_a_swapped_view():
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    views = _detections(cameras, world)
+    l, r = J["l_wrist"], J["r_wrist"]
+    people = views[0].people.copy()
+    people[0, [l, r]] = people[0, [r, l]]  # left and right wrist swapped in one view of five
+    views[0] = FrameDetections(people=people)
+    out = refine(cameras, world + 50.0, np.array([0.9]), views)
+    assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
+
+
+def test_duplicate_pose_is_suppressed():
+    cameras = _ring()
+    world = _people([(0.0, 0.0), (1500.0, 0.0)])
+    views = _detections(cameras, world)
+    arn = np.concatenate([world, world[:1] + 60.0])  # a second peak on person 0
+    out = refine(cameras, arn, np.array([0.9, 0.8, 0.5]), views)
+    assert out.keep.tolist() == [True, True, False]
+
+
+@pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
+def test_ghost_without_detections_is_dropped(grouping):
+    cameras = _ring()
+    world = _people([(0.0, 0.0), (1200.0, 0.0)])
+    views = _detections(cameras, world)
+    if grouping == "ungrouped":
+        views = [ungrouped(v) for v in views]
+    ghost = world[:1] + np.array([600.0, 900.0, 0.0])  # where rays of the two people's blobs might cross
+    out = refine(cameras, np.concatenate([world, ghost]), np.array([0.9, 0.8, 0.7]), views)
+    assert out.keep.tolist() == [True, True, False]
+
+
+def test_no_detections_keeps_arn_joints_when_support_is_not_required():
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    empty = [FrameDetections() for _ in cameras]
+    cfg = RefineConfig(min_support_views=0)
+    out = refine(cameras, world, np.array([0.9]), empty, cfg)
+    assert out.keep.tolist() == [True]
+    np.testing.assert_allclose(out.joints, world)
+    assert not out.views.any()
