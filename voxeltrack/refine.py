@@ -84,10 +84,11 @@ class RefineConfig:
     max_shift_mm: float = 400.0  # a joint solved from lone candidates moves at most this far per pass
     # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
-    person_max_shift_mm: float = 1000.0
+    person_max_shift_mm: float = 1500.0
     # Ties between hypotheses (two views each, one with a swapped or borrowed joint) go to the one near the
     # joint as it came in: a bonus of this many views' weight, falling off as a Gaussian of ``prior_mm``.
     prior_bonus: float = 0.0
+    lone_ray: bool = True  # a joint one vouched view sees moves onto that view's ray
     inlier_bonus: float = 0.0  # added to a hypothesis' score per inlier view, beside the inliers' weights
     prior_mm: float = 100.0
     hidden_weight: float = 0.25  # weight of an observation behind a nearer pose's box
@@ -155,10 +156,11 @@ def refine(
     initial = joints.astype(np.float64)
     current = initial.copy()
     used = np.zeros(current.shape[:2], int)
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # 3D joints from candidates, per joint type
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, vouched, real = _assign(rig, current[idx], views, config)
+        obs, weight, vouched, real = _assign(rig, current[idx], views, config, cache)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
@@ -185,7 +187,11 @@ def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray
 
 
 def _assign(
-    rig: _Rig, joints: np.ndarray, views: Sequence[FrameDetections], cfg: RefineConfig
+    rig: _Rig,
+    joints: np.ndarray,
+    views: Sequence[FrameDetections],
+    cfg: RefineConfig,
+    cache: dict[int, tuple[np.ndarray, np.ndarray]],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
@@ -212,11 +218,12 @@ def _assign(
             with np.errstate(all="ignore"):
                 cost = np.where(enough, np.nanmedian(np.where(enough[..., None], dist, 0.0), axis=-1), np.inf)
             for p, d in _gated_match(cost, cfg.person_gate_mm):
-                take = valid[d] & ok[v, p]
-                obs[v, p, take] = kp[d, take]
-                weight[v, p, take] = people[d, take, 2]
+                person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
+                take = (person[:, 2] >= cfg.min_score) & ok[v, p]
+                obs[v, p, take] = person[take, :2]
+                weight[v, p, take] = person[take, 2]
                 grouped[v, p, take] = True
-    found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg)
+    found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
             cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
@@ -276,11 +283,13 @@ def _assign_joint_points(
     joints: np.ndarray,
     ok: np.ndarray,
     cfg: RefineConfig,
+    cache: dict[int, tuple[np.ndarray, np.ndarray]],
 ) -> np.ndarray:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
     (``_joint_points``) and match them to the poses (Hungarian) by distance to the pose's joint (gated at
     ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint; the
-    candidates behind a match fill that pose's observations in the views that have none yet. In place;
+    candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
+    the 3D joints of each type between passes. In place;
     returns (P, J) whether each pose joint got a 3D joint."""
     V, P, Jn = weight.shape
     placed = joints.copy()
@@ -291,7 +300,9 @@ def _assign_joint_points(
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
         if sum(len(c) > 0 for c in cands) < 2 or not need.any():
             continue
-        points, members = _joint_points(rig, cands, cfg)
+        if j not in cache:  # the 3D joints do not depend on the poses: once per frame
+            cache[j] = _joint_points(rig, cands, cfg)
+        points, members = cache[j]
         if not len(points):
             continue
         near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
@@ -335,20 +346,29 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
     DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
     V = len(cands)
     xy = [_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(cands)]
-    hyps = []
+    # Every pair of candidates of every pair of views, triangulated in one batch.
+    pair_xy, pair_w, ends = [], [], []
     for a, b in combinations(range(V), 2):
         na, nb = len(cands[a]), len(cands[b])
         if not na or not nb:
             continue
         ia, ib = np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
-        pair_xy = np.zeros((V, na * nb, 2))
-        pair_xy[a], pair_xy[b] = xy[a][ia], xy[b][ib]
-        w = np.zeros((V, 1, na * nb))
+        block = np.zeros((V, na * nb, 2))
+        block[a], block[b] = xy[a][ia], xy[b][ib]
+        w = np.zeros((V, na * nb))
         w[a], w[b] = 1.0, 1.0
-        X = _dlt(rig.P, pair_xy, w)[0]
-        err = _reprojection_mm(rig, X[None], pair_xy)[:, 0]  # (V, n)
-        hyps.append(X[(err[a] < cfg.inlier_mm) & (err[b] < cfg.inlier_mm)])
-    if not hyps or not sum(len(h) for h in hyps):
+        pair_xy.append(block)
+        pair_w.append(w)
+        ends.append(np.stack([np.full(na * nb, a), np.full(na * nb, b)]))
+    if not pair_xy:
+        return np.zeros((0, 3)), np.zeros((V, 0), int)
+    both_xy = np.concatenate(pair_xy, axis=1)  # (V, n, 2)
+    X = _dlt(rig.P, both_xy, np.concatenate(pair_w, axis=1)[:, None])[0]  # (n, 3)
+    err = _reprojection_mm(rig, X[None], both_xy)[:, 0]  # (V, n)
+    ab = np.concatenate(ends, axis=1)  # (2, n)
+    n = np.arange(X.shape[0])
+    hyps = [X[(err[ab[0], n] < cfg.inlier_mm) & (err[ab[1], n] < cfg.inlier_mm)]]
+    if not len(hyps[0]):
         return np.zeros((0, 3)), np.zeros((V, 0), int)
     H = np.concatenate(hyps)  # (K, 3)
     K = len(H)
@@ -366,9 +386,12 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
         hit = d[np.arange(K), near] < cfg.inlier_mm
         members[v, hit] = near[hit]
         gain[v, hit] = cands[v][near[hit], 2]
+    # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
+    members, first = np.unique(members, axis=1, return_index=True)
+    H, gain = H[first], gain[:, first]
     order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
     taken = [np.zeros(len(c), bool) for c in cands]
-    kept: list[np.ndarray] = []
+    kept: list[int] = []
     kept_members: list[np.ndarray] = []
     for k in order:
         mine = members[:, k].copy()
@@ -377,19 +400,22 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
                 mine[v] = -1
         if (mine >= 0).sum() < 2:
             continue
-        if kept and np.min(np.linalg.norm(np.stack(kept) - H[k], axis=-1)) < cfg.joint_nms_mm:
+        if kept and np.min(np.linalg.norm(H[kept] - H[k], axis=-1)) < cfg.joint_nms_mm:
             continue
-        pts = np.zeros((V, 1, 2))
-        w = np.zeros((V, 1, 1))
         for v in np.flatnonzero(mine >= 0):
-            pts[v, 0] = xy[v][mine[v]]
-            w[v, 0, 0] = cands[v][mine[v], 2]
             taken[v][mine[v]] = True
-        kept.append(_dlt(rig.P, pts, w)[0, 0])
+        kept.append(k)
         kept_members.append(mine)
     if not kept:
         return np.zeros((0, 3)), np.zeros((V, 0), int)
-    return np.stack(kept), np.stack(kept_members, axis=1)
+    members = np.stack(kept_members, axis=1)  # (V, M)
+    pts = np.zeros((V, len(kept), 2))
+    w = np.zeros((V, 1, len(kept)))
+    for v in range(V):
+        sel = members[v] >= 0
+        pts[v, sel] = xy[v][members[v, sel]]
+        w[v, 0, sel] = cands[v][members[v, sel], 2]
+    return _dlt(rig.P, pts, w)[0], members
 
 
 def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
@@ -398,6 +424,30 @@ def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
         return np.zeros((0, 2))
     pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
     return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
+
+
+# Left/right chains a 2D detector swaps (a limb, or the whole person seen from behind): (left, right) joints.
+_SIDES = tuple(
+    (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
+    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"), ("elbow", "wrist"), ("knee", "ankle"))
+)
+
+
+def _unswap(person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
+    """A 2D person (J, 3) with the left and right of each arm and leg swapped back where the swapped chain
+    lies nearer the pose's projections (J, 2) than the chain as detected (ok (J,): projections to trust)."""
+    out = person.copy()
+    for left, right in _SIDES[:2]:
+        both = np.concatenate([left, right])
+        seen = (out[both, 2] >= min_score) & ok[both]
+        if seen.sum() < 2:
+            continue
+        swapped = np.concatenate([right, left])
+        as_is = np.linalg.norm(out[both, :2] - projected[both], axis=-1)[seen].sum()
+        flipped = np.linalg.norm(out[swapped, :2] - projected[both], axis=-1)[seen].sum()
+        if flipped < 0.5 * as_is:
+            out[both] = out[swapped]
+    return out
 
 
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
@@ -466,9 +516,23 @@ def _solve(
     X = _dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
     moved = np.linalg.norm(X - X0, axis=-1)
     good = enough & np.isfinite(moved) & (moved <= limit)
-    out = np.where(good[:, None], X, X0).reshape(P, Jn, 3)
-    used = np.where(good, chosen.sum(0), 0).reshape(P, Jn)
-    return out, used
+    out = np.where(good[:, None], X, X0)
+    used = np.where(good, chosen.sum(0), 0)
+    # A joint no two views agree on, but one view vouches for, lies on that view's ray: the point of the ray
+    # nearest the joint as it stands fixes two of its three coordinates (the depth stays a guess).
+    lone = ~good & (vouched.reshape(V, N) & has).any(0)
+    if cfg.lone_ray and lone.any():
+        v = np.argmax(np.where(vouched.reshape(V, N) & has, w, -1.0), axis=0)[lone]  # the best such view
+        R, t = rig.P[v, :, :3], rig.P[v, :, 3]  # (L, 3, 3), (L, 3)
+        centre = -np.einsum("lji,lj->li", R, t)  # camera centres, world
+        ray = np.einsum("lji,lj->li", R, np.concatenate([xy[v, np.flatnonzero(lone)], np.ones((len(v), 1))], 1))
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        depth = np.einsum("li,li->l", X0[lone] - centre, ray)
+        on_ray = centre + np.maximum(depth, _NEAR_MM)[:, None] * ray
+        near = np.linalg.norm(on_ray - X0[lone], axis=1) <= limit[lone]
+        out[np.flatnonzero(lone)[near]] = on_ray[near]
+        used[np.flatnonzero(lone)[near]] = 1
+    return out.reshape(P, Jn, 3), used.reshape(P, Jn)
 
 
 def _dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
