@@ -19,6 +19,7 @@ import torch
 
 from .camera import Camera, project_rig, triangulate
 from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
+from .io.detections import ungrouped
 from .jen import JEN
 from .metrics import ap_mpjpe, paper15_to_shelf14, pcp3d
 from .skeleton import ROOT
@@ -111,10 +112,12 @@ def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
     preds, scores, gts = [], [], []
     timings: dict[str, list[float]] = {}
     per_person: list[float] = []
-    estimator.estimate(rig, apply_root_rule(data.scenes[0].heatmaps.clone()))  # warm-up
-    for scene in data.scenes:
+    # The heatmaps show a bottom-up detector's peaks: the refinement gets them ungrouped (the paper's input).
+    views = [tuple(ungrouped(v) for v in scene.detections) or None for scene in data.scenes]
+    estimator.estimate(rig, apply_root_rule(data.scenes[0].heatmaps.clone()), views=views[0])  # warm-up
+    for scene, frame_views in zip(data.scenes, views, strict=True):
         heatmaps = apply_root_rule(scene.heatmaps.clone())
-        est = estimator.estimate(rig, heatmaps)
+        est = estimator.estimate(rig, heatmaps, views=frame_views)
         preds.append(est.poses.joints)
         scores.append(est.poses.scores)
         seen = scene.visible[:, :, ROOT].sum(0) >= 2
@@ -149,7 +152,7 @@ def evaluate(estimator: PoseEstimator, data: EvalSet) -> EvalResult:
 def table(rows: list[tuple[str, EvalResult]]) -> str:
     head = (
         f"{'configuration':<44} {'AP25':>6} {'AP50':>6} {'AP100':>6} {'MPJPE':>8} {'rec500':>7} {'PCP3D':>6} "
-        f"{'volume':>7} {'JEN':>7} {'peaks':>6} {'ARN':>7} {'ARN/p':>6} {'total':>7} {'RSS MB':>7}"
+        f"{'volume':>7} {'JEN':>7} {'peaks':>6} {'ARN':>7} {'ARN/p':>6} {'refine':>7} {'total':>7} {'RSS MB':>7}"
     )
     lines = [head, "-" * len(head)]
     for name, r in rows:
@@ -157,7 +160,7 @@ def table(rows: list[tuple[str, EvalResult]]) -> str:
             f"{name:<44} {r.ap[25]:6.2f} {r.ap[50]:6.2f} {r.ap[100]:6.2f} {r.mpjpe:6.2f}mm {r.recall_500:7.2f} "
             f"{r.pcp:6.1f} "
             f"{r.ms['volume']:7.1f} {r.ms['jen']:7.1f} {r.ms['peaks']:6.1f} {r.ms['arn']:7.1f} "
-            f"{r.arn_ms_per_person:6.1f} {r.ms['total']:7.1f} {r.peak_rss_mb:7.0f}"
+            f"{r.arn_ms_per_person:6.1f} {r.ms.get('refine', 0.0):7.1f} {r.ms['total']:7.1f} {r.peak_rss_mb:7.0f}"
         )
     lines.append("times: median ms per frame on this CPU; ARN/p: ARN ms per detected person")
     return "\n".join(lines)
@@ -288,10 +291,11 @@ def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int 
 def time_only(estimator: PoseEstimator, data: EvalSet, repeats: int = 3) -> dict[str, float]:
     rig = estimator.rig(data.cameras, data.space, _heatmap_size(data.scenes[0]))
     hm = [apply_root_rule(s.heatmaps.clone()) for s in data.scenes]
+    views = [tuple(ungrouped(v) for v in s.detections) or None for s in data.scenes]
     out: dict[str, list[float]] = {}
     for _ in range(repeats):
-        for h in hm:
+        for h, frame_views in zip(hm, views, strict=True):
             t = time.perf_counter()
-            estimator.estimate(rig, h)
+            estimator.estimate(rig, h, views=frame_views)
             out.setdefault("total", []).append((time.perf_counter() - t) * 1000)
     return {k: float(np.median(v)) for k, v in out.items()}

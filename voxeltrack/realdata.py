@@ -89,6 +89,7 @@ def overlay_report(
     from .io.session import load_session
     from .io.video import open_frames
     from .overlay import draw_skeletons
+    from .pipeline import heatmap_peaks
     from .train import load_weights
 
     session = load_session(session_dir)
@@ -103,7 +104,7 @@ def overlay_report(
             hm = apply_root_rule(frontend.process(images, session.cameras).heatmaps.clone())
             w, h = hm.shape[-1], hm.shape[-2]
             rig = rig or estimator.rig(session.cameras, session.space, (w, h))
-            est = estimator.estimate(rig, hm)
+            est = estimator.estimate(rig, hm, views=heatmap_peaks(hm, session.cameras))
             keep = est.poses.scores >= min_score
             joints = est.poses.joints[keep]
             ids = np.arange(1, len(joints) + 1)
