@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ class _Bar:
         self.desc = desc
         self.bar: Any = None
         self.last = -1
+        self.start = time.monotonic()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         if sys.stderr.isatty():
@@ -33,7 +35,8 @@ class _Bar:
         else:
             pct = int(100 * done / max(total, 1))
             if pct // 10 != self.last // 10 or done == total:
-                print(f"{self.desc}: {stage} {done}/{total}", file=sys.stderr, flush=True)
+                rate = done / max(time.monotonic() - self.start, 1e-9)
+                print(f"{self.desc}: {stage} {done}/{total} ({rate:.1f}/s)", file=sys.stderr, flush=True)
                 self.last = pct
 
     def close(self) -> None:
@@ -42,9 +45,11 @@ class _Bar:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .executor import ExecutorConfig
     from .io.session import load_session
     from .pipeline import PipelineConfig, run_session
 
+    execution = ExecutorConfig(workers=args.workers, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
     session = load_session(args.session)
     out = Path(args.out) if args.out else Path(args.session) / "results"
     print(session.space_report or f"capture space: {session.space_source}", file=sys.stderr)
@@ -53,7 +58,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     bar = _Bar(session.name)
     try:
         path = run_session(
-            session, out, config=PipelineConfig(weights=args.weights, threads=args.threads), progress=bar
+            session,
+            out,
+            config=PipelineConfig(weights=args.weights, threads=args.threads),
+            execution=execution,
+            progress=bar,
         )
     finally:
         bar.close()
@@ -221,7 +230,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("session")
     r.add_argument("--out", help="output folder (default: SESSION/results)")
     r.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
-    r.add_argument("--threads", type=int, default=2)
+    r.add_argument("--threads", type=int, default=2, help="torch threads when run in this process")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=0, help="per-frame work on a local Dask cluster of N processes")
+    where.add_argument("--scheduler", default=None, help="per-frame work on an existing Dask cluster (tcp://HOST:PORT)")
+    r.add_argument("--chunk-frames", type=int, default=64, help="frames per cluster task (default 64)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("export", help="export (corrected) tracks")
