@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -93,7 +93,7 @@ class Executor(Protocol):
         *,
         should_stop: Callable[[], bool] | None = None,
         name: str = "",
-    ) -> Iterator[R]:
+    ) -> Generator[R, None, None]:
         """``fn(task)`` for every task, yielded in task order; raises ``Cancelled`` when ``should_stop()``."""
         ...
 
@@ -110,7 +110,7 @@ class InProcess:
         *,
         should_stop: Callable[[], bool] | None = None,
         name: str = "",
-    ) -> Iterator[R]:
+    ) -> Generator[R, None, None]:
         for task in tasks:
             if should_stop is not None and should_stop():
                 raise Cancelled(f"run of {name or 'tasks'} cancelled")
@@ -141,7 +141,7 @@ class DaskExecutor:
         *,
         should_stop: Callable[[], bool] | None = None,
         name: str = "",
-    ) -> Iterator[R]:
+    ) -> Generator[R, None, None]:
         from distributed import wait
 
         run = f"voxeltrack-{name or 'run'}-{uuid.uuid4().hex[:8]}"

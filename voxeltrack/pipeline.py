@@ -9,7 +9,8 @@ store atomically at the end (a killed or cancelled run leaves the previous resul
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping, Sequence
+import contextlib
+from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,8 +27,8 @@ from .io.detections import Detections
 from .io.results import FrameRecord, ResultsWriter, RunMeta
 from .io.session import Session
 from .occlusion import Occlusion, occlusion
-from .poses import Poses3D
 from .peaks import PeakConfig
+from .poses import Poses3D
 from .skeleton import NUM_JOINTS, ROOT
 from .tracking import Tracker, TrackerConfig
 from .train import load_weights
@@ -189,6 +190,7 @@ def run_session(
     total = session.num_frames
     tracker = Tracker(cfg.tracker)
     with open_executor(exe) as executor, ResultsWriter(out_dir, meta) as writer:
+        batches: Generator[Iterable[FrameEstimate], None, None]
         if executor.in_process:
             # One chunk, decoded and estimated lazily: progress and cancelling stay per frame.
             state = local_state(job, cfg, frontend or (factory() if session.detections is None else None))
@@ -197,13 +199,14 @@ def run_session(
         else:
             tasks = chunk_tasks(job, session, exe.chunk_frames)
             batches = executor.map_ordered(estimate_chunk, tasks, should_stop=should_stop, name=session.name)
-        for batch in batches:
-            for est in batch:
-                if should_stop is not None and should_stop():
-                    raise Cancelled(f"run of {session.name} cancelled at frame {est.frame}")
-                writer.write(track_frame(tracker, est, cfg))
-                if progress is not None:
-                    progress("frames", est.frame + 1, total)
+        with contextlib.closing(batches):  # a run that stops early cancels its tasks while the cluster is up
+            for batch in batches:
+                for est in batch:
+                    if should_stop is not None and should_stop():
+                        raise Cancelled(f"run of {session.name} cancelled at frame {est.frame}")
+                    writer.write(track_frame(tracker, est, cfg))
+                    if progress is not None:
+                        progress("frames", est.frame + 1, total)
         return writer.finish()
 
 

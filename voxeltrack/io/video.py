@@ -48,14 +48,19 @@ class VideoReader:
     def read(self, index: int) -> np.ndarray:
         if not 0 <= index < self.num_frames:
             raise IndexError(f"{self.path}: frame {index} out of range 0..{self.num_frames - 1}")
-        if index != self._next:
-            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        # Chunks of a run start anywhere (``chunks.py``): a seek that lands elsewhere would shift frames.
+        if index != self._next and not self._seek(index):
+            self._next = -1
+            raise VoxelTrackError(self.path, f"cannot seek to frame {index} exactly; re-encode the video")
         ok, frame = self._cap.read()
         if not ok or frame is None:
             self._next = -1  # position unknown: seek next time
             raise VoxelTrackError(self.path, f"cannot decode frame {index} (the video reports {self.num_frames})")
         self._next = index + 1
         return frame
+
+    def _seek(self, index: int) -> bool:
+        return bool(self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)) and self._cap.get(cv2.CAP_PROP_POS_FRAMES) == index
 
     def close(self) -> None:
         self._cap.release()

@@ -1,0 +1,180 @@
+"""Per-frame work on a real local Dask cluster (2 worker processes, 1 thread each, started here): the same
+tracks as in this process, with detections and with videos; a worker killed mid-run; an unreachable
+scheduler; cancelling; chunk boundaries of a video."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.video_session import GroundTruthFrontEnd, frame_image, write_video_session
+from voxeltrack.demo import write_synthetic_session
+from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError
+from voxeltrack.io.session import load_session
+from voxeltrack.io.video import open_sources
+from voxeltrack.pipeline import run_session
+
+distributed = pytest.importorskip("distributed")
+
+_REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    # The workers are new processes: they import this checkout's code, as the test process does.
+    path = os.environ.get("PYTHONPATH", "")
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO), path) if p)
+    try:
+        with (
+            distributed.LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+            ) as cluster,
+            distributed.Client(cluster) as client,
+        ):
+            yield cluster, client
+    finally:
+        os.environ["PYTHONPATH"] = path
+
+
+@pytest.fixture(scope="module")
+def detections_session(tmp_path_factory) -> Path:
+    return write_synthetic_session(tmp_path_factory.mktemp("det") / "s", num_frames=16, num_people=3, seed=5)
+
+
+@pytest.fixture(scope="module")
+def in_process_tracks(detections_session, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("ref") / "results"
+    return json.loads(run_session(load_session(detections_session), out).joinpath("tracks.json").read_text())
+
+
+def _on(cluster, chunk_frames: int = 4) -> ExecutorConfig:
+    return ExecutorConfig(scheduler=cluster[0].scheduler_address, chunk_frames=chunk_frames)
+
+
+def _assert_same_tracks(a: dict, b: dict) -> None:
+    assert [f["frame"] for f in a["frames"]] == [f["frame"] for f in b["frames"]]
+    for fa, fb in zip(a["frames"], b["frames"], strict=True):
+        assert [p["id"] for p in fa["people"]] == [p["id"] for p in fb["people"]], fa["frame"]
+        for pa, pb in zip(fa["people"], fb["people"], strict=True):
+            np.testing.assert_allclose(pa["joints"], pb["joints"], atol=1e-2)
+            assert pa["score"] == pytest.approx(pb["score"], abs=1e-4)
+
+
+def _run_tracks(session: Path, out: Path, **kwargs) -> dict:
+    path = run_session(load_session(session), out, **kwargs)
+    return json.loads((path / "tracks.json").read_text())
+
+
+def test_cluster_run_on_detections_gives_the_in_process_tracks(
+    cluster, detections_session, in_process_tracks, tmp_path
+):
+    tracks = _run_tracks(detections_session, tmp_path / "r", execution=_on(cluster, chunk_frames=5))
+    assert sum(len(f["people"]) for f in tracks["frames"]) > 0
+    _assert_same_tracks(tracks, in_process_tracks)
+
+
+def test_cluster_run_on_videos_gives_the_in_process_tracks(cluster, tmp_path):
+    session = write_video_session(tmp_path / "video", frames=14)
+    factory = partial(GroundTruthFrontEnd, session / "ground_truth.npy")
+    local = _run_tracks(session, tmp_path / "a", frontend_factory=factory)
+    remote = _run_tracks(session, tmp_path / "b", frontend_factory=factory, execution=_on(cluster, chunk_frames=3))
+    assert sum(len(f["people"]) for f in local["frames"]) >= 14  # the front end's people were found
+    _assert_same_tracks(remote, local)
+
+
+def test_video_chunks_neither_drop_nor_repeat_a_frame(tmp_path):
+    session = write_video_session(tmp_path / "video", frames=40, views=2)
+    sources = {p.stem: p for p in sorted((session / "videos").iterdir())}
+    with open_sources(sources) as views:
+        straight = [images for _, images in views]
+    chunked = []
+    for start in range(0, 40, 7):  # a fresh reader per chunk, as on a worker; boundaries off the key frames
+        with open_sources(sources) as views:
+            chunked += [views.read(i) for i in range(start, min(start + 7, 40))]
+    assert len(chunked) == len(straight) == 40
+    for i, (a, b) in enumerate(zip(straight, chunked, strict=True)):
+        assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)), f"frame {i} differs"
+        assert np.abs(a[0].astype(int) - frame_image(i)).mean() < 10  # and it is frame i
+
+
+def test_an_unreachable_scheduler_is_named_and_previous_results_are_kept(detections_session, tmp_path):
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "tracks.json").write_text("previous")
+    execution = ExecutorConfig(scheduler=address, connect_timeout_s=1.0)
+    with pytest.raises(SchedulerError) as error:
+        run_session(load_session(detections_session), out, execution=execution)
+    message = str(error.value)
+    assert message.startswith(f"{address}: cannot reach the Dask scheduler") and "\n" not in message
+    assert (out / "tracks.json").read_text() == "previous"
+
+
+def test_cancelling_a_run_cancels_its_tasks(cluster, detections_session, tmp_path):
+    _, client = cluster
+    progressed = threading.Event()
+    with pytest.raises(Cancelled):
+        run_session(
+            load_session(detections_session),
+            tmp_path / "r",
+            execution=_on(cluster, chunk_frames=2),
+            progress=lambda *_: progressed.set(),
+            should_stop=progressed.is_set,
+        )
+    assert not (tmp_path / "r").exists()
+
+    def run_tasks(dask_scheduler) -> list[str]:
+        return [str(k) for k in dask_scheduler.tasks if "voxeltrack-" in str(k)]
+
+    deadline = time.monotonic() + 10
+    while client.run_on_scheduler(run_tasks) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert client.run_on_scheduler(run_tasks) == []
+
+
+def test_two_sessions_share_one_cluster(cluster, detections_session, in_process_tracks, tmp_path):
+    results: dict[str, dict] = {}
+
+    def run(name: str) -> None:
+        results[name] = _run_tracks(detections_session, tmp_path / name, execution=_on(cluster, chunk_frames=6))
+
+    threads = [threading.Thread(target=run, args=(n,)) for n in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert set(results) == {"a", "b"}
+    for tracks in results.values():
+        _assert_same_tracks(tracks, in_process_tracks)
+
+
+# Last: the killed worker's replacement would still be starting for a test after it.
+def test_a_worker_killed_mid_run_loses_no_frame(cluster, detections_session, in_process_tracks, tmp_path):
+    _, client = cluster
+    killed: list[int] = []
+
+    def kill_a_busy_worker(stage: str, done: int, total: int) -> None:
+        if killed:
+            return
+        busy = [w for w, keys in client.processing().items() if keys]
+        if busy:
+            pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    tracks = _run_tracks(
+        detections_session, tmp_path / "r", execution=_on(cluster, chunk_frames=3), progress=kill_a_busy_worker
+    )
+    assert killed, "no worker was busy to kill"
+    _assert_same_tracks(tracks, in_process_tracks)
