@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from voxeltrack.io.atomic import write_text
 
@@ -84,15 +84,56 @@ def _worker_alive(pid: int | None) -> bool:
     return b"app.worker" in cmdline
 
 
-class JobRunner:
-    """Starts, watches and cancels runs; one per app."""
+@dataclass(frozen=True)
+class ClusterSettings:
+    """Where runs send their per-frame work (``Settings.run_workers`` and the two after it)."""
 
-    def __init__(self, workspace: Workspace, *, runner: str, on_end: Callable[[str], None] | None = None) -> None:
+    workers: int = 0
+    scheduler: str | None = None
+    chunk_frames: int = 64
+
+
+class JobRunner:
+    """Starts, watches and cancels runs; one per app.
+
+    With ``cluster.workers`` set, the first run starts a local Dask cluster that lives as long as the app,
+    and every run (each session's worker process) is a client of it: runs of several sessions queue on
+    the same workers instead of each starting its own."""
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        *,
+        runner: str,
+        on_end: Callable[[str], None] | None = None,
+        cluster: ClusterSettings | None = None,
+    ) -> None:
         self.workspace = workspace
         self.runner = runner
         self.on_end = on_end  # called with the session's name when a run ended, however it ended
+        self.cluster = cluster or ClusterSettings()
         self._lock = threading.Lock()
         self._procs: dict[str, subprocess.Popen] = {}
+        self._local_cluster: Any = None
+
+    def _cluster_args(self) -> list[str]:
+        """The worker's arguments that send its run to the cluster (called under the lock)."""
+        address = self.cluster.scheduler
+        if self.cluster.workers and address is None:
+            if self._local_cluster is None:
+                from distributed import LocalCluster
+
+                self._local_cluster = LocalCluster(
+                    n_workers=self.cluster.workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    host="127.0.0.1",
+                )
+            address = self._local_cluster.scheduler_address
+        if address is None:
+            return []
+        return ["--scheduler", address, "--chunk-frames", str(self.cluster.chunk_frames)]
 
     def status(self, name: str) -> Job | None:
         return read_job(self.workspace.job_file(name))
@@ -132,8 +173,9 @@ class JobRunner:
             env = dict(os.environ)
             env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO), env.get("PYTHONPATH", "")) if p)
             try:
+                args = ["-m", "app.worker", "--runner", self.runner, *self._cluster_args(), str(session_dir)]
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "app.worker", "--runner", self.runner, str(session_dir)],
+                    [sys.executable, *args],
                     stdout=log,
                     stderr=subprocess.STDOUT,
                     stdin=subprocess.DEVNULL,
@@ -195,7 +237,17 @@ class JobRunner:
         return job
 
     def shutdown(self) -> None:
-        """Stop every run (the server is going away): they end as interrupted and can be rerun."""
+        """Stop every run (the server is going away): they end as interrupted and can be rerun; then the
+        local cluster, if the app started one."""
+        try:
+            self._stop_runs()
+        finally:
+            with self._lock:
+                cluster, self._local_cluster = self._local_cluster, None
+            if cluster is not None:
+                cluster.close()
+
+    def _stop_runs(self) -> None:
         with self._lock:
             procs = dict(self._procs)
         for name, proc in procs.items():

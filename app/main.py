@@ -21,7 +21,7 @@ from .corrections import Corrections
 from .deps import State
 from .errors import AppError
 from .images import FrameImages
-from .jobs import JobRunner
+from .jobs import ClusterSettings, JobRunner
 from .routers import edits, exports, frames, runs, sessions, tracks, viewer
 from .settings import Settings
 from .workspace import Workspace
@@ -37,7 +37,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     state = State(
         settings=settings,
         workspace=workspace,
-        jobs=JobRunner(workspace, runner=settings.runner, on_end=lambda name: state.notify_changed(name)),
+        jobs=JobRunner(
+            workspace,
+            runner=settings.runner,
+            on_end=lambda name: state.notify_changed(name),
+            cluster=ClusterSettings(settings.run_workers, settings.run_scheduler, settings.run_chunk_frames),
+        ),
         corrections=Corrections(workspace),
         frame_images=FrameImages(workspace),
     )

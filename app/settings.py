@@ -30,6 +30,15 @@ class Settings:
     # A client's scene shows at most this many voxels of a frame (the highest ones): the rest is sent as
     # nothing, which keeps scrubbing smooth on big volumes.
     scene_max_voxels: int = 60_000
+    # Where a run's per-frame work goes (``voxeltrack.executor``): ``run_workers`` > 0 starts one local Dask
+    # cluster of that many processes with the app, which every session's run shares (runs queue on it);
+    # ``run_scheduler`` (tcp://HOST:PORT) uses an existing cluster instead; neither runs it in the job's own
+    # process. ``run_chunk_frames``: frames per cluster task.
+    run_workers: int = 0
+    run_scheduler: str | None = None
+    run_chunk_frames: int = 64
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions_dir", Path(self.sessions_dir))
+        if self.run_workers and self.run_scheduler:
+            raise ValueError("give run_workers (a local cluster) or run_scheduler (an existing one), not both")

@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from voxeltrack.errors import VoxelTrackError
+from voxeltrack.executor import ExecutorConfig
 from voxeltrack.io.atomic import fsync_tree, replace_dir, temp_sibling
 
 from .jobs import Job, State, read_job, write_job
@@ -48,7 +49,7 @@ class _Stop:
         return self.signalled or self.orphaned
 
 
-def run(session_dir: Path, runner_spec: str) -> int:
+def run(session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None = None) -> int:
     from voxeltrack.io.session import load_session
 
     job_path = session_dir / JOB_FILE
@@ -75,7 +76,9 @@ def run(session_dir: Path, runner_spec: str) -> int:
     try:
         runner = load_runner(runner_spec)
         session = load_session(session_dir)
-        runner(session, out_dir, progress=progress, should_stop=stop)
+        # Only a run sent to a cluster passes ``execution``: stand-in runners need not know of it.
+        extra = {} if execution is None else {"execution": execution}
+        runner(session, out_dir, progress=progress, should_stop=stop, **extra)
         if stop():
             raise _Stopped
         fsync_tree(out_dir)
@@ -121,9 +124,14 @@ def _one_line(e: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.worker")
     parser.add_argument("--runner", default="voxeltrack.pipeline:run_session")
+    parser.add_argument("--scheduler", default=None, help="the Dask scheduler for the per-frame work")
+    parser.add_argument("--chunk-frames", type=int, default=64)
     parser.add_argument("session", type=Path)
     args = parser.parse_args(argv)
-    return run(args.session.resolve(), args.runner)
+    execution = None
+    if args.scheduler:
+        execution = ExecutorConfig(scheduler=args.scheduler, chunk_frames=args.chunk_frames)
+    return run(args.session.resolve(), args.runner, execution=execution)
 
 
 if __name__ == "__main__":

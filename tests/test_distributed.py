@@ -47,7 +47,9 @@ def cluster():
 
 @pytest.fixture(scope="module")
 def detections_session(tmp_path_factory) -> Path:
-    return write_synthetic_session(tmp_path_factory.mktemp("det") / "s", num_frames=16, num_people=3, seed=5)
+    return write_synthetic_session(
+        tmp_path_factory.mktemp("det") / "s", num_frames=12, num_people=2, num_cameras=3, seed=5
+    )
 
 
 @pytest.fixture(scope="module")
@@ -143,20 +145,28 @@ def test_cancelling_a_run_cancels_its_tasks(cluster, detections_session, tmp_pat
     assert client.run_on_scheduler(run_tasks) == []
 
 
-def test_two_sessions_share_one_cluster(cluster, detections_session, in_process_tracks, tmp_path):
-    results: dict[str, dict] = {}
+def test_the_app_queues_several_sessions_on_one_cluster(cluster, detections_session, in_process_tracks, tmp_path):
+    from tests.app.conftest import make_client, zip_folder
 
-    def run(name: str) -> None:
-        results[name] = _run_tracks(detections_session, tmp_path / name, execution=_on(cluster, chunk_frames=6))
-
-    threads = [threading.Thread(target=run, args=(n,)) for n in ("a", "b")]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=120)
-    assert set(results) == {"a", "b"}
-    for tracks in results.values():
-        _assert_same_tracks(tracks, in_process_tracks)
+    names = ("first", "second")
+    settings = {"runner": "tests.app.runners:pipeline", "run_scheduler": cluster[0].scheduler_address}
+    (tmp_path / "sessions").mkdir()
+    with make_client(tmp_path / "sessions", run_chunk_frames=6, **settings) as client:
+        for name in names:
+            body = zip_folder(detections_session)
+            r = client.post(f"/api/sessions?name={name}", content=body, headers={"content-type": "application/zip"})
+            assert r.status_code == 201, r.text
+        for name in names:
+            assert client.post(f"/api/sessions/{name}/run").status_code == 202
+        for name in names:
+            deadline = time.monotonic() + 120
+            while (job := client.get(f"/api/sessions/{name}/run").json())["state"] in ("queued", "running"):
+                assert time.monotonic() < deadline, job
+                time.sleep(0.2)
+            assert job["state"] == "done" and job["done"] == job["total"] == 12, job
+            _assert_same_tracks(client.get(f"/api/sessions/{name}/exports/tracks.json").json(), in_process_tracks)
+            meta = json.loads((tmp_path / "sessions" / name / "results" / "meta.json").read_text())
+            assert meta["config"]["execution"]["where"] == cluster[0].scheduler_address
 
 
 # Last: the killed worker's replacement would still be starting for a test after it.

@@ -34,7 +34,7 @@ def broken(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
     raise VoxelTrackError(session.root / "detections" / "0.json", "frame 2: 'people' must be a list")
 
 
-def pipeline(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+def pipeline(session, out_dir: Path, *, progress=None, should_stop=None, execution=None) -> Path:
     """The real pipeline, with the weights named by VOXELTRACK_TEST_WEIGHTS (where the shipped ones are not
     there yet, the tests make untrained ones: the run's machinery is what they test)."""
     import os
@@ -43,4 +43,4 @@ def pipeline(session, out_dir: Path, *, progress=None, should_stop=None) -> Path
 
     weights = os.environ.get("VOXELTRACK_TEST_WEIGHTS")
     config = PipelineConfig(weights=Path(weights) if weights else None)
-    return run_session(session, out_dir, config=config, progress=progress, should_stop=should_stop)
+    return run_session(session, out_dir, config=config, progress=progress, should_stop=should_stop, execution=execution)
