@@ -158,6 +158,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench_synthetic import main as synthetic_main
 
         synthetic_main()
+    if args.what == "dask":  # not in "all": it starts clusters and takes minutes
+        from .bench_distributed import main as dask_main
+
+        dask_main(["--frames", str(args.frames)] if args.frames != 30 else [])
     if args.what in ("app", "all"):
         from app.bench import main as app_main
 
@@ -255,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmark tables")
     b.add_argument(
         "what",
-        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
+        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "dask", "all"),
         nargs="?",
         default="3d",
     )
