@@ -69,7 +69,8 @@ def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
             stages["heatmaps"] += t1 - t0
             if item is None:
                 break
-            rig = rig or estimator.rig(session.cameras, session.space, tuple(item.heatmaps.shape[:-3:-1]))
+            size = (item.heatmaps.shape[-1], item.heatmaps.shape[-2])
+            rig = rig or estimator.rig(session.cameras, session.space, size)
             est = estimate_frame(estimator, rig, item, cfg)
             t2 = time.perf_counter()
             record = track_frame(tracker, est, cfg)
