@@ -18,7 +18,7 @@ import pytest
 
 from tests.video_session import GroundTruthFrontEnd, frame_image, write_video_session
 from voxeltrack.demo import write_synthetic_session
-from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError
+from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError, open_executor
 from voxeltrack.io.session import load_session
 from voxeltrack.io.video import open_sources
 from voxeltrack.pipeline import run_session
@@ -188,3 +188,19 @@ def test_a_worker_killed_mid_run_loses_no_frame(cluster, detections_session, in_
     )
     assert killed, "no worker was busy to kill"
     _assert_same_tracks(tracks, in_process_tracks)
+
+
+def test_the_app_starts_one_local_cluster_for_its_runs_and_stops_it(tmp_path):
+    from app.jobs import ClusterSettings, JobRunner
+    from app.workspace import Workspace
+
+    (tmp_path / "sessions").mkdir()
+    jobs = JobRunner(Workspace(tmp_path / "sessions"), runner="x:y", cluster=ClusterSettings(workers=1, chunk_frames=7))
+    args = jobs._cluster_args()
+    assert args[0] == "--scheduler" and args[2:] == ["--chunk-frames", "7"]
+    assert jobs._cluster_args() == args  # the same cluster for the next run
+    with distributed.Client(args[1], timeout=10) as client:
+        assert len(client.nthreads()) == 1
+    jobs.shutdown()
+    with pytest.raises(SchedulerError), open_executor(ExecutorConfig(scheduler=args[1], connect_timeout_s=1.0)):
+        pass  # gone with the app
