@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -129,6 +130,7 @@ class JobRunner:
                     processes=True,
                     dashboard_address=None,
                     host="127.0.0.1",
+                    silence_logs=logging.ERROR,
                 )
             address = self._local_cluster.scheduler_address
         if address is None:

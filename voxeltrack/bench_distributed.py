@@ -20,6 +20,7 @@ than 2x here; docs/distributed.md has the scaling model for more machines.
 from __future__ import annotations
 
 import argparse
+import logging
 import pickle
 import statistics
 import tempfile
@@ -149,7 +150,12 @@ def main(argv: list[str] | None = None) -> None:
         for workers in (1, 2):
             with (
                 LocalCluster(
-                    n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    host="127.0.0.1",
+                    silence_logs=logging.ERROR,
                 ) as cluster,
                 Client(cluster) as client,
             ):

@@ -13,6 +13,7 @@ chunks). A run that stops early (cancelled, a failure, the caller gave up) cance
 from __future__ import annotations
 
 import contextlib
+import logging
 import uuid
 from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
@@ -202,6 +203,7 @@ def open_executor(config: ExecutorConfig) -> Iterator[Executor]:
             processes=True,
             dashboard_address=None,
             host="127.0.0.1",
+            silence_logs=logging.ERROR,  # its shutdown chatter is not the run's news
         ) as cluster,
         Client(cluster) as client,
     ):
