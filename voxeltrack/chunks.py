@@ -138,7 +138,7 @@ def iter_chunk(task: ChunkTask, state: WorkerState) -> Iterator[FrameEstimate]:
         yield estimate_frame(state.estimator, rig, item, task.job.config)
 
 
-def local_state(job: ChunkJob, config: PipelineConfig, frontend: FrontEnd | None) -> WorkerState:
+def local_state(config: PipelineConfig, frontend: FrontEnd | None) -> WorkerState:
     """A state for a run in this process, with the caller's front end."""
     return WorkerState(load_estimator(config), frontend)
 

@@ -5,6 +5,10 @@ front end from images/videos), hands them to ``estimate.PoseEstimator``, reasons
 samples and fuses appearance where the front end gives feature maps, links poses with ``tracking.Tracker``,
 and streams one ``FrameRecord`` per frame into a ``ResultsWriter`` that publishes DIR/tracks.json and the
 store atomically at the end (a killed or cancelled run leaves the previous results as they were).
+
+Two parts: ``estimate_frame`` (heatmaps -> ``FrameEstimate``: poses, peaks, voxels, occlusion, appearance)
+depends on its frame alone and runs wherever ``executor.py`` puts it, in chunks of frames (``chunks.py``);
+``track_frame`` links the estimates in frame order, here, once over the run.
 """
 
 from __future__ import annotations
@@ -193,7 +197,7 @@ def run_session(
         batches: Generator[Iterable[FrameEstimate], None, None]
         if executor.in_process:
             # One chunk, decoded and estimated lazily: progress and cancelling stay per frame.
-            state = local_state(job, cfg, frontend or (factory() if session.detections is None else None))
+            state = local_state(cfg, frontend or (factory() if session.detections is None else None))
             tasks = chunk_tasks(job, session, total or 1)
             batches = executor.map_ordered(lambda task: iter_chunk(task, state), tasks, should_stop=should_stop)
         else:
