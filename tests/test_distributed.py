@@ -204,3 +204,20 @@ def test_the_app_starts_one_local_cluster_for_its_runs_and_stops_it(tmp_path):
     jobs.shutdown()
     with pytest.raises(SchedulerError), open_executor(ExecutorConfig(scheduler=args[1], connect_timeout_s=1.0)):
         pass  # gone with the app
+
+
+def test_run_command_takes_the_cluster_options_and_refuses_bad_ones(capsys):
+    from voxeltrack.cli import build_parser
+
+    args = build_parser().parse_args(["run", "S", "--workers", "2", "--chunk-frames", "16"])
+    assert (args.workers, args.scheduler, args.chunk_frames) == (2, None, 16)
+    args = build_parser().parse_args(["run", "S", "--scheduler", "tcp://10.0.0.1:8786"])
+    assert (args.workers, args.scheduler, args.chunk_frames) == (0, "tcp://10.0.0.1:8786", 64)
+    for bad, said in (
+        (["--chunk-frames", "0"], "--chunk-frames: must be at least 1"),
+        (["--workers", "-1"], "--workers: must be at least 0"),
+        (["--workers", "2", "--scheduler", "tcp://a:1"], "not allowed with argument --workers"),
+    ):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["run", "S", *bad])
+        assert said in capsys.readouterr().err

@@ -226,6 +226,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(least: int):
+    """An argparse type: an integer of at least ``least`` (argparse then names the option in its error)."""
+
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {value}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="voxeltrack", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -236,9 +248,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
     r.add_argument("--threads", type=int, default=2, help="torch threads when run in this process")
     where = r.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=0, help="per-frame work on a local Dask cluster of N processes")
+    where.add_argument(
+        "--workers", type=_count(0), default=0, help="per-frame work on a local Dask cluster of N processes"
+    )
     where.add_argument("--scheduler", default=None, help="per-frame work on an existing Dask cluster (tcp://HOST:PORT)")
-    r.add_argument("--chunk-frames", type=int, default=64, help="frames per cluster task (default 64)")
+    r.add_argument("--chunk-frames", type=_count(1), default=64, help="frames per cluster task (default 64)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("export", help="export (corrected) tracks")
