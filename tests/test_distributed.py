@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from tests.video_session import GroundTruthFrontEnd, frame_image, write_video_session
+from voxeltrack.chunks import states_built
 from voxeltrack.demo import write_synthetic_session
 from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError, open_executor
 from voxeltrack.io.session import load_session
@@ -79,9 +80,12 @@ def _run_tracks(session: Path, out: Path, **kwargs) -> dict:
 def test_cluster_run_on_detections_gives_the_in_process_tracks(
     cluster, detections_session, in_process_tracks, tmp_path
 ):
-    tracks = _run_tracks(detections_session, tmp_path / "r", execution=_on(cluster, chunk_frames=5))
+    tracks = _run_tracks(detections_session, tmp_path / "r", execution=_on(cluster, chunk_frames=2))
     assert sum(len(f["people"]) for f in tracks["frames"]) > 0
     _assert_same_tracks(tracks, in_process_tracks)
+    # 6 chunks, and each worker built its state (weights, front end) at most once for the run.
+    built = cluster[1].run(states_built)
+    assert sum(sum(b.values()) for b in built.values()) <= 2 and all(v == 1 for b in built.values() for v in b.values())
 
 
 def test_cluster_run_on_videos_gives_the_in_process_tracks(cluster, tmp_path):

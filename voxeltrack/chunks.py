@@ -144,6 +144,12 @@ def local_state(config: PipelineConfig, frontend: FrontEnd | None) -> WorkerStat
 
 
 _STATES: OrderedDict[str, WorkerState] = OrderedDict()
+_BUILT: dict[str, int] = {}  # job key -> states built for it in this process (1, unless dropped and rebuilt)
+
+
+def states_built() -> dict[str, int]:
+    """Job key -> how many times this process built its state (weights loaded, front end made)."""
+    return dict(_BUILT)
 
 
 def worker_state(job: ChunkJob) -> WorkerState:
@@ -154,6 +160,7 @@ def worker_state(job: ChunkJob) -> WorkerState:
         frontend = job.frontend_factory() if job.frontend_factory is not None else None
         state = WorkerState(load_estimator(job.config), frontend)
         _STATES[job.key] = state
+        _BUILT[job.key] = _BUILT.get(job.key, 0) + 1
         while len(_STATES) > _KEEP_JOBS:
             _STATES.popitem(last=False)
     _STATES.move_to_end(job.key)
