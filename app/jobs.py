@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import logging
 import os
 import signal
 import subprocess
@@ -122,16 +121,9 @@ class JobRunner:
         address = self.cluster.scheduler
         if self.cluster.workers and address is None:
             if self._local_cluster is None:
-                from distributed import LocalCluster
+                from voxeltrack.executor import local_cluster
 
-                self._local_cluster = LocalCluster(
-                    n_workers=self.cluster.workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    host="127.0.0.1",
-                    silence_logs=logging.ERROR,
-                )
+                self._local_cluster = local_cluster(self.cluster.workers)
             address = self._local_cluster.scheduler_address
         if address is None:
             return []

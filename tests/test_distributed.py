@@ -19,7 +19,7 @@ import pytest
 from tests.video_session import GroundTruthFrontEnd, frame_image, write_video_session
 from voxeltrack.chunks import states_built
 from voxeltrack.demo import write_synthetic_session
-from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError, open_executor
+from voxeltrack.executor import Cancelled, ExecutorConfig, SchedulerError, local_cluster, open_executor
 from voxeltrack.io.session import load_session
 from voxeltrack.io.video import open_sources
 from voxeltrack.pipeline import run_session
@@ -36,9 +36,7 @@ def cluster():
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO), path) if p)
     try:
         with (
-            distributed.LocalCluster(
-                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
-            ) as cluster,
+            local_cluster(2, threads_per_worker=1) as cluster,
             distributed.Client(cluster) as client,
         ):
             yield cluster, client

@@ -20,7 +20,6 @@ than 2x here; docs/distributed.md has the scaling model for more machines.
 from __future__ import annotations
 
 import argparse
-import logging
 import pickle
 import statistics
 import tempfile
@@ -31,7 +30,7 @@ from pathlib import Path
 import torch
 
 from .chunks import ChunkResult, chunk_tasks, estimate_chunk, job_of, worker_state
-from .executor import DaskExecutor
+from .executor import DaskExecutor, local_cluster
 from .io.results import ResultsWriter, RunMeta
 from .io.session import Session, load_session
 from .pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, root_space_of, track_frame
@@ -88,8 +87,8 @@ def on_cluster(client, session: Session, out: Path, cfg: PipelineConfig, chunk_f
     job = job_of(session, cfg, default_frontend, threads=1)
     t0 = time.perf_counter()
     client.run(_warm, job)  # every worker loads the weights once
+    client.run(estimate_chunk, chunk_tasks(job, session, 1)[0])  # ... and builds its rig tables
     tasks = chunk_tasks(job, session, chunk_frames)
-    client.run(estimate_chunk, tasks[0])  # ... and builds its rig tables
     warm = time.perf_counter() - t0
     workers = len(client.nthreads())
     tracker = Tracker(cfg.tracker)
@@ -132,7 +131,7 @@ def round_trip_ms(client, result: ChunkResult, repeats: int = 20) -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from .demo import write_synthetic_session
 
@@ -148,17 +147,7 @@ def main(argv: list[str] | None = None) -> None:
         warm: dict[str, float] = {}
         trips: dict[int, tuple[float, float]] = {}
         for workers in (1, 2):
-            with (
-                LocalCluster(
-                    n_workers=workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    host="127.0.0.1",
-                    silence_logs=logging.ERROR,
-                ) as cluster,
-                Client(cluster) as client,
-            ):
+            with local_cluster(workers) as cluster, Client(cluster) as client:
                 for k in args.chunk_frames if workers == 2 else args.chunk_frames[-1:]:
                     row, warm[f"{workers}-{k}"] = on_cluster(client, session, Path(tmp) / f"w{workers}-{k}", cfg, k)
                     rows.append(row)

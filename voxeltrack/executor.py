@@ -185,7 +185,7 @@ def open_executor(config: ExecutorConfig) -> Iterator[Executor]:
     if config.in_process:
         yield InProcess()
         return
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if config.scheduler:
         try:
@@ -196,15 +196,21 @@ def open_executor(config: ExecutorConfig) -> Iterator[Executor]:
         with client:
             yield DaskExecutor(client)
         return
-    with (
-        LocalCluster(
-            n_workers=config.workers,
-            threads_per_worker=config.threads_per_worker,
-            processes=True,
-            dashboard_address=None,
-            host="127.0.0.1",
-            silence_logs=logging.ERROR,  # its shutdown chatter is not the run's news
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    with local_cluster(config.workers, config.threads_per_worker) as cluster, Client(cluster) as client:
         yield DaskExecutor(client)
+
+
+def local_cluster(workers: int, threads_per_worker: int = 1) -> Any:
+    """A ``distributed.LocalCluster`` of ``workers`` processes on this machine, listening on loopback only."""
+    from distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=threads_per_worker,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        # No dashboard, but the scheduler's HTTP endpoints on a free port: its default one may be taken.
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        silence_logs=logging.ERROR,  # the nanny's shutdown chatter is not a run's news
+    )
