@@ -143,7 +143,7 @@ class DaskExecutor:
         should_stop: Callable[[], bool] | None = None,
         name: str = "",
     ) -> Generator[R, None, None]:
-        from distributed import wait
+        from distributed import KilledWorker, wait
 
         run = f"voxeltrack-{name or 'run'}-{uuid.uuid4().hex[:8]}"
         pending: dict[int, Any] = {}  # task position -> future
@@ -167,7 +167,13 @@ class DaskExecutor:
                         continue
                     for i in [i for i, f in pending.items() if f in finished]:
                         future = pending.pop(i)
-                        done[i] = future.result()  # re-raises a task's error here
+                        try:
+                            done[i] = future.result()  # re-raises a task's error here
+                        except KilledWorker as e:  # the scheduler gave up on it: it took down worker after worker
+                            address = str(self.client.scheduler.address)
+                            raise SchedulerError(
+                                address, f"task {i} of {name or 'the run'} lost its workers ({e})"
+                            ) from e
                         future.release()
                 result = done.pop(following)
                 following += 1
