@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             t = time.perf_counter()
-            page.goto(base + "/")
+            page.goto(f"{base}/?token={settings.token}")
             page.wait_for_selector("body[data-ready='1']")
             page_ready = time.perf_counter() - t
             t = time.perf_counter()
@@ -131,7 +131,9 @@ def main(argv: list[str] | None = None) -> int:
             api_ms = []
             for f in frames[:20]:
                 t = time.perf_counter()
-                with urllib.request.urlopen(f"{base}/api/sessions/bench/frames/{f}?voxels=2000") as r:
+                with urllib.request.urlopen(
+                    f"{base}/api/sessions/bench/frames/{f}?voxels=2000&token={settings.token}"
+                ) as r:
                     r.read()
                 api_ms.append((time.perf_counter() - t) * 1000)
             browser.close()

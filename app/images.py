@@ -80,6 +80,9 @@ class FrameImages:
 
     def _read(self, name: str, camera: str, frame: int) -> np.ndarray:
         session = self.workspace.session(name)
+        if not 0 <= frame < session.num_frames:
+            # A video seeks to its nearest frame (frame 0 for -1), so the range is checked here, not by it.
+            raise NotFound(f"session {name!r} has no frame {frame} (frames 0 to {session.num_frames - 1})")
         files = session.images.get(camera)
         if files:
             if not 0 <= frame < len(files):

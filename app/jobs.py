@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -30,7 +31,7 @@ from typing import Literal
 from voxeltrack.io.atomic import write_text
 
 from .errors import Conflict, NotFound
-from .workspace import Workspace
+from .workspace import RESULTS, Workspace
 
 State = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
 ACTIVE: tuple[str, ...] = ("queued", "running")
@@ -38,6 +39,7 @@ TERMINAL: tuple[str, ...] = ("done", "failed", "cancelled", "interrupted")
 # Seconds a worker gets to stop after SIGTERM before it is killed.
 CANCEL_GRACE_S = 5.0
 LOG_FILE = ".job.log"
+_INTERRUPTED = "the server stopped during the run"
 _REPO = Path(__file__).resolve().parents[1]
 
 
@@ -84,6 +86,32 @@ def _worker_alive(pid: int | None) -> bool:
     return b"app.worker" in cmdline
 
 
+def remove_stale_runs(session_dir: Path) -> list[str]:
+    """Remove the run folders of workers that died without cleaning up (killed, a crash, a power cut).
+
+    A worker runs into ``.results.run-<pid>-<hex>`` and the results writer stages inside a sibling of that,
+    ``..results.run-<pid>-<hex>.tmp-<pid>-<hex>``; a worker killed hard leaves both. One whose pid is not a
+    running worker is stale. Returns the names removed.
+    """
+    removed = []
+    prefixes = (f".{RESULTS}.run-", f"..{RESULTS}.run-")
+    with contextlib.suppress(FileNotFoundError):
+        for entry in session_dir.iterdir():
+            prefix = next((p for p in prefixes if entry.name.startswith(p)), None)
+            if prefix is None:
+                continue
+            pid = entry.name[len(prefix) :].split("-", 1)[0]
+            if pid.isdigit() and (int(pid) == os.getpid() or _worker_alive(int(pid))):
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    entry.unlink()
+            removed.append(entry.name)
+    return removed
+
+
 class JobRunner:
     """Starts, watches and cancels runs; one per app."""
 
@@ -93,6 +121,9 @@ class JobRunner:
         self.on_end = on_end  # called with the session's name when a run ended, however it ended
         self._lock = threading.Lock()
         self._procs: dict[str, subprocess.Popen] = {}
+        # How the server asked a run to end ("cancelled" or "interrupted"), so that a worker that died of the
+        # signal before it could say so itself (still starting up) ends that way, not as "failed".
+        self._ending: dict[str, State] = {}
 
     def status(self, name: str) -> Job | None:
         return read_job(self.workspace.job_file(name))
@@ -106,15 +137,19 @@ class JobRunner:
         for name in self.workspace.names():
             path = self.workspace.job_file(name)
             job = read_job(path)
-            if job is None or not job.active or name in self._procs:
+            if name in self._procs:
+                continue
+            if job is None or not job.active:
+                remove_stale_runs(path.parent)
                 continue
             if _worker_alive(job.pid):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(job.pid, signal.SIGTERM)  # type: ignore[arg-type]
             write_job(
                 path,
-                replace(job, state="interrupted", finished=time.time(), error="the server stopped during the run"),
+                replace(job, state="interrupted", finished=time.time(), error=_INTERRUPTED),
             )
+            remove_stale_runs(path.parent)  # a worker still alive (just signalled) cleans up its own
             found.append(name)
         return found
 
@@ -154,22 +189,23 @@ class JobRunner:
         code = proc.wait()
         with self._lock:
             self._procs.pop(name, None)
-        self.workspace.forget(name)
-        try:
-            path = self.workspace.job_file(name)
-        except NotFound:  # the session was deleted during the run
-            return
-        job = read_job(path)
-        if job is not None and job.active:
-            write_job(
-                path,
-                replace(
-                    job,
-                    state="failed",
-                    finished=time.time(),
-                    error=_last_line(path.parent / LOG_FILE) or f"the run stopped with exit code {code}",
-                ),
-            )
+            asked = self._ending.pop(name, None)
+            self.workspace.forget(name)
+            try:
+                path = self.workspace.job_file(name)
+            except NotFound:  # the session was deleted during the run
+                return
+            job = read_job(path)
+            if job is not None and job.active:
+                if asked == "cancelled":
+                    job = replace(job, state="cancelled", finished=time.time(), error=None)
+                elif asked == "interrupted":
+                    job = replace(job, state="interrupted", finished=time.time(), error=_INTERRUPTED)
+                else:
+                    error = _last_line(path.parent / LOG_FILE) or f"the run stopped with exit code {code}"
+                    error = self.workspace.public(error)
+                    job = replace(job, state="failed", finished=time.time(), error=error)
+                write_job(path, job)
         if self.on_end is not None:
             self.on_end(name)
 
@@ -178,9 +214,10 @@ class JobRunner:
         path = self.workspace.job_file(name)
         with self._lock:
             proc = self._procs.get(name)
-        job = read_job(path)
-        if proc is None or job is None or not job.active:
-            raise Conflict(f"session {name!r} has no run in progress")
+            job = read_job(path)
+            if proc is None or job is None or not job.active:
+                raise Conflict(f"session {name!r} has no run in progress")
+            self._ending[name] = "cancelled"
         with contextlib.suppress(ProcessLookupError):
             proc.send_signal(signal.SIGTERM)
         try:
@@ -188,16 +225,18 @@ class JobRunner:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-        job = read_job(path) or job
-        if job.state != "cancelled":
-            job = replace(job, state="cancelled", finished=time.time(), error=None)
-            write_job(path, job)
+        with self._lock:
+            job = read_job(path) or job
+            if job.active:  # the watcher has not written it yet; a run that finished first stays finished
+                job = replace(job, state="cancelled", finished=time.time(), error=None)
+                write_job(path, job)
         return job
 
     def shutdown(self) -> None:
         """Stop every run (the server is going away): they end as interrupted and can be rerun."""
         with self._lock:
             procs = dict(self._procs)
+            self._ending.update({name: "interrupted" for name in procs})
         for name, proc in procs.items():
             with contextlib.suppress(ProcessLookupError):
                 proc.send_signal(signal.SIGTERM)
@@ -216,7 +255,7 @@ class JobRunner:
                             job,
                             state="interrupted",
                             finished=time.time(),
-                            error="the server stopped during the run",
+                            error=_INTERRUPTED,
                         ),
                     )
 

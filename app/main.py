@@ -23,6 +23,8 @@ from .errors import AppError
 from .images import FrameImages
 from .jobs import JobRunner
 from .routers import edits, exports, frames, runs, sessions, tracks, viewer
+from .schemas import ValidationProblem
+from .security import Guard, GuardMiddleware
 from .settings import Settings
 from .workspace import Workspace
 
@@ -33,6 +35,7 @@ log = logging.getLogger("voxeltrack.app")
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A fresh app over ``settings.sessions_dir``; the 3D scene starts with it when ``viser_port`` is set."""
     settings = settings or Settings()
+    guard = Guard(token=settings.token, allowed_hosts=settings.allowed_hosts)
     workspace = Workspace(settings.sessions_dir)
     state = State(
         settings=settings,
@@ -50,7 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.viser_port is not None:
             from .scene import SceneServer
 
-            state.scene = SceneServer(state, host=settings.host, port=settings.viser_port)
+            state.scene = SceneServer(state, host=settings.host, port=settings.viser_port, guard=guard)
             state.listeners.append(state.scene.session_changed)
         try:
             yield
@@ -70,11 +73,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
+        return JSONResponse({"detail": workspace.public(str(exc))}, status_code=exc.status)
 
     @app.exception_handler(VoxelTrackError)
     async def _bad_input(request: Request, exc: VoxelTrackError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=422)
+        return JSONResponse({"detail": workspace.public(" ".join(str(exc).split()))}, status_code=422)
 
     @app.exception_handler(EditError)
     async def _bad_edit(request: Request, exc: EditError) -> JSONResponse:
@@ -82,11 +85,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def _bad_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        # One line, like every other refusal; the structured errors follow for programs.
-        first = exc.errors()[0] if exc.errors() else {}
-        where = ".".join(str(p) for p in first.get("loc", ()) if p != "body")
-        line = f"{where}: {first.get('msg', 'invalid request')}" if where else first.get("msg", "invalid request")
-        return JSONResponse({"detail": line, "errors": exc.errors()}, status_code=422)
+        # One line, like every other refusal; the structured errors follow for programs, without the input
+        # (which may be bytes that JSON cannot hold, or a large body).
+        errors = [
+            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+            for e in exc.errors()
+        ]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        where = ".".join(p for p in first["loc"] if p != "body")
+        line = " ".join(f"{where}: {first['msg']}".split()) if where else str(first["msg"])
+        return JSONResponse({"detail": line, "errors": errors}, status_code=422)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        # A bug, not the client's fault: logged in full here, one line without server paths to the client.
+        log.exception("%s %s failed", request.method, request.url.path)
+        return JSONResponse({"detail": f"internal error ({type(exc).__name__}); see the server's log"}, 500)
 
     for module in (sessions, runs, frames, tracks, edits, exports, viewer):
         app.include_router(module.router)
@@ -100,7 +114,35 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return HTMLResponse("ok")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    # Outermost, so that every route, present or added later, is behind it.
+    app.add_middleware(GuardMiddleware, guard=guard)
+    _document_refusals(app)
     return app
+
+
+def _document_refusals(app: FastAPI) -> None:
+    """The OpenAPI schema with the 422 the app really sends (a one-line ``detail``), not FastAPI's default."""
+    from fastapi.openapi.utils import get_openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+            ref = {"$ref": "#/components/schemas/ValidationProblem"}
+            for item in schema.get("paths", {}).values():
+                for op in item.values():
+                    refusal = op.get("responses", {}).get("422")
+                    if refusal is not None:
+                        refusal["content"] = {"application/json": {"schema": ref}}
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            problem = ValidationProblem.model_json_schema(ref_template="#/components/schemas/{model}")
+            components.update(problem.pop("$defs", {}))
+            components["ValidationProblem"] = problem
+            components.pop("HTTPValidationError", None)
+            components.pop("ValidationError", None)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 @contextlib.contextmanager
@@ -134,13 +176,15 @@ def serve(
     *,
     viser_port: int | None = 8080,
     max_upload_bytes: int | None = None,
+    allow_hosts: tuple[str, ...] = (),
 ) -> None:
     """Run the app (uvicorn) and its 3D scene (viser) until interrupted."""
     import uvicorn
 
     settings = Settings(sessions_dir=Path(sessions_dir), host=host, port=port, viser_port=viser_port)
+    settings = dataclasses.replace(settings, allowed_hosts=settings.allowed_hosts + tuple(allow_hosts))
     if max_upload_bytes is not None:
         settings = dataclasses.replace(settings, max_upload_bytes=max_upload_bytes)
     app = create_app(settings)
-    print(f"VoxelTrack: http://{host}:{port}/  (sessions in {Path(sessions_dir).resolve()})")
+    print(f"VoxelTrack: {settings.url}  (sessions in {Path(sessions_dir).resolve()})", flush=True)
     uvicorn.run(app, host=host, port=port, log_level="info")

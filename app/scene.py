@@ -21,8 +21,10 @@ import time
 import viser
 
 from .errors import AppError
+from .scene_guard import guarded_viser_server
 from .scene_panel import ClientScene
 from .schemas import ViewerClientOut
+from .security import Guard
 
 log = logging.getLogger("voxeltrack.scene")
 
@@ -30,9 +32,11 @@ log = logging.getLogger("voxeltrack.scene")
 class SceneServer:
     """The viser server and the per-client views. ``port`` is the port viser really got."""
 
-    def __init__(self, state, *, host: str, port: int) -> None:
+    def __init__(self, state, *, host: str, port: int, guard: Guard) -> None:
         self.state = state
-        self.server = viser.ViserServer(host=host, port=port, label="VoxelTrack", verbose=False)
+        self.server = guarded_viser_server(
+            guard, host=host, port=port, app_port=state.settings.port, label="VoxelTrack", verbose=False
+        )
         # viser silently moves on to the next free port when this one is taken: use the one it got.
         self.port = self.server.get_port()
         self.server.gui.configure_theme(show_share_button=False, control_width="medium", show_logo=False)

@@ -8,13 +8,27 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
+
+from voxeltrack.edits import MAX_FRAME, MAX_TRACK_ID
 
 
 class Problem(BaseModel):
     """Every refusal: one line that says what is wrong."""
 
     detail: str
+
+
+class FieldProblem(BaseModel):
+    loc: list[str] = Field(description="where: 'body', 'query' or 'path', then the field")
+    msg: str
+    type: str
+
+
+class ValidationProblem(Problem):
+    """A request that does not match the schema: the first problem as one line, then each one."""
+
+    errors: list[FieldProblem] = []
 
 
 class JobOut(BaseModel):
@@ -61,6 +75,10 @@ class SessionDetail(SessionSummary):
     camera_params: list[CameraOut] = []
     space: SpaceOut | None = None
     has_images: bool = Field(default=False, description="whether views have images or videos to show")
+    calibration_format: str | None = Field(
+        default=None,
+        description="the calibration format found: voxelpose, panoptic, 4d-association, opencv, toml, qualisys",
+    )
 
 
 class PersonView(BaseModel):
@@ -111,40 +129,52 @@ class TrackOut(BaseModel):
     mean_score: float
 
 
-class RelabelIn(BaseModel):
+# Bounds of the ids and frames an edit names (voxeltrack.edits enforces the same): a number out of range is
+# a 422 here, never an int64 that wraps.
+TrackId = Annotated[int, Field(ge=-MAX_TRACK_ID, le=MAX_TRACK_ID, description="an existing track's id")]
+NewId = Annotated[int, Field(ge=0, le=MAX_TRACK_ID)]
+FrameNo = Annotated[int, Field(ge=-MAX_FRAME, le=MAX_FRAME)]
+
+
+class _EditModel(BaseModel):
+    # A misspelt field must be an error: silently dropping "from" would turn a partial delete into a whole one.
+    model_config = ConfigDict(extra="forbid")
+
+
+class RelabelIn(_EditModel):
     op: Literal["relabel"]
-    track_id: int
-    new_id: int = Field(ge=0)
-    from_frame: int | None = None
-    to_frame: int | None = None
+    track_id: TrackId
+    new_id: NewId
+    from_frame: FrameNo | None = None
+    to_frame: FrameNo | None = None
 
 
-class SwapIn(BaseModel):
+class SwapIn(_EditModel):
     op: Literal["swap"]
-    id_a: int
-    id_b: int
-    from_frame: int | None = None
-    to_frame: int | None = None
+    id_a: NewId
+    id_b: NewId
+    from_frame: FrameNo | None = None
+    to_frame: FrameNo | None = None
 
 
-class MergeIn(BaseModel):
+class MergeIn(_EditModel):
     op: Literal["merge"]
-    keep_id: int
-    other_id: int
+    keep_id: NewId
+    other_id: TrackId
 
 
-class SplitIn(BaseModel):
+class SplitIn(_EditModel):
     op: Literal["split"]
-    track_id: int
-    at_frame: int
-    new_id: int | None = None
+    track_id: TrackId
+    at_frame: FrameNo
+    new_id: NewId | None = None
 
 
-class DeleteIn(BaseModel):
+class DeleteIn(_EditModel):
     op: Literal["delete"]
-    track_id: int
-    from_frame: int | None = None
-    to_frame: int | None = None
+    track_id: TrackId
+    from_frame: FrameNo | None = None
+    to_frame: FrameNo | None = None
 
 
 EditIn = Annotated[RelabelIn | SwapIn | MergeIn | SplitIn | DeleteIn, Field(discriminator="op")]

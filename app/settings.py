@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from .security import LOCAL_HOSTS, TOKEN_ENV, new_token
+
+
+def _default_token() -> str:
+    return os.environ.get(TOKEN_ENV) or new_token()
 
 
 @dataclass(frozen=True)
@@ -24,6 +31,16 @@ class Settings:
     max_upload_bytes: int = 2 * 1024**3  # one request's body
     max_unpacked_bytes: int = 8 * 1024**3  # an archive's content once unpacked: stops zip bombs
     max_upload_files: int = 20_000  # members of an archive, or parts of a multipart upload
+    # What all sessions together may take on disk: an upload that would pass it is refused (413).
+    max_sessions_bytes: int = 64 * 1024**3
+    # What an uploaded session may ask for: the frames its detections name, and its capture space (mm).
+    max_frames: int = 1_000_000
+    max_space_mm: float = 100_000.0
+    # Every API call and the viewer's websocket need this token (security.py): VOXELTRACK_TOKEN, else a
+    # fresh one per start. Requests must name one of ``allowed_hosts`` in their Host header; the bind
+    # address is allowed as well.
+    token: str = field(default_factory=_default_token)
+    allowed_hosts: tuple[str, ...] = LOCAL_HOSTS
     # The function a run calls, "module:function" with run_session's signature. Configurable so a test can
     # run a deliberately slow stand-in to exercise cancelling; the server always runs the real pipeline.
     runner: str = "voxeltrack.pipeline:run_session"
@@ -33,3 +50,16 @@ class Settings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions_dir", Path(self.sessions_dir))
+        if not self.token:
+            raise ValueError(f"the app's token must not be empty (set {TOKEN_ENV} to a secret, or leave it unset)")
+        hosts = tuple(h.lower() for h in self.allowed_hosts)
+        if self.host not in ("0.0.0.0", "::", "") and self.host.lower() not in hosts:
+            hosts += (self.host.lower(),)
+        object.__setattr__(self, "allowed_hosts", hosts)
+
+    @property
+    def url(self) -> str:
+        """Where a browser opens the app, token included."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{self.port}/?token={self.token}"

@@ -20,7 +20,10 @@ from typing import IO
 
 from .errors import AppError
 
-SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+SESSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")  # whole name: fullmatch (``$`` allows "\n")
+# What the app writes into a session folder itself (workspace.py): an upload that brings its own would be
+# trusted as if the app had written it (a job "running" for ever, results and a journal nobody checked).
+APP_FILES = (".job.json", ".job.log", "results", "edits.jsonl", "edits-archive")
 # Archive litter that is not part of a session.
 _IGNORED_PARTS = {"__MACOSX", ".DS_Store", "Thumbs.db"}
 _CHUNK = 1 << 20
@@ -36,11 +39,48 @@ class Limits:
 
     max_unpacked_bytes: int
     max_files: int
+    # What is left of the sessions folder's quota (Settings.max_sessions_bytes); None: no quota.
+    quota_left_bytes: int | None = None
+
+
+@dataclass(frozen=True)
+class SessionLimits:
+    """What an uploaded session may ask of a run, checked once it loads: frames, and the capture space (mm,
+    per axis) and its voxels at the session's voxel size. A detection saying ``"frame": 10**12`` would
+    otherwise make a session of 10^12 frames, and an absurd space a volume no tensor can hold."""
+
+    max_frames: int
+    max_space_mm: float
+    max_voxels: int = 64_000_000
+
+    def check(self, session, name: str) -> None:
+        if session.num_frames > self.max_frames:
+            raise UploadError(
+                f"{name}: the session has {session.num_frames} frames (its videos, images or the highest "
+                f"'frame' of its detections), more than the limit of {self.max_frames}",
+                status=422,
+            )
+        size = [float(v) for v in session.space.size]
+        if not all(0 < v <= self.max_space_mm for v in size):
+            shown = " x ".join(f"{v:g}" for v in size)
+            raise UploadError(
+                f"{name}: the capture space is {shown} mm; each side must be more than 0 and at most "
+                f"{self.max_space_mm:g} mm (session.json 'space')",
+                status=422,
+            )
+        voxels = 1
+        for n in session.space.shape:
+            voxels *= int(n)
+        if voxels > self.max_voxels:
+            raise UploadError(
+                f"{name}: the capture space has {voxels} voxels at its voxel size, more than {self.max_voxels}",
+                status=422,
+            )
 
 
 def check_session_name(name: str) -> str:
     """``name``, if it is a safe folder name (letters, digits, '.', '_', '-'; not starting with '.')."""
-    if not SESSION_NAME.match(name) or ".." in name:
+    if not SESSION_NAME.fullmatch(name) or ".." in name:
         raise UploadError(
             f"session name {name!r} is not allowed: use 1-64 letters, digits, '.', '_' or '-', "
             "starting with a letter or digit"
@@ -97,6 +137,16 @@ class _Budget:
         self.bytes += n
         if self.bytes > self.limits.max_unpacked_bytes:
             raise UploadError(f"the upload unpacks to more than {self.limits.max_unpacked_bytes} bytes", status=413)
+        self.check_quota(self.bytes)
+
+    def check_quota(self, total: int) -> None:
+        left = self.limits.quota_left_bytes
+        if left is not None and total > left:
+            raise UploadError(
+                f"the sessions folder is full: {max(left, 0)} bytes of its quota are left and the upload needs "
+                "more; delete sessions first",
+                status=413,
+            )
 
 
 def _copy_limited(src: IO[bytes], dest: Path, budget: _Budget) -> None:
@@ -131,6 +181,7 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                     f"{budget.limits.max_unpacked_bytes}",
                     status=413,
                 )
+            budget.check_quota(declared)
             for info in infos:
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):
@@ -144,7 +195,7 @@ def _unpack_zip(archive: Path, dest: Path, budget: _Budget) -> None:
                 with zf.open(info) as src:
                     _copy_limited(src, dest / rel, budget)
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, NotImplementedError, OSError) as e:
-        raise UploadError(f"the zip archive is damaged or unsupported: {e}") from e
+        raise UploadError(f"the zip archive is damaged or unsupported: {_reason(e)}") from e
 
 
 def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
@@ -165,7 +216,14 @@ def _unpack_tar(archive: Path, dest: Path, budget: _Budget) -> None:
                 with src:
                     _copy_limited(src, dest / rel, budget)
     except (tarfile.TarError, EOFError, OSError) as e:
-        raise UploadError(f"the tar archive is damaged or unsupported: {e}") from e
+        raise UploadError(f"the tar archive is damaged or unsupported: {_reason(e)}") from e
+
+
+def _reason(e: BaseException) -> str:
+    """Why unpacking failed, without the server's paths (an OSError names the file it was writing)."""
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    return str(e) or type(e).__name__
 
 
 def place_files(files: Iterable[tuple[str, Path]], dest: Path, *, limits: Limits) -> None:
@@ -184,10 +242,26 @@ def place_files(files: Iterable[tuple[str, Path]], dest: Path, *, limits: Limits
         shutil.move(tmp, target)
 
 
+def check_no_app_files(root: Path, name: str) -> None:
+    """Refuse an upload that holds files the app writes itself (``APP_FILES``) at the session's top."""
+    found = [f for f in APP_FILES if (root / f).exists() or (root / f).is_symlink()]
+    if found:
+        raise UploadError(
+            f"{name}: the upload holds {', '.join(found)}, which the app writes itself; upload the session "
+            "folder without them (a run makes results/ again)"
+        )
+
+
 def session_root(tree: Path) -> Path:
     """The folder inside an unpacked upload that is the session: the upload itself, or its only top folder
     (archives made with ``zip -r SESSION.zip SESSION/``)."""
-    if (tree / "calibration.json").exists():
+    from voxeltrack.errors import VoxelTrackError
+    from voxeltrack.io.session import find_calibration
+
+    try:
+        if find_calibration(tree) is not None:
+            return tree
+    except VoxelTrackError:  # several calibrations: this is the session, and loading it will say so
         return tree
     entries = [p for p in tree.iterdir()]
     if len(entries) == 1 and entries[0].is_dir() and not entries[0].is_symlink():

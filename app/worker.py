@@ -22,8 +22,8 @@ from pathlib import Path
 from voxeltrack.errors import VoxelTrackError
 from voxeltrack.io.atomic import fsync_tree, replace_dir, temp_sibling
 
-from .jobs import Job, State, read_job, write_job
-from .workspace import JOB_FILE, JOURNAL, RESULTS
+from .jobs import Job, State, read_job, remove_stale_runs, write_job
+from .workspace import JOB_FILE, JOURNAL, RESULTS, public_message
 
 # At most this often (s) does progress reach the job file: progress may be reported per frame.
 _PROGRESS_EVERY_S = 0.2
@@ -70,6 +70,7 @@ def run(session_dir: Path, runner_spec: str) -> int:
             last_write = now
 
     results = session_dir / RESULTS
+    remove_stale_runs(session_dir)
     out_dir = temp_sibling(results, tag="run")
     out_dir.mkdir()
     try:
@@ -89,7 +90,7 @@ def run(session_dir: Path, runner_spec: str) -> int:
         elif stop.signalled or isinstance(e, _Stopped):
             state, error = "cancelled", None
         else:
-            state, error = "failed", _one_line(e)
+            state, error = "failed", public_message(_one_line(e), session_dir.parent)
             traceback.print_exc()
         write_job(job_path, replace(job, state=state, error=error, finished=time.time()))
         return 0 if state == "cancelled" else 1

@@ -17,6 +17,7 @@ scrubbing frames never re-parses a calibration or reopens a store.
 
 from __future__ import annotations
 
+import os
 import secrets
 import shutil
 import threading
@@ -27,7 +28,7 @@ from typing import Any
 from voxeltrack.errors import VoxelTrackError
 
 from .errors import Conflict, NotFound
-from .uploads import UploadError, check_session_name, session_root
+from .uploads import SessionLimits, UploadError, check_no_app_files, check_session_name, session_root
 
 INCOMING = ".incoming"
 RESULTS = "results"
@@ -91,7 +92,7 @@ class Workspace:
         from voxeltrack.io.session import load_session
 
         path = self.path(name)
-        stamp = _stamp(path, path / "calibration.json", path / "session.json", path / "detections")
+        stamp = _stamp(path, _calibration_of(path), path / "session.json", path / "detections")
         return self._cached(self._sessions, name, stamp, lambda: load_session(path))
 
     def has_results(self, name: str) -> bool:
@@ -117,6 +118,11 @@ class Workspace:
             cache[name] = _Cached(stamp, value)
         return value
 
+    def public(self, message: str) -> str:
+        """``message`` fit to send to a client: paths inside the sessions folder named from it (``demo/...``),
+        so that the server's own folders never show."""
+        return public_message(message, self.root)
+
     def forget(self, name: str) -> None:
         with self._lock:
             self._sessions.pop(name, None)
@@ -131,22 +137,39 @@ class Workspace:
         path.mkdir()
         return path
 
-    def install(self, tree: Path, name: str) -> Path:
+    def used_bytes(self) -> int:
+        """What the sessions folder holds on disk now, uploads in progress included (bytes)."""
+        total = 0
+        stack = [self.root]
+        while stack:
+            with os.scandir(stack.pop()) as entries:
+                for entry in entries:
+                    try:
+                        if entry.is_dir(follow_symlinks=False):
+                            stack.append(Path(entry.path))
+                        elif entry.is_file(follow_symlinks=False):
+                            total += entry.stat(follow_symlinks=False).st_size
+                    except FileNotFoundError:  # removed while counting
+                        continue
+        return total
+
+    def install(self, tree: Path, name: str, *, limits: SessionLimits) -> Path:
         """Check the unpacked upload ``tree`` is a session and move it into place as ``name``.
 
         A session that does not load is refused with load_session's one-line message, naming the file by its
-        place in the session (``name/calibration.json: ...``) rather than by the temporary folder.
+        place in the session (``name/calibration.json: ...``) rather than by the temporary folder. Any
+        calibration format ``load_session`` reads is accepted.
         """
         from voxeltrack.io.session import load_session
 
         check_session_name(name)
         root = session_root(tree)
-        if not (root / "calibration.json").is_file():
-            raise UploadError(f"{name}: the upload has no calibration.json at its top level", status=422)
+        check_no_app_files(root, name)
         try:
-            load_session(root)
+            session = load_session(root)
         except VoxelTrackError as e:
             raise UploadError(_renamed(str(e), root, name), status=422) from None
+        limits.check(session, name)
         target = self.root / name
         with self._lock:
             if target.exists():
@@ -173,6 +196,15 @@ def _is_name(name: str) -> bool:
     return True
 
 
+def _calibration_of(path: Path) -> Path:
+    from voxeltrack.io.session import find_calibration
+
+    try:
+        return find_calibration(path) or path / "calibration.json"
+    except VoxelTrackError:
+        return path / "calibration.json"
+
+
 def _stamp(*paths: Path) -> tuple[int, ...]:
     """What tells that a file or folder changed: mtime, and the inode for one replaced by a rename."""
     out: list[int] = []
@@ -183,6 +215,13 @@ def _stamp(*paths: Path) -> tuple[int, ...]:
         except FileNotFoundError:
             out += [-1, -1]
     return tuple(out)
+
+
+def public_message(message: str, root: Path) -> str:
+    """``message`` with the sessions folder ``root`` taken out of the paths it names."""
+    for prefix in {str(root), str(root.resolve())}:
+        message = message.replace(prefix + "/", "").replace(prefix, ".")
+    return message
 
 
 def _renamed(message: str, root: Path, name: str) -> str:

@@ -25,10 +25,40 @@ const state = {
   version: 0, // bumped by every edit: the occlusion overlays' colours follow the ids
 };
 
+// --- the token ---------------------------------------------------------------------------------------------
+// The server prints its URL as /?token=TOKEN (app/security.py). The page keeps the token in localStorage (so
+// other tabs of this origin have it too), takes it out of the address bar, and sends it with every call:
+// api() and upload() as an Authorization header; authed() adds it to the URLs the browser loads by itself
+// (pictures, the progress stream, downloads), which cannot carry headers and are only ever GETs.
+const KEY_TOKEN = "voxeltrack.token";
+const TOKEN = (() => {
+  const params = new URLSearchParams(location.search);
+  const given = params.get("token");
+  if (given) {
+    localStorage.setItem(KEY_TOKEN, given);
+    params.delete("token");
+    const rest = params.toString();
+    history.replaceState(null, "", location.pathname + (rest ? `?${rest}` : "") + location.hash);
+  }
+  return given || localStorage.getItem(KEY_TOKEN) || "";
+})();
+
+function authHeaders(headers = {}) {
+  return { ...headers, Authorization: `Bearer ${TOKEN}` };
+}
+
+function authed(url) {
+  return `${url}${url.includes("?") ? "&" : "?"}token=${encodeURIComponent(TOKEN)}`;
+}
+
 // --- helpers ---------------------------------------------------------------------------------------------
 
+// Every call to the API goes through here (it attaches the token).
 async function api(path, options = {}) {
-  const response = await fetch(path, options);
+  const response = await fetch(path, { ...options, headers: authHeaders(options.headers) });
+  if (response.status === 401) {
+    throw new Error("This page has no valid token: open the address the server printed (…/?token=…).");
+  }
   const text = await response.text();
   const body = text ? JSON.parse(text) : null;
   if (!response.ok) throw new Error(body && body.detail ? body.detail : `${response.status} ${response.statusText}`);
@@ -109,9 +139,11 @@ function upload(event) {
   if (archive) {
     xhr.open("POST", `/api/sessions?name=${encodeURIComponent(name)}`);
     xhr.setRequestHeader("Content-Type", archive.type || "application/octet-stream");
+    xhr.setRequestHeader("Authorization", authHeaders().Authorization);
     body = archive;
   } else {
     xhr.open("POST", "/api/sessions");
+    xhr.setRequestHeader("Authorization", authHeaders().Authorization);
     body = new FormData();
     body.append("name", name);
     for (const f of folder) body.append("files", f, f.webkitRelativePath || f.name);
@@ -190,7 +222,7 @@ function showJob(job) {
 function watchRun() {
   if (state.events) state.events.close();
   const name = state.current;
-  const source = new EventSource(sessionUrl("/run/events"));
+  const source = new EventSource(authed(sessionUrl("/run/events")));
   state.events = source;
   source.addEventListener("progress", async (e) => {
     const job = JSON.parse(e.data);
@@ -219,7 +251,7 @@ async function cancelRun() {
 
 async function showResults() {
   $("#tracks-panel").hidden = false;
-  for (const a of document.querySelectorAll("#exports a")) a.href = sessionUrl(`/exports/${a.dataset.export}`);
+  for (const a of document.querySelectorAll("#exports a")) a.href = authed(sessionUrl(`/exports/${a.dataset.export}`));
   await Promise.all([showScene(), loadTracks(), loadHistory(), renderViews()]);
 }
 
@@ -232,7 +264,7 @@ async function showScene() {
   if (state.sceneFor === state.current) return;
   state.sceneFor = state.current;
   localStorage.setItem(KEY_SESSION, state.current);
-  const ws = `ws://${location.hostname}:${state.viewer.port}`;
+  const ws = encodeURIComponent(`ws://${location.hostname}:${state.viewer.port}/?token=${encodeURIComponent(TOKEN)}`);
   const iframe = $("#scene");
   iframe.src = `${state.viewer.client_url}?websocket=${ws}&session=${encodeURIComponent(state.current)}`;
   iframe.hidden = false;
@@ -332,7 +364,7 @@ function picture(src) {
     const img = new Image();
     img.onload = () => resolve(img);
     img.onerror = () => resolve(null);
-    img.src = src;
+    img.src = authed(src);
   });
   state.pictures.set(src, p);
   if (state.pictures.size > 200) state.pictures.delete(state.pictures.keys().next().value);

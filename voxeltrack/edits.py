@@ -20,6 +20,11 @@ from .tracks import FrameTracks, Tracks
 
 # How many conflicting frames an error message lists before it says "and N more".
 _LIST_FRAMES = 5
+# Track ids and frame numbers an edit may name. Ids are int64 in the tracks, and both travel as JSON numbers
+# to browsers, whose integers are exact only below 2^53; 2^31 leaves room for any real session and makes an
+# out-of-range value an error here rather than a silent wrap in numpy.
+MAX_TRACK_ID = 2**31 - 1
+MAX_FRAME = 2**31 - 1
 
 
 class EditError(ValueError):
@@ -34,6 +39,7 @@ def relabel(
 ) -> Tracks:
     """Give the people of track ``track_id`` the id ``new_id`` in frames ``from_frame`` to ``to_frame``."""
     _check_range(from_frame, to_frame)
+    _check_ref(track_id)
     _check_id(new_id)
     if track_id == new_id:
         raise EditError(f"relabel: track {track_id} already has id {new_id}")
@@ -71,6 +77,7 @@ def merge(tracks: Tracks, keep_id: int, other_id: int) -> Tracks:
     Refused where both tracks appear in one frame (they are two people there, not one).
     """
     _check_id(keep_id)
+    _check_ref(other_id)
     if keep_id == other_id:
         raise EditError(f"merge: cannot merge track {keep_id} with itself")
     other_hits = _frames_with(tracks, other_id, None, None)
@@ -89,6 +96,9 @@ def merge(tracks: Tracks, keep_id: int, other_id: int) -> Tracks:
 def split(tracks: Tracks, track_id: int, at_frame: int, *, new_id: int | None = None) -> Tracks:
     """Cut track ``track_id`` at ``at_frame``: its frames from ``at_frame`` on take ``new_id`` (default: one
     more than the largest id of the tracks)."""
+    _check_ref(track_id)
+    if not -MAX_FRAME <= at_frame <= MAX_FRAME:
+        raise EditError(f"split: at_frame must be between {-MAX_FRAME} and {MAX_FRAME}, got {at_frame}")
     new_id = tracks.next_id() if new_id is None else new_id
     _check_id(new_id)
     if new_id == track_id:
@@ -109,6 +119,7 @@ def split(tracks: Tracks, track_id: int, at_frame: int, *, new_id: int | None = 
 def delete(tracks: Tracks, track_id: int, *, from_frame: int | None = None, to_frame: int | None = None) -> Tracks:
     """Remove the people of track ``track_id`` from frames ``from_frame`` to ``to_frame``."""
     _check_range(from_frame, to_frame)
+    _check_ref(track_id)
     hits = _frames_with(tracks, track_id, from_frame, to_frame)
     if not hits:
         raise EditError(f"delete: track {track_id} does not appear {_describe(from_frame, to_frame)}")
@@ -244,6 +255,9 @@ def edit_from_json(doc: Any) -> Edit:
         if value is None and optional:
             values[name] = None
         elif isinstance(value, int) and not isinstance(value, bool):
+            limit = MAX_FRAME if "frame" in name else MAX_TRACK_ID
+            if not -limit <= value <= limit:
+                raise EditError(f"{op}: {name!r} must be between {-limit} and {limit}, got {value}")
             values[name] = value
         else:
             raise EditError(f"{op}: {name!r} must be an integer{' or null' if optional else ''}, got {value!r}")
@@ -269,13 +283,25 @@ def _map_ids(tracks: Tracks, indices: list[int], fn: Callable[[np.ndarray], np.n
 
 
 def _check_range(from_frame: int | None, to_frame: int | None) -> None:
+    for name, value in (("from_frame", from_frame), ("to_frame", to_frame)):
+        if value is not None and not -MAX_FRAME <= value <= MAX_FRAME:
+            raise EditError(f"{name} must be between {-MAX_FRAME} and {MAX_FRAME}, got {value}")
     if from_frame is not None and to_frame is not None and to_frame < from_frame:
         raise EditError(f"empty frame range: from frame {from_frame} to frame {to_frame}")
+
+
+def _check_ref(*track_ids: int) -> None:
+    """Ids that name existing tracks (which may be -1, "not linked"): bounded, so numpy never wraps them."""
+    for track_id in track_ids:
+        if not -MAX_TRACK_ID <= track_id <= MAX_TRACK_ID:
+            raise EditError(f"track ids are between {-MAX_TRACK_ID} and {MAX_TRACK_ID}, got {track_id}")
 
 
 def _check_id(track_id: int) -> None:
     if track_id < 0:
         raise EditError(f"track ids are non-negative, got {track_id}")
+    if track_id > MAX_TRACK_ID:
+        raise EditError(f"track ids are at most {MAX_TRACK_ID}, got {track_id}")
 
 
 def _describe(from_frame: int | None, to_frame: int | None, *, whole: str = "in any frame") -> str:

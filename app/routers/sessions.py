@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import shutil
+from functools import partial
 from pathlib import Path
 
 from fastapi import APIRouter, Query, Request, Response
+from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import FormParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 
@@ -15,7 +17,7 @@ from ..deps import AppState
 from ..errors import Conflict
 from ..jobs import Job
 from ..schemas import CameraOut, JobOut, Problem, SessionDetail, SessionSummary, SpaceOut
-from ..uploads import Limits, UploadError, check_session_name, place_files, unpack_archive
+from ..uploads import Limits, SessionLimits, UploadError, check_session_name, place_files, unpack_archive
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -42,7 +44,8 @@ def summary(state: AppState, name: str, *, detail: bool = False) -> SessionSumma
         session = state.workspace.session(name)
     except VoxelTrackError as e:
         cls = SessionDetail if detail else SessionSummary
-        return cls(name=name, cameras=[], num_frames=0, has_results=has_results, job=job, error=str(e))
+        error = state.workspace.public(str(e))
+        return cls(name=name, cameras=[], num_frames=0, has_results=has_results, job=job, error=error)
     cameras = [c.name for c in session.cameras]
     if not detail:
         return SessionSummary(
@@ -74,6 +77,7 @@ def summary(state: AppState, name: str, *, detail: bool = False) -> SessionSumma
             R_world_space=space.R_world_space.tolist(),
         ),
         has_images=state.frame_images.available(name),
+        calibration_format=session.calibration.format,
     )
 
 
@@ -114,7 +118,18 @@ async def upload_session(
     request: Request, state: AppState, name: str | None = Query(None, description="the new session's name")
 ) -> SessionDetail:
     settings = state.settings
-    limits = Limits(max_unpacked_bytes=settings.max_unpacked_bytes, max_files=settings.max_upload_files)
+    quota_left = settings.max_sessions_bytes - await run_in_threadpool(state.workspace.used_bytes)
+    if quota_left <= 0:
+        raise UploadError(
+            f"the sessions folder is full (its quota is {settings.max_sessions_bytes} bytes): delete sessions first",
+            status=413,
+        )
+    limits = Limits(
+        max_unpacked_bytes=settings.max_unpacked_bytes,
+        max_files=settings.max_upload_files,
+        quota_left_bytes=quota_left,
+    )
+    session_limits = SessionLimits(max_frames=settings.max_frames, max_space_mm=settings.max_space_mm)
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > settings.max_upload_bytes:
         raise UploadError(
@@ -156,7 +171,7 @@ async def upload_session(
                 f"cannot take an upload of type {ctype!r}: send a zip or tar archive, or multipart/form-data",
                 status=415,
             )
-        await run_in_threadpool(state.workspace.install, tree, name)
+        await run_in_threadpool(partial(state.workspace.install, limits=session_limits), tree, name)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     result = summary(state, name, detail=True)
@@ -191,7 +206,7 @@ async def _receive_multipart(
     def on_field(field) -> None:
         if len(fields) > 100:
             raise UploadError("too many form fields")
-        fields[(field.field_name or b"").decode()] = (field.value or b"").decode("utf-8", errors="replace")
+        fields[_text(field.field_name, "field name")] = (field.value or b"").decode("utf-8", errors="replace")
 
     def on_file(file) -> None:
         if len(files) >= limits.max_files:
@@ -201,7 +216,7 @@ async def _receive_multipart(
         file.file_object.close()
         files.append(
             (
-                (file.field_name or b"").decode(),
+                _text(file.field_name, "field name"),
                 (file.file_name or b"").decode("utf-8", errors="replace"),
                 Path(
                     file.actual_file_name.decode()
@@ -219,13 +234,23 @@ async def _receive_multipart(
         config={"UPLOAD_DIR": str(parts), "UPLOAD_DELETE_TMP": False, "MAX_MEMORY_FILE_SIZE": 1 << 20},
     )
     size = 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > max_bytes:
-            raise UploadError(f"the upload is more than the limit of {max_bytes} bytes", status=413)
-        parser.write(chunk)
-    parser.finalize()
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > max_bytes:
+                raise UploadError(f"the upload is more than the limit of {max_bytes} bytes", status=413)
+            parser.write(chunk)
+        parser.finalize()
+    except FormParserError as e:  # the parser's own errors, e.g. a body that does not match the boundary
+        raise UploadError(f"malformed multipart body: {' '.join(str(e).split()) or type(e).__name__}") from None
     return fields, files
+
+
+def _text(raw: bytes | None, what: str) -> str:
+    try:
+        return (raw or b"").decode("utf-8")
+    except UnicodeDecodeError:
+        raise UploadError(f"multipart {what} {raw!r} is not UTF-8") from None
 
 
 @router.get("/{name}", response_model=SessionDetail, responses=_REFUSALS)

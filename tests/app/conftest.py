@@ -26,9 +26,18 @@ def sessions_dir(tmp_path: Path) -> Path:
     return tmp_path / "sessions"
 
 
+TOKEN = "test-token-0123456789"
+
+
 def make_client(sessions_dir: Path, **settings) -> TestClient:
+    """A client of a fresh app that sends the app's token, as the page does, to a localhost Host."""
     settings.setdefault("viser_port", None)
-    return TestClient(create_app(Settings(sessions_dir=sessions_dir, **settings)))
+    settings.setdefault("token", TOKEN)
+    return TestClient(
+        create_app(Settings(sessions_dir=sessions_dir, **settings)),
+        base_url="http://127.0.0.1",
+        headers={"Authorization": f"Bearer {settings['token']}"},
+    )
 
 
 @pytest.fixture

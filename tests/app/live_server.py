@@ -19,7 +19,8 @@ def free_port() -> int:
 
 @contextmanager
 def live_server(sessions_dir: Path, **settings) -> Iterator[tuple[str, object]]:
-    """``(base_url, app_state)`` of a running app with its 3D scene, stopped on exit."""
+    """``(base_url, app_state)`` of a running app with its 3D scene, stopped on exit; the token is
+    ``state.settings.token`` (open the page as ``base_url + "/?token=" + token``)."""
     settings.setdefault("viser_port", free_port())
     with serving(Settings(sessions_dir=sessions_dir, port=free_port(), **settings)) as running:
         yield running

@@ -21,7 +21,7 @@ import pytest
 from app.bench import CHROMIUM, CHROMIUM_ARGS
 from voxeltrack.tracks import read_tracks
 
-from .conftest import zip_folder
+from .conftest import TOKEN, zip_folder
 from .live_server import live_server
 
 pytestmark = [
@@ -31,7 +31,7 @@ pytestmark = [
 
 
 def _get(url: str):
-    with urllib.request.urlopen(url, timeout=10) as r:
+    with urllib.request.urlopen(url + ("&" if "?" in url else "?") + f"token={TOKEN}", timeout=10) as r:
         return json.load(r)
 
 
@@ -69,7 +69,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
 
     archive = tmp_path / "demo.zip"
     archive.write_bytes(zip_folder(session_folder))
-    with live_server(tmp_path / "sessions", runner=real_pipeline) as (base, state), sync_playwright() as p:
+    with live_server(tmp_path / "sessions", runner=real_pipeline, token=TOKEN) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
         # Software WebGL on two busy cores can take tens of seconds to bring the scene's page up.
@@ -83,7 +83,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
                 else external.append(r.url)
             ),
         )
-        page.goto(base + "/")
+        page.goto(base + f"/?token={TOKEN}")
         page.wait_for_selector("body[data-ready='1']")
 
         # Upload through the form (the progress bar shows while it goes), then run.
@@ -146,7 +146,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         # frame 2, and it shows the relabelled track.
         other = browser.new_page(viewport={"width": 1000, "height": 700})
         other.set_default_timeout(90_000)
-        other.goto(base + "/?session=demo")
+        other.goto(base + f"/?session=demo&token={TOKEN}")
         second = _until(
             lambda: next((c for c in state.scene.clients.values() if c is not view and c.frames_drawn), None),
             timeout=90,
