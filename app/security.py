@@ -29,7 +29,7 @@ LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
 # Paths that carry no data and that a browser must load before it has the token: the page and its assets
 # (the page reads the token from its own URL), the API's description and the viewer's static client page.
 PUBLIC_PREFIXES = ("/static/", "/viewer/")
-PUBLIC_PATHS = frozenset({"/", "/healthz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"})
+PUBLIC_PATHS = frozenset({"/", "/favicon.ico", "/healthz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"})
 _SAFE_METHODS = frozenset({"GET", "HEAD"})
 
 

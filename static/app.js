@@ -38,7 +38,7 @@ const TOKEN = (() => {
     localStorage.setItem(KEY_TOKEN, given);
     params.delete("token");
     const rest = params.toString();
-    history.replaceState(null, "", location.pathname + (rest ? `?${rest}` : "") + location.hash);
+    window.history.replaceState(null, "", location.pathname + (rest ? `?${rest}` : "") + location.hash);
   }
   return given || localStorage.getItem(KEY_TOKEN) || "";
 })();
@@ -340,7 +340,7 @@ async function edit(op) {
   } catch (e) { message(msg, e.message, true); }
 }
 
-async function history(action) {
+async function historyStep(action) {
   try {
     await api(sessionUrl(`/edits/${action}`), { method: "POST" });
     await afterEdit();
@@ -458,8 +458,8 @@ window.addEventListener("storage", (e) => {
 $("#upload-form").addEventListener("submit", upload);
 $("#run-start").addEventListener("click", startRun);
 $("#run-cancel").addEventListener("click", cancelRun);
-$("#undo").addEventListener("click", () => history("undo"));
-$("#redo").addEventListener("click", () => history("redo"));
+$("#undo").addEventListener("click", () => historyStep("undo"));
+$("#redo").addEventListener("click", () => historyStep("redo"));
 $("#frame").addEventListener("change", (e) => setFrame(Number(e.target.value)));
 $("#show-overlay").addEventListener("change", renderViews);
 for (const b of document.querySelectorAll("#edit-form button[data-op]")) b.addEventListener("click", () => edit(b.dataset.op));

@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from voxeltrack.edits import (
+    MAX_TRACK_ID,
     Delete,
     EditError,
     Merge,
@@ -184,3 +185,21 @@ def test_accepted_edits_keep_ids_unique_per_frame_and_poses_unchanged(edits):
     poses = {(ft.frame, int(r)) for ft in tracks for r in ft.joints[:, 0, 1]}
     all_poses = {(ft.frame, r) for ft in base for r in range(len(ft))}
     assert poses <= all_poses and len(all_poses) - len(poses) == deleted
+
+
+@pytest.mark.parametrize("big", [MAX_TRACK_ID + 1, 2**63, 2**64])
+def test_ids_beyond_the_bound_are_refused_not_wrapped(big):
+    tracks = scene({0: [1, 2], 1: [1]})
+    for edit in (
+        lambda: relabel(tracks, 1, big),
+        lambda: relabel(tracks, big, 3),
+        lambda: swap(tracks, 1, big),
+        lambda: split(tracks, 1, 1, new_id=big),
+        lambda: delete(tracks, big),
+        lambda: delete(tracks, 1, from_frame=-big),
+    ):
+        with pytest.raises(EditError):
+            edit()
+    with pytest.raises(EditError, match="between"):
+        edit_from_json({"op": "relabel", "track_id": 1, "new_id": big})
+    assert relabel(tracks, 1, MAX_TRACK_ID).frame(0).ids.tolist() == [MAX_TRACK_ID, 2]

@@ -272,11 +272,17 @@ def _parse(data: bytes, path: Path) -> tuple[list[JournalEntry], int]:
     complete = lines[:-1]  # the piece after the last newline is never complete
     for n, raw in enumerate(complete):
         try:
-            entry = _entry_from_json(json.loads(raw), len(entries))
+            doc = json.loads(raw)
         except (ValueError, UnicodeDecodeError) as e:
             if n == len(complete) - 1 and not lines[-1]:
                 break  # the last line, damaged by a crash before its fsync: ignore it like a torn one
             raise VoxelTrackError(path, f"line {n + 1} is damaged ({e})") from None
+        try:
+            entry = _entry_from_json(doc, len(entries))
+        except ValueError as e:
+            # Whole JSON that is not a valid entry (an id out of range, an unknown op) is no torn write: it
+            # was written so, and replaying around it would silently give other tracks.
+            raise VoxelTrackError(path, f"line {n + 1} is not a valid entry ({' '.join(str(e).split())})") from None
         entries.append(entry)
         end += len(raw) + 1
     return entries, end
