@@ -44,3 +44,21 @@ def pipeline(session, out_dir: Path, *, progress=None, should_stop=None) -> Path
     weights = os.environ.get("VOXELTRACK_TEST_WEIGHTS")
     config = PipelineConfig(weights=Path(weights) if weights else None)
     return run_session(session, out_dir, config=config, progress=progress, should_stop=should_stop)
+
+
+def stalling(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    """Stages part of a results store beside ``out_dir`` as the results writer does, then waits to be
+    stopped (or killed): the state a hard crash mid-run leaves on disk."""
+    from voxeltrack.io.atomic import temp_sibling
+
+    staging = temp_sibling(out_dir)
+    staging.mkdir()
+    (staging / "frames.part").write_bytes(b"\0" * 650_000)
+    (out_dir / "tracks.json.part").write_bytes(b"{")
+    for t in range(6000):
+        if should_stop is not None and should_stop():
+            raise KeyboardInterrupt
+        if progress is not None:
+            progress("frames", t, 6000)
+        time.sleep(0.05)
+    raise RuntimeError("stalling: never meant to finish")
