@@ -195,7 +195,7 @@ def cmd_fetch(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.main import serve
 
-    serve(args.host, args.port, args.sessions, viser_port=args.viser_port)
+    serve(args.host, args.port, args.sessions, viser_port=args.viser_port, allow_hosts=tuple(args.allow_host))
     return 0
 
 
@@ -209,7 +209,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     from app.main import serve
 
-    serve(args.host, args.port, sessions, viser_port=args.viser_port)
+    serve(args.host, args.port, sessions, viser_port=args.viser_port, allow_hosts=tuple(args.allow_host))
     return 0
 
 
@@ -277,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--port", type=int, default=8000)
         s.add_argument("--viser-port", type=int, default=8080)
         s.add_argument("--sessions", default="sessions")
+        s.add_argument(
+            "--allow-host",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help="also accept requests for this host name (besides localhost); repeat for more",
+        )
         if name == "demo":
             s.add_argument("--synthetic-only", action="store_true", help="skip the downloaded video demo")
             s.add_argument("--no-serve", action="store_true", help="prepare the sessions and exit")
