@@ -139,6 +139,14 @@ def _document_refusals(app: FastAPI) -> None:
             components["ValidationProblem"] = problem
             components.pop("HTTPValidationError", None)
             components.pop("ValidationError", None)
+            # So that /docs has an "Authorize" button, and clients know what every /api/ call needs.
+            schema["components"]["securitySchemes"] = {
+                "token": {"type": "http", "scheme": "bearer", "description": "the token the server printed"}
+            }
+            for path, item in schema.get("paths", {}).items():
+                if path.startswith("/api/"):
+                    for op in item.values():
+                        op["security"] = [{"token": []}]
             app.openapi_schema = schema
         return app.openapi_schema
 

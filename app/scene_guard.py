@@ -42,11 +42,10 @@ def origin_allowed(guard: Guard, origin: str | None, ports: tuple[int, ...]) -> 
 
 def check_handshake(guard: Guard, request: Any, ports: tuple[int, ...]) -> Response | None:
     """A refusal for a websocket (or HTTP) request to viser's port, or None to let viser handle it."""
-    path, _, query = request.path.partition("?")
+    _, _, query = request.path.partition("?")
     origin = request.headers.get("Origin")
     refusal = guard.refusal(
         method="GET",
-        path=path,
         host=request.headers.get("Host"),
         origin=None,
         authorization=request.headers.get("Authorization"),

@@ -59,7 +59,6 @@ class Guard:
         self,
         *,
         method: str,
-        path: str,
         host: str | None,
         origin: str | None,
         authorization: str | None,
@@ -138,7 +137,6 @@ class GuardMiddleware:
         path = scope.get("path", "")
         refusal = self.guard.refusal(
             method=scope.get("method", "GET"),
-            path=path,
             host=headers.get("host"),
             origin=headers.get("origin"),
             authorization=headers.get("authorization"),
