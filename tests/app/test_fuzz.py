@@ -3,13 +3,11 @@ break the schema, no aborted connections. Bounded in examples and time so that i
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import httpx
-import pytest
 
 from app.synthetic_session import write_results
 
@@ -19,8 +17,6 @@ from .live_server import live_server
 QUICK = "tests.app.runners:quick"
 SCHEMATHESIS = Path(sys.executable).with_name("schemathesis")
 CHECKS = "not_a_server_error,response_schema_conformance,content_type_conformance,response_headers_conformance"
-
-pytestmark = pytest.mark.skipif(shutil.which(str(SCHEMATHESIS)) is None, reason="schemathesis is not installed")
 
 
 def test_fuzzing_the_api_finds_no_server_errors_or_schema_violations(tmp_path: Path, session_folder: Path, scene):
