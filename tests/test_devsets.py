@@ -178,7 +178,8 @@ def test_frame_heatmaps_are_what_a_detections_run_renders(tmp_path):
     for cam, view in zip(cams, scene.detections, strict=True):
         save_detections(tmp_path / "detections" / f"{cam.name}.json", Detections(cam.name, cam.image_size, {0: view}))
     session = load_session(tmp_path)
-    item = next(iter(detection_heatmaps(session)))
+    assert session.detections is not None
+    item = next(iter(detection_heatmaps(session.cameras, session.detections, range(session.num_frames))))
     size = (int(item.heatmaps.shape[-1]), int(item.heatmaps.shape[-2]))
     ours = apply_root_rule(frame_heatmaps(session.cameras, scene.detections, size))
     assert (int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2])) == size

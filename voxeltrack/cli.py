@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ class _Bar:
         self.desc = desc
         self.bar: Any = None
         self.last = -1
+        self.start = time.monotonic()
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         if sys.stderr.isatty():
@@ -33,7 +35,8 @@ class _Bar:
         else:
             pct = int(100 * done / max(total, 1))
             if pct // 10 != self.last // 10 or done == total:
-                print(f"{self.desc}: {stage} {done}/{total}", file=sys.stderr, flush=True)
+                rate = done / max(time.monotonic() - self.start, 1e-9)
+                print(f"{self.desc}: {stage} {done}/{total} ({rate:.1f}/s)", file=sys.stderr, flush=True)
                 self.last = pct
 
     def close(self) -> None:
@@ -42,9 +45,11 @@ class _Bar:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .executor import ExecutorConfig
     from .io.session import load_session
     from .pipeline import PipelineConfig, run_session
 
+    execution = ExecutorConfig(workers=args.workers, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
     session = load_session(args.session)
     out = Path(args.out) if args.out else Path(args.session) / "results"
     print(session.space_report or f"capture space: {session.space_source}", file=sys.stderr)
@@ -53,7 +58,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     bar = _Bar(session.name)
     try:
         path = run_session(
-            session, out, config=PipelineConfig(weights=args.weights, threads=args.threads), progress=bar
+            session,
+            out,
+            config=PipelineConfig(weights=args.weights, threads=args.threads),
+            execution=execution,
+            progress=bar,
         )
     finally:
         bar.close()
@@ -155,6 +164,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench_synthetic import main as synthetic_main
 
         synthetic_main()
+    if args.what == "dask":  # not in "all": it starts clusters and takes minutes
+        from .bench_distributed import main as dask_main
+
+        dask_main(["--frames", str(args.frames)] if args.frames != 30 else [])
     if args.what in ("app", "all"):
         from app.bench import main as app_main
 
@@ -201,7 +214,7 @@ def cmd_fetch(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.main import serve
 
-    serve(args.host, args.port, args.sessions, viser_port=args.viser_port)
+    serve(args.host, args.port, args.sessions, viser_port=args.viser_port, allow_hosts=tuple(args.allow_host))
     return 0
 
 
@@ -215,8 +228,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     from app.main import serve
 
-    serve(args.host, args.port, sessions, viser_port=args.viser_port)
+    serve(args.host, args.port, sessions, viser_port=args.viser_port, allow_hosts=tuple(args.allow_host))
     return 0
+
+
+def _count(least: int):
+    """An argparse type: an integer of at least ``least`` (argparse then names the option in its error)."""
+
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {value}")
+        return value
+
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -227,7 +252,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("session")
     r.add_argument("--out", help="output folder (default: SESSION/results)")
     r.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
-    r.add_argument("--threads", type=int, default=2)
+    r.add_argument("--threads", type=int, default=2, help="torch threads when run in this process")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=_count(0), default=0, help="per-frame work on a local Dask cluster of N processes"
+    )
+    where.add_argument("--scheduler", default=None, help="per-frame work on an existing Dask cluster (tcp://HOST:PORT)")
+    r.add_argument("--chunk-frames", type=_count(1), default=64, help="frames per cluster task (default 64)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("export", help="export (corrected) tracks")
@@ -248,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmark tables")
     b.add_argument(
         "what",
-        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
+        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "dask", "all"),
         nargs="?",
         default="3d",
     )
@@ -285,6 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--port", type=int, default=8000)
         s.add_argument("--viser-port", type=int, default=8080)
         s.add_argument("--sessions", default="sessions")
+        s.add_argument(
+            "--allow-host",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help="also accept requests for this host name (besides localhost); repeat for more",
+        )
         if name == "demo":
             s.add_argument("--synthetic-only", action="store_true", help="skip the downloaded video demo")
             s.add_argument("--no-serve", action="store_true", help="prepare the sessions and exit")

@@ -402,8 +402,8 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
             continue
         if kept and np.min(np.linalg.norm(H[kept] - H[k], axis=-1)) < cfg.joint_nms_mm:
             continue
-        for v in np.flatnonzero(mine >= 0):
-            taken[v][mine[v]] = True
+        for view in np.flatnonzero(mine >= 0):
+            taken[view][mine[view]] = True
         kept.append(k)
         kept_members.append(mine)
     if not kept:
