@@ -2,24 +2,28 @@
 detections give the precision.
 
 ARN's joints are soft-argmaxes of heatmaps averaged over the views. Where a joint is hidden in some views, the
-average there holds a neighbour's blob or nothing, and the estimate is pulled towards it: on real rigs the
-median joint matched triangulation while the tails (ankles, wrists, the nose) and cross-person confusions
-carried the error. The detections the heatmaps were made from are still at hand, so per frame:
+average there holds a neighbour's blob or nothing, and the estimate is pulled towards it; in close groups a
+whole pose can straddle two people. On real rigs the median joint matched triangulation while the tails
+(ankles, wrists, the nose), cross-person confusions and ghosts carried the error. The detections the heatmaps
+were made from are still at hand, so per frame:
 
-1. Duplicates among ARN's poses (most joints within ``duplicate_mm``) are dropped, the lower score first.
-2. Every pose is projected into every view, and detections are assigned to poses with mutual exclusion
-   (Hungarian, gated in millimetres at the person's depth): grouped 2D people as wholes, by the median distance
-   of their joints to the pose's projections, so a neighbour's wrist can never be taken from a 2D person; then
-   the ungrouped candidates joint type by joint type, to whoever still lacks that joint in that view.
+1. Duplicates among ARN's poses (median joint distance under ``duplicate_mm``) are dropped, lower score first.
+2. Every pose is projected into every view and detections are assigned to poses with mutual exclusion
+   (Hungarian, gated in millimetres at the person's depth). Grouped 2D people go as wholes, by the median
+   distance of their joints to the pose's projections, so a neighbour's wrist can never be taken from a 2D
+   person; their swapped arms and legs are put back. Ungrouped candidates are triangulated per joint type into
+   3D joints and assembled into the poses down the kinematic tree (``_TREE``), each child a plausible bone
+   length from its parent as placed; the lone candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
    the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint).
-4. Each joint is re-solved by a consensus triangulation: the ARN joint and the two-view triangulation of every
-   pair of observing views are hypotheses; the one whose inliers (reprojection within ``inlier_mm``) weigh most
-   wins, and the weighted DLT of its inliers replaces the joint if it moved less than ``max_shift_mm``.
-   Joints that fewer than two views agree on stay as ARN put them.
-5. A refined joint that makes one of its bones implausibly long or short is put back (body prior).
-6. Poses that fewer than ``min_support_views`` views support (``min_support_joints`` joints assigned there)
-   are dropped as ghosts, and duplicates are suppressed again on the refined joints.
+4. Each joint is re-solved by a consensus triangulation: the joint as it stands and the two-view triangulation
+   of every pair of observing views are hypotheses; the one whose inliers (within ``inlier_mm`` at the point or
+   ``inlier_px`` in the image) weigh most wins, and the weighted DLT of its inliers replaces the joint if it
+   moved less than ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A
+   joint one vouched view sees moves onto that view's ray; a joint no view sees stays as ARN put it.
+5. A refined joint that makes one of its bones implausibly long or short is put back if that mends the bone.
+6. Poses without the support of a real person (``min_support_views``, ``min_tree_joints``) are dropped as
+   ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
 
 Steps 2-5 run ``iterations`` times, each assignment from the last refinement. Distances in world mm; pixels in
 each camera's full image (camera.py's conventions).
@@ -80,7 +84,8 @@ class RefineConfig:
     candidate_gate_mm: float = 250.0  # an ungrouped candidate is assigned to a pose's joint within this
     joint_gate_mm: float = 300.0  # a 3D joint triangulated from candidates goes to a pose's joint within this
     joint_nms_mm: float = 120.0  # two such 3D joints of one type closer than this are one
-    inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this
+    inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this at the point
+    inlier_px: float = 8.0  # ... or within this in the image, whichever is wider
     max_shift_mm: float = 400.0  # a joint solved from lone candidates moves at most this far per pass
     # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
@@ -340,7 +345,7 @@ def _usable(cand: np.ndarray, min_score: float) -> np.ndarray:
 
 def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
     """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score): every pair of
-    candidates in two views whose rays meet (within ``inlier_mm``) is a hypothesis; each takes the nearest
+    candidates in two views whose rays meet (within the inlier gate) is a hypothesis; each takes the nearest
     candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and joints
     within ``joint_nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
     DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
@@ -364,10 +369,10 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
         return np.zeros((0, 3)), np.zeros((V, 0), int)
     both_xy = np.concatenate(pair_xy, axis=1)  # (V, n, 2)
     X = _dlt(rig.P, both_xy, np.concatenate(pair_w, axis=1)[:, None])[0]  # (n, 3)
-    err = _reprojection_mm(rig, X[None], both_xy)[:, 0]  # (V, n)
+    err = _reprojection(rig, X[None], both_xy, cfg)[:, 0]  # (V, n)
     ab = np.concatenate(ends, axis=1)  # (2, n)
     n = np.arange(X.shape[0])
-    hyps = [X[(err[ab[0], n] < cfg.inlier_mm) & (err[ab[1], n] < cfg.inlier_mm)]]
+    hyps = [X[(err[ab[0], n] < 1.0) & (err[ab[1], n] < 1.0)]]
     if not len(hyps[0]):
         return np.zeros((0, 3)), np.zeros((V, 0), int)
     H = np.concatenate(hyps)  # (K, 3)
@@ -380,10 +385,11 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
         cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
         z = cam[:, 2]
         with np.errstate(invalid="ignore", divide="ignore"):
-            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1) * z[:, None]  # (K, N)
+            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1)  # (K, N) normalised
+            d = d / _gate(rig.focal[v], z, cfg)[:, None]
         d = np.where((z > _NEAR_MM)[:, None], d, np.inf)
         near = d.argmin(1)
-        hit = d[np.arange(K), near] < cfg.inlier_mm
+        hit = d[np.arange(K), near] < 1.0
         members[v, hit] = near[hit]
         gain[v, hit] = cands[v][near[hit], 2]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
@@ -501,8 +507,8 @@ def _solve(
         X2 = _dlt(rig.P, xy, pair_used.astype(np.float64))  # (pairs, N, 3), NaN where a view lacks
         hyps.extend(X2)
     H = np.stack(hyps)  # (1 + pairs, N, 3)
-    err = _reprojection_mm(rig, H, xy)  # (V, 1 + pairs, N)
-    inlier = (err < cfg.inlier_mm) & has[:, None]
+    err = _reprojection(rig, H, xy, cfg)  # (V, 1 + pairs, N)
+    inlier = (err < 1.0) & has[:, None]
     score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
     limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
     shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
@@ -555,15 +561,22 @@ def _dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _reprojection_mm(rig: _Rig, points: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Distance (V, H, N) in mm at the point's depth between points (H, N, 3) and observations xy (V, N, 2)
-    in undistorted normalised coordinates (inf for a point behind a camera or NaN)."""
+def _reprojection(rig: _Rig, points: np.ndarray, xy: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """Distance (V, H, N) between points (H, N, 3) and observations xy (V, N, 2) in undistorted normalised
+    coordinates, in units of the inlier gate (``_gate``); inf for a point behind a camera or NaN."""
     cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        proj = cam[..., :2] / z[..., None]
-        err = np.linalg.norm(proj - xy[:, None], axis=-1) * z  # normalised offset x depth = mm at the point
+        offset = np.linalg.norm(cam[..., :2] / z[..., None] - xy[:, None], axis=-1)  # normalised units
+        err = offset / _gate(rig.focal[:, None, None], z, cfg)
     return np.where(z > _NEAR_MM, err, np.inf)
+
+
+def _gate(focal: np.ndarray, z: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """The inlier gate in normalised image units at depth ``z`` mm for a camera of ``focal`` px: ``inlier_mm``
+    at the point or ``inlier_px`` in the image, whichever is wider (a far camera's pixel noise is centimetres)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.maximum(cfg.inlier_mm / z, cfg.inlier_px / focal)
 
 
 def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
