@@ -1,4 +1,4 @@
-"""The ``voxeltrack`` command: run, export, eval, bench, train, serve, demo.
+"""The ``voxeltrack`` command: run, export, review, eval, bench, train, serve, demo.
 
 Each subcommand is a small function; bad input ends in one line on stderr naming the file and the problem, and
 a non-zero exit status.
@@ -73,6 +73,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if journal.exists() and not args.uncorrected:
         tracks = Journal(journal).apply(tracks)
     out = Path(args.out)
+    log = _review_log(session, results, tracks, journal if journal.exists() and not args.uncorrected else None)
     if args.format == "json":
         write_tracks(out, tracks)
     elif args.format == "csv":
@@ -82,8 +83,70 @@ def cmd_export(args: argparse.Namespace) -> int:
         export.write_trc(out, tracks, frame_rate=rate)
     else:
         export.write_easymocap(out, tracks)
+    # The review log goes beside the tracks: into the folder of a folder export, next to a file export.
+    log_path = out / "review.json" if out.is_dir() else out.with_name(f"{out.stem}.review.json")
+    _write_json(log_path, log)
     print(out)
     return 0
+
+
+def _review_log(session: Path, results: Path, tracks: Any, journal: Path | None) -> dict:
+    from .io.journal import Journal
+    from .io.results import open_results
+    from .io.reviews import REVIEW_NAME, read_state, results_queue, review_log
+
+    with open_results(results) as reader:
+        queue = results_queue(reader, tracks)
+    history = Journal(journal).history() if journal is not None else ()
+    return review_log(queue.flags, read_state(session / REVIEW_NAME), history)
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    import json
+
+    from .io.atomic import atomic_file
+
+    with atomic_file(path, "w") as f:
+        json.dump(doc, f, indent=1)
+        f.write("\n")
+
+
+def cmd_review(args: argparse.Namespace) -> int:
+    import json
+
+    from .io.journal import Journal
+    from .io.results import open_results
+    from .io.reviews import REVIEW_NAME, read_state, results_queue
+
+    session = Path(args.session)
+    results = Path(args.results) if args.results else session / "results"
+    with open_results(results) as reader:
+        tracks = reader.tracks()
+        journal = Journal(session / "edits.jsonl")
+        history = journal.history() if journal.path.exists() else ()
+        queue = results_queue(reader, journal.apply(tracks) if history else tracks)
+    state = read_state(session / REVIEW_NAME)
+    flags = [f for f in queue.flags if state.status(f.id, history) == "open"]
+    if args.json:
+        keys = ("id", "kind", "first_frame", "last_frame", "tracks", "severity", "suggestion")
+        print(json.dumps({"flags": [{k: f.to_json()[k] for k in keys} for f in flags]}))
+        return 0
+    done = len(queue.flags) - len(flags)
+    print(f"{len(flags)} flags to review ({done} applied or dismissed) in {len(tracks.frames)} frames")
+    for f in flags:
+        frames = str(f.first_frame) if f.first_frame == f.last_frame else f"{f.first_frame}-{f.last_frame}"
+        fix = _describe_suggestion(f.suggestion)
+        print(
+            f"{f.severity:4.2f}  {f.kind:<9} frames {frames:<11} tracks {','.join(map(str, f.tracks)):<8} {f.reason}"
+            f"  -> {fix}"
+        )
+    return 0
+
+
+def _describe_suggestion(suggestion: dict | None) -> str:
+    from .edits import edit_from_json
+
+    return "review by eye" if suggestion is None else edit_from_json(suggestion).describe()
 
 
 def _session_frame_rate(session: Path) -> float:
@@ -149,6 +212,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench_synthetic import main as synthetic_main
 
         synthetic_main()
+    if args.what in ("review", "all"):
+        from .bench_review import main as review_main
+
+        review_main([])
     if args.what in ("app", "all"):
         from app.bench import main as app_main
 
@@ -233,6 +300,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--frame-rate", type=float, default=None)
     e.set_defaults(func=cmd_export)
 
+    q = sub.add_parser("review", help="the review queue: the moments most likely to be wrong, most severe first")
+    q.add_argument("session")
+    q.add_argument("--results", help="results folder (default: SESSION/results)")
+    q.add_argument("--json", action="store_true", help='print {"flags": [...]} as JSON')
+    q.set_defaults(func=cmd_review)
+
     v = sub.add_parser("eval", help="metrics of a tracks.json against ground truth")
     v.add_argument("tracks")
     v.add_argument("ground_truth")
@@ -242,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmark tables")
     b.add_argument(
         "what",
-        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "app", "all"),
+        choices=("3d", "real", "tracking", "sparse", "frontend", "results", "synthetic", "review", "app", "all"),
         nargs="?",
         default="3d",
     )

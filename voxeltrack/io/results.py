@@ -355,6 +355,19 @@ class ResultsReader:
             raise VoxelTrackError(self.path / "frames.bin", f"record of frame {frame} is damaged")
         return _decode(blob)
 
+    def linking(self, frame: int) -> dict[str, Any]:
+        """The linking decision of frame ``frame`` alone: reads the record's header, not its arrays (the
+        review queue reads every frame's, which the voxels would make ten times slower)."""
+        i = int(np.searchsorted(self._index[:, 0], frame))
+        if i >= self.num_frames or self._index[i, 0] != frame:
+            raise KeyError(f"no frame {frame} in {self.path}")
+        _, offset, length = (int(v) for v in self._index[i])
+        head = os.pread(self._fd, min(length, 8), offset)
+        if len(head) != 8 or head[:4] != _MAGIC:
+            raise VoxelTrackError(self.path / "frames.bin", f"record of frame {frame} is damaged")
+        (n,) = struct.unpack_from("<I", head, 4)
+        return json.loads(os.pread(self._fd, n, offset + 8))["linking"]
+
     def tracks(self) -> Tracks:
         """The run's tracks.json."""
         return read_tracks(self.path / "tracks.json")
