@@ -25,6 +25,7 @@ class State:
     jobs: JobRunner
     corrections: Corrections
     frame_images: Any  # images.FrameImages
+    reviews: Any = None  # reviews.Reviews
     scene: Any = None  # scene.SceneServer, or None when the app runs without one
     # Called with a session's name whenever its results or tracks change (a run ended, an edit, a delete),
     # so that views of it (the 3D scene) refresh.

@@ -22,7 +22,8 @@ from .deps import State
 from .errors import AppError
 from .images import FrameImages
 from .jobs import JobRunner
-from .routers import edits, exports, frames, runs, sessions, tracks, viewer
+from .reviews import Reviews
+from .routers import edits, exports, frames, review, runs, sessions, tracks, viewer
 from .settings import Settings
 from .workspace import Workspace
 
@@ -41,6 +42,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         corrections=Corrections(workspace),
         frame_images=FrameImages(workspace),
     )
+    state.reviews = Reviews(workspace, state.corrections)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -88,7 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         line = f"{where}: {first.get('msg', 'invalid request')}" if where else first.get("msg", "invalid request")
         return JSONResponse({"detail": line, "errors": exc.errors()}, status_code=422)
 
-    for module in (sessions, runs, frames, tracks, edits, exports, viewer):
+    for module in (sessions, runs, frames, tracks, edits, exports, review, viewer):
         app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)

@@ -43,10 +43,13 @@ class SceneServer:
         self.server.on_client_disconnect(self._disconnect)
 
     def _connect(self, client: viser.ClientHandle) -> None:
-        wanted = None
+        wanted = tab = None
         with contextlib.suppress(RuntimeError, TimeoutError):
             wanted = client.local_storage.get_item("voxeltrack.session", timeout=3.0)
+            # The page's tab token, so the review panel can move its own tab's scene (and no other).
+            tab = client.local_storage.get_item("voxeltrack.tab", timeout=3.0)
         view = ClientScene(self, client)
+        view.tab = tab or ""
         with self._lock:
             self.clients[client.client_id] = view
         try:
@@ -72,6 +75,14 @@ class SceneServer:
                 pass
             except Exception:
                 log.exception("refreshing client %d", view.client.client_id)
+
+    def focus(self, name: str, tab: str, frame: int, tracks: tuple[int, ...]) -> None:
+        """Move the clients of tab ``tab`` (every client when empty) that show ``name`` to ``frame``, with
+        ``tracks`` highlighted."""
+        with self._lock:
+            views = [v for v in self.clients.values() if v.session == name and (not tab or v.tab == tab)]
+        for view in views:
+            view.focus(frame, tracks)
 
     def client_states(self) -> list[ViewerClientOut]:
         with self._lock:

@@ -96,12 +96,16 @@ class Skeletons:
     ids: np.ndarray  # (P,) track id of each person
 
 
-def skeletons(view: FrameView, frame: SceneFrame, *, selected: int | None) -> Skeletons:
+def skeletons(
+    view: FrameView, frame: SceneFrame, *, selected: int | None, highlighted: tuple[int, ...] = ()
+) -> Skeletons:
+    """``highlighted``: tracks drawn in the selection's colour besides ``selected`` (a review flag's)."""
     P = len(view)
     J = view.joints.shape[1] if P else 15
     points = frame.points(view.joints)  # (P, J, 3)
     colors = track_rgbs(view.ids)  # (P, 3)
     is_selected = (view.ids == selected) if selected is not None else np.zeros(P, bool)
+    is_selected = is_selected | np.isin(view.ids, np.asarray(highlighted, dtype=np.int64))
     colors[is_selected] = SELECTED_RGB
     joint_colors = np.repeat(colors, J, axis=0)
     scales = np.where(np.repeat(is_selected, J), 1.5, 1.0) * JOINT_RADIUS_M

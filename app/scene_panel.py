@@ -44,6 +44,8 @@ class ClientScene:
         self.session: str | None = None
         self.frame = 0
         self.selected: int | None = None
+        self.highlighted: tuple[int, ...] = ()  # tracks the review panel points at
+        self.tab = ""  # the token of the page's tab that embeds this client
         self.frames_drawn = 0
         self.last_draw_ms = 0.0  # the last frame's 3D content, ms
         self.last_views_ms = 0.0  # the last frame's views in the frustums, ms
@@ -144,7 +146,7 @@ class ClientScene:
         results = self.state.workspace.results(name)
         self._playing.clear()
         with self._draw_lock:
-            self.session, self.selected = name, None
+            self.session, self.selected, self.highlighted = name, None, ()
             self._meta = results.meta
             self._scene_frame = SceneFrame(results.meta.space)
             self._frame_numbers = np.asarray(results.frame_numbers)
@@ -181,6 +183,17 @@ class ClientScene:
             self.open(name)
         else:
             self.request(self.frame)
+
+    def focus(self, frame: int, tracks: tuple[int, ...]) -> None:
+        """Show ``frame`` with ``tracks`` highlighted (the review panel's flag), the first one selected."""
+        self._playing.clear()
+        self.highlighted = tuple(tracks)
+        if tracks:
+            self._select(int(tracks[0]))
+        if int(self.g_frame.value) != frame:
+            self.g_frame.value = frame  # fires on_update, which draws the frame
+        else:
+            self.request(frame)
 
     def step(self, delta: int) -> None:
         if self._frame_numbers.size:
@@ -290,7 +303,7 @@ class ClientScene:
             return
         sf = self._scene_frame
         assert sf is not None
-        sk = skeletons(view, sf, selected=self.selected)
+        sk = skeletons(view, sf, selected=self.selected, highlighted=self.highlighted)
         self._drawn_ids, self._drawn_J = sk.ids, (view.joints.shape[1] if len(view) else 15)
         with self.client.atomic():
             self._joints.show(sk.joint_positions, sk.joint_scales, sk.joint_colors)
@@ -388,6 +401,7 @@ class ClientScene:
         if instance is None or not 0 <= instance // J < ids.shape[0]:
             return
         track = int(ids[instance // J])
+        self.highlighted = ()
         if track < 0:
             self.g_status.content = "That pose is in no track (the tracker left it unassigned)."
             return

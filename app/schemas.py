@@ -6,7 +6,7 @@ Units follow the library: world coordinates in mm (the calibration's world frame
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field
 
@@ -181,3 +181,16 @@ class ViewerClientOut(BaseModel):
     camera_wxyz: list[float]
     camera_fov: float = Field(description="vertical, radians")
     image_size: tuple[int, int] = Field(description="(W, H) css pixels of the client's canvas")
+
+
+class ReviewOut(BaseModel):
+    """The review queue: flags most severe first (``voxeltrack.review.Flag`` with its ``status``)."""
+
+    flags: list[dict[str, Any]]
+    counts: dict[str, int]
+
+
+class FocusIn(BaseModel):
+    frame: int
+    tracks: list[int] = Field(default_factory=list)
+    tab: str = Field(default="", description="the page's tab token, as written to the scene; empty: every client")

@@ -109,6 +109,11 @@ def _archive_journal(session_dir: Path) -> None:
         archive = session_dir / "edits-archive"
         archive.mkdir(exist_ok=True)
         shutil.move(journal, archive / time.strftime("edits-%Y%m%d-%H%M%S.jsonl"))
+    review = session_dir / "review.json"  # its flags name the old tracks too
+    if review.exists():
+        archive = session_dir / "edits-archive"
+        archive.mkdir(exist_ok=True)
+        shutil.move(review, archive / time.strftime("review-%Y%m%d-%H%M%S.json"))
 
 
 def _one_line(e: BaseException) -> str:
