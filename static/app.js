@@ -10,6 +10,7 @@ const KEY_SESSION = "viser-user:voxeltrack.session";
 const KEY_FRAME = "viser-user:voxeltrack.frame";
 const KEY_SELECTED = "viser-user:voxeltrack.selected";
 const KEY_EDITED = "viser-user:voxeltrack.edited";
+const KEY_TAB = "viser-user:voxeltrack.tab"; // names this tab to its scene, so the review panel moves only it
 
 const state = {
   sessions: [],
@@ -23,7 +24,12 @@ const state = {
   viewToken: 0, // drops stale view-strip responses
   pictures: new Map(), // url -> Promise of an HTMLImageElement
   version: 0, // bumped by every edit: the occlusion overlays' colours follow the ids
+  highlight: [], // track ids the chosen review flag involves
+  flags: [], // the review queue (GET .../review)
+  flag: null, // id of the chosen flag
+  tab: sessionStorage.getItem("voxeltrack.tab") || Math.random().toString(36).slice(2, 10),
 };
+sessionStorage.setItem("voxeltrack.tab", state.tab);
 
 // --- helpers ---------------------------------------------------------------------------------------------
 
@@ -144,6 +150,10 @@ function closeSession() {
   if (state.events) state.events.close();
   $("#run-panel").hidden = true;
   $("#tracks-panel").hidden = true;
+  $("#review-panel").hidden = true;
+  state.flags = [];
+  state.flag = null;
+  state.highlight = [];
   $("#scene").hidden = true;
   $("#scene").removeAttribute("src");
   state.sceneFor = null;
@@ -219,8 +229,9 @@ async function cancelRun() {
 
 async function showResults() {
   $("#tracks-panel").hidden = false;
+  $("#review-panel").hidden = false;
   for (const a of document.querySelectorAll("#exports a")) a.href = sessionUrl(`/exports/${a.dataset.export}`);
-  await Promise.all([showScene(), loadTracks(), loadHistory(), renderViews()]);
+  await Promise.all([showScene(), loadTracks(), loadHistory(), loadReview(), renderViews()]);
 }
 
 async function showScene() {
@@ -232,6 +243,7 @@ async function showScene() {
   if (state.sceneFor === state.current) return;
   state.sceneFor = state.current;
   localStorage.setItem(KEY_SESSION, state.current);
+  localStorage.setItem(KEY_TAB, state.tab);
   const ws = `ws://${location.hostname}:${state.viewer.port}`;
   const iframe = $("#scene");
   iframe.src = `${state.viewer.client_url}?websocket=${ws}&session=${encodeURIComponent(state.current)}`;
@@ -259,8 +271,9 @@ async function loadTracks() {
   }
 }
 
-function select(id) {
+function select(id, highlight = []) {
   state.selected = id;
+  state.highlight = highlight;
   $("#selected-track").textContent = id === null ? "none" : `#${id}`;
   for (const tr of document.querySelectorAll("#tracks tbody tr")) tr.classList.toggle("selected", Number(tr.dataset.id) === id);
   renderViews();
@@ -282,7 +295,7 @@ async function loadHistory() {
 
 async function afterEdit() {
   state.version += 1;
-  await Promise.all([loadTracks(), loadHistory(), renderViews()]);
+  await Promise.all([loadTracks(), loadHistory(), loadReview(), renderViews()]);
 }
 
 async function edit(op) {
@@ -313,6 +326,104 @@ async function history(action) {
     await api(sessionUrl(`/edits/${action}`), { method: "POST" });
     await afterEdit();
   } catch (e) { message($("#edit-message"), e.message, true); }
+}
+
+// --- the review queue -----------------------------------------------------------------------------------
+
+function describeFix(s) {
+  if (!s) return "no automatic fix: look and fix by hand";
+  if (s.op === "swap") return `swap #${s.id_a} and #${s.id_b} from frame ${s.from_frame}`;
+  if (s.op === "merge") return `merge #${s.other_id} into #${s.keep_id}`;
+  if (s.op === "delete") {
+    const range = s.from_frame === undefined || s.from_frame === null ? "" : ` in frames ${s.from_frame}–${s.to_frame}`;
+    return `delete #${s.track_id}${range}`;
+  }
+  return s.op;
+}
+
+function visibleFlags() {
+  return $("#review-show-done").checked ? state.flags : state.flags.filter((f) => f.status === "open");
+}
+
+async function loadReview() {
+  let body;
+  try { body = await api(sessionUrl("/review")); } catch (e) { return message($("#review-message"), e.message, true); }
+  state.flags = body.flags;
+  const c = body.counts;
+  $("#review-counts").textContent = `${c.open} open · ${c.applied} applied · ${c.dismissed} dismissed`;
+  renderReview();
+}
+
+function renderReview() {
+  const list = $("#review-list");
+  list.replaceChildren();
+  for (const f of visibleFlags()) {
+    const li = document.createElement("li");
+    li.dataset.id = f.id;
+    li.className = f.status;
+    li.classList.toggle("current", f.id === state.flag);
+    const sev = document.createElement("span");
+    sev.className = "sev";
+    sev.title = `severity ${f.severity.toFixed(2)}`;
+    const bar = document.createElement("span");
+    bar.style.width = `${Math.round(100 * f.severity)}%`;
+    sev.append(bar);
+    const what = document.createElement("span");
+    what.className = "what";
+    const frames = f.first_frame === f.last_frame ? `frame ${f.first_frame}` : `frames ${f.first_frame}–${f.last_frame}`;
+    what.textContent = `${f.kind} · ${frames} · ${f.tracks.map((t) => "#" + t).join(" ")}${f.status === "open" ? "" : ` (${f.status})`}`;
+    const why = document.createElement("span");
+    why.className = "why";
+    why.textContent = f.reason;
+    li.append(sev, what, why);
+    li.addEventListener("click", () => chooseFlag(f.id));
+    list.append(li);
+  }
+  const f = state.flags.find((x) => x.id === state.flag);
+  $("#review-current").textContent = f ? `Fix: ${describeFix(f.suggestion)}` : "";
+  $("#review-apply").disabled = !f || !f.suggestion || f.status !== "open";
+  $("#review-dismiss").disabled = !f || f.status !== "open";
+}
+
+async function chooseFlag(id) {
+  const f = state.flags.find((x) => x.id === id);
+  if (!f) return;
+  state.flag = id;
+  select(f.tracks[0], f.tracks);
+  setFrame(f.first_frame);
+  renderReview();
+  const li = $(`#review-list li[data-id="${CSS.escape(id)}"]`);
+  if (li) li.scrollIntoView({ block: "nearest" });
+  try {
+    await api(sessionUrl("/review/focus"), {
+      method: "POST", headers: { "Content-Type": "application/json" },
+      body: JSON.stringify({ frame: f.first_frame, tracks: f.tracks, tab: state.tab }),
+    });
+  } catch (e) { message($("#review-message"), e.message, true); }
+}
+
+function stepFlag(delta) {
+  const flags = visibleFlags();
+  if (!flags.length) return;
+  const at = flags.findIndex((f) => f.id === state.flag);
+  const next = at < 0 ? (delta > 0 ? 0 : flags.length - 1) : Math.max(0, Math.min(flags.length - 1, at + delta));
+  chooseFlag(flags[next].id);
+}
+
+async function actOnFlag(action) {
+  const id = state.flag;
+  const f = state.flags.find((x) => x.id === id);
+  const msg = $("#review-message");
+  if (!f) return message(msg, "Choose a flag first.", true);
+  const position = visibleFlags().findIndex((x) => x.id === id);
+  try {
+    await api(sessionUrl(`/review/${encodeURIComponent(id)}/${action}`), { method: "POST" });
+  } catch (e) { return message(msg, e.message, true); }
+  message(msg, action === "apply" ? `Applied: ${describeFix(f.suggestion)} (undo takes it back).` : `Dismissed ${f.kind} flag.`);
+  if (action === "apply") await afterEdit(); else await loadReview();
+  const flags = visibleFlags();
+  if (flags.length) chooseFlag(flags[Math.min(Math.max(position, 0), flags.length - 1)].id);
+  else { state.flag = null; renderReview(); }
 }
 
 // --- the view strip --------------------------------------------------------------------------------------
@@ -380,7 +491,7 @@ async function renderViews() {
 }
 
 function drawPerson(g, person, view, scale) {
-  const selected = person.id === state.selected;
+  const selected = person.id === state.selected || state.highlight.includes(person.id);
   const color = selected ? "rgb(255,221,0)" : trackColor(person.id);
   const px = (q) => [(q[0] + 0.5) * scale - 0.5, (q[1] + 0.5) * scale - 0.5]; // pixel centres (camera.py)
   g.lineWidth = selected ? 3 : 2;
@@ -417,7 +528,8 @@ window.addEventListener("storage", (e) => {
     const at = e.newValue.lastIndexOf(":");
     if (e.newValue.slice(0, at) === state.current) setFrame(Number(e.newValue.slice(at + 1)));
   } else if (e.key === KEY_SELECTED) {
-    select(e.newValue === "" ? null : Number(e.newValue));
+    const id = e.newValue === "" ? null : Number(e.newValue);
+    if (id !== state.selected) select(id); // the scene echoing a review flag's choice keeps its highlight
   } else if (e.key === KEY_EDITED && e.newValue.startsWith(`${state.current}:`)) {
     afterEdit();
   }
@@ -430,6 +542,17 @@ $("#undo").addEventListener("click", () => history("undo"));
 $("#redo").addEventListener("click", () => history("redo"));
 $("#frame").addEventListener("change", (e) => setFrame(Number(e.target.value)));
 $("#show-overlay").addEventListener("change", renderViews);
+$("#review-show-done").addEventListener("change", renderReview);
+$("#review-prev").addEventListener("click", () => stepFlag(-1));
+$("#review-next").addEventListener("click", () => stepFlag(+1));
+$("#review-apply").addEventListener("click", () => actOnFlag("apply"));
+$("#review-dismiss").addEventListener("click", () => actOnFlag("dismiss"));
+document.addEventListener("keydown", (e) => {
+  if (!state.current || $("#review-panel").hidden || e.ctrlKey || e.metaKey || e.altKey) return;
+  if (e.target.closest && e.target.closest("input, textarea, select")) return;
+  const act = { n: () => stepFlag(+1), p: () => stepFlag(-1), a: () => actOnFlag("apply"), d: () => actOnFlag("dismiss") }[e.key];
+  if (act) { e.preventDefault(); act(); }
+});
 for (const b of document.querySelectorAll("#edit-form button[data-op]")) b.addEventListener("click", () => edit(b.dataset.op));
 
 loadSessions().then(() => {

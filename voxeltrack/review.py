@@ -113,6 +113,7 @@ class _Hit:
     suggestion: dict[str, Any] | None
     reason: str
     per_frame: bool  # found from consecutive frames (recomputed per touched frame) or from a whole track
+    last_frame: int | None = None  # where a finding spans frames (a ghost's track, a fragment's gap)
 
 
 @dataclass(frozen=True)
@@ -151,7 +152,8 @@ def link_risks(linking: Iterable[Mapping[str, Any]], config: ReviewConfig | None
                 if not np.isfinite(app_margin) or app_margin > -config.appearance_margin:
                     continue
                 cost_margin = C[ra, pb] + C[rb, pa] - C[ra, pa] - C[rb, pb]
-                out.append(LinkRisk(int(doc["frame"]), ta, tb, float(-app_margin), float(cost_margin)))
+                low, high = sorted((ta, tb))
+                out.append(LinkRisk(int(doc["frame"]), low, high, float(-app_margin), float(cost_margin)))
     return out
 
 
@@ -271,6 +273,7 @@ def _track_hits(
                     {"op": "delete", "track_id": t},
                     f"track {t}: {why}, likely no person",
                     False,
+                    int(s.frames[-1]),
                 )
             )
             continue  # a ghost's anomalies and fragments add nothing
@@ -308,6 +311,7 @@ def _track_hits(
                     {"op": "merge", "keep_id": t, "other_id": u},
                     f"track {t} ends at frame {end} and track {u} starts {d:.0f} mm away at frame {start}",
                     False,
+                    start,
                 )
             )
     return hits
@@ -484,8 +488,11 @@ def _flags(
 ) -> tuple[Flag, ...]:
     """Join findings of one kind and tracks that lie within ``join_frames`` of each other into flags."""
     mapped = [m for h in link_hits if (m := _map_link_hit(h, tracks, raw)) is not None]
+    # A swap makes both tracks jump: the identity flag says it, the jumps would only repeat it.
+    swapped = {(t, h.frame + d) for h in [*hits, *mapped] if h.kind == "identity" for t in h.tracks for d in (-1, 0, 1)}
+    kept = [h for h in hits if not (h.kind == "anomaly" and (h.tracks[0], h.frame) in swapped)]
     groups: dict[tuple[str, tuple[int, ...]], list[_Hit]] = {}
-    for h in sorted([*hits, *mapped], key=lambda h: h.frame):
+    for h in sorted([*kept, *mapped], key=lambda h: h.frame):
         groups.setdefault((h.kind, h.tracks), []).append(h)
     flags: list[Flag] = []
     for (kind, ids), group in groups.items():
@@ -505,7 +512,7 @@ def _flags(
                     id=f"{kind}:{'-'.join(str(t) for t in ids)}:{first}",
                     kind=kind,
                     first_frame=first,
-                    last_frame=max(run[-1].frame, first),
+                    last_frame=max(max(x.last_frame or x.frame for x in run), first),
                     tracks=ids,
                     severity=worst.severity,
                     suggestion=suggestion,
