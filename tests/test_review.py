@@ -64,7 +64,7 @@ def test_one_frame_glitch_is_an_anomaly_with_no_automatic_fix(glitch):
         joints[15, 0, 5] += (joints[15, 0, 5] - joints[15, 0, 4]) * 0.9  # the left forearm nearly doubled
     flags = build_queue(tracks_of(joints, scores), bounds=BOUNDS).flags
     anomalies = [f for f in flags if f.kind == "anomaly"]
-    assert anomalies and all(f.tracks == (1,) and 15 <= f.last_frame and f.first_frame <= 16 for f in anomalies)
+    assert anomalies and all(f.tracks == (1,) and f.last_frame >= 15 and f.first_frame <= 16 for f in anomalies)
     assert all(f.suggestion is None for f in anomalies)
 
 
