@@ -43,10 +43,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         frame_images=FrameImages(workspace),
     )
     state.reviews = Reviews(workspace, state.corrections)
+    state.listeners.append(state.reviews.warm)  # a run ended or an edit: the queue follows in the background
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         interrupted = state.jobs.recover()
+        for name in workspace.names():
+            if workspace.has_results(name):
+                state.reviews.warm(name)
         if interrupted:
             log.warning("runs interrupted by the last shutdown: %s", ", ".join(interrupted))
         if settings.viser_port is not None:

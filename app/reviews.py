@@ -9,6 +9,7 @@ SESSION/review.json (``voxeltrack.io.reviews``), so they survive a restart.
 
 from __future__ import annotations
 
+import logging
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,8 @@ from voxeltrack.review import Flag, ReviewQueue
 from .corrections import Corrections
 from .errors import Conflict, NotFound
 from .workspace import Workspace
+
+log = logging.getLogger("voxeltrack.app")
 
 
 @dataclass(frozen=True)
@@ -36,19 +39,36 @@ class Reviews:
         self.corrections = corrections
         self._lock = threading.Lock()
         self._cache: dict[str, _Cached] = {}
+        self._building: dict[str, threading.Lock] = {}  # one computation per session at a time
 
     def queue(self, name: str) -> ReviewQueue:
         """The queue of the session's corrected tracks as they are now."""
         results = self.workspace.results(name)
         tracks = self.corrections.tracks(name)
         with self._lock:
-            hit = self._cache.get(name)
+            building = self._building.setdefault(name, threading.Lock())
+        with building:  # a second caller waits for the first one's result instead of computing it again
+            with self._lock:
+                hit = self._cache.get(name)
             if hit is not None and hit.results is results:
                 queue = hit.queue if hit.queue.tracks is tracks else hit.queue.update(tracks)
             else:
                 queue = results_queue(results, tracks)
-            self._cache[name] = _Cached(results, queue)
+            with self._lock:
+                self._cache[name] = _Cached(results, queue)
         return queue
+
+    def warm(self, name: str) -> None:
+        """Compute the session's queue in the background (at start, after a run or an edit), so that the
+        review panel opens on a ready queue."""
+
+        def work() -> None:
+            try:
+                self.queue(name)
+            except Exception as e:  # a session without results or a damaged one: the request will say why
+                log.debug("review queue of %s not warmed: %s", name, e)
+
+        threading.Thread(target=work, daemon=True, name=f"review-{name}").start()
 
     def state(self, name: str) -> ReviewState:
         return read_state(self.workspace.path(name) / REVIEW_NAME)

@@ -164,16 +164,20 @@ def _frame_hits(tracks: Tracks, rows: range, config: ReviewConfig, fps: float) -
     """Identity and duplicate findings at the frames ``rows`` (indices into ``tracks.frames``)."""
     hits: list[_Hit] = []
     frames, numbers = tracks.frames, tracks.frame_numbers
+    step = config.max_speed_mm_s / fps
     for i in rows:
         ft = frames[i]
         if len(ft) < 2:
             continue
         joints = ft.joints[:, :15]  # (P, 15, 3)
         ids = ft.ids
+        P = len(ft)
+        upper = np.triu(np.ones((P, P), dtype=bool), 1)
         # Duplicates: two poses of this frame that are one person.
         centroid = joints.mean(axis=1)  # (P, 3)
-        near = np.linalg.norm(centroid[:, None] - centroid[None], axis=-1) < 2 * config.duplicate_mm
-        for a, b in zip(*np.nonzero(np.triu(near, 1)), strict=True):
+        gap = centroid[:, None] - centroid[None]
+        near = np.einsum("abk,abk->ab", gap, gap) < (2 * config.duplicate_mm) ** 2
+        for a, b in zip(*np.nonzero(near & upper), strict=True):
             d = float(np.linalg.norm(joints[a] - joints[b], axis=-1).mean())
             if d < config.duplicate_mm:
                 weak, strong = (a, b) if ft.scores[a] < ft.scores[b] else (b, a)
@@ -191,24 +195,33 @@ def _frame_hits(tracks: Tracks, rows: range, config: ReviewConfig, fps: float) -
         if i == 0 or numbers[i - 1] != ft.frame - 1:
             continue
         prev = frames[i - 1]
-        common, cur_rows, prev_rows = np.intersect1d(ids, prev.ids, return_indices=True)
-        if common.size < 2:
+        prev_row = {t: r for r, t in enumerate(prev.ids.tolist())}
+        pairs = [(c, prev_row[t]) for c, t in enumerate(ids.tolist()) if t in prev_row]
+        if len(pairs) < 2:
             continue
+        cur_rows = np.array([c for c, _ in pairs])
+        prev_rows = np.array([r for _, r in pairs])
+        common = ids[cur_rows]
         predicted = prev.joints[prev_rows, :15]  # (C, 15, 3): carried forward by each track's velocity
         if i >= 2 and numbers[i - 2] == ft.frame - 2:
             before = frames[i - 2]
-            _, in_prev, in_before = np.intersect1d(prev.ids[prev_rows], before.ids, return_indices=True)
-            velocity = prev.joints[prev_rows[in_prev], :15].mean(1) - before.joints[in_before, :15].mean(1)
-            step = config.max_speed_mm_s / fps
-            norm = np.linalg.norm(velocity, axis=-1, keepdims=True)
-            velocity = velocity * np.minimum(1.0, step / np.maximum(norm, 1e-9))  # a jump predicts nothing
-            predicted = predicted.copy()
-            predicted[in_prev] += velocity[:, None]
+            before_row = {t: r for r, t in enumerate(before.ids.tolist())}
+            both = [(k, before_row[t]) for k, t in enumerate(common.tolist()) if t in before_row]
+            if both:
+                in_prev = np.array([k for k, _ in both])
+                in_before = np.array([r for _, r in both])
+                velocity = prev.joints[prev_rows[in_prev], :15].mean(1) - before.joints[in_before, :15].mean(1)
+                norm = np.sqrt(np.einsum("ck,ck->c", velocity, velocity))[:, None]
+                velocity = velocity * np.minimum(1.0, step / np.maximum(norm, 1e-9))  # a jump predicts nothing
+                predicted = predicted.copy()
+                predicted[in_prev] += velocity[:, None]
         current = joints[cur_rows]  # (C, 15, 3)
-        D = np.linalg.norm(predicted[:, None] - current[None], axis=-1).mean(-1)  # (C, C): track a -> pose of b
+        diff = predicted[:, None] - current[None]
+        D = np.sqrt(np.einsum("abjk,abjk->abj", diff, diff)).mean(-1)  # (C, C): track a -> pose of b
         own = np.diag(D)
         margin = D + D.T - own[:, None] - own[None]  # swapped - chosen, mm
-        for a, b in zip(*np.nonzero(np.triu(margin < config.swap_margin_mm, 1)), strict=True):
+        C = len(common)
+        for a, b in zip(*np.nonzero((margin < config.swap_margin_mm) & upper[:C, :C]), strict=True):
             m = float(margin[a, b])
             ta, tb = sorted((int(common[a]), int(common[b])))
             hits.append(
@@ -238,13 +251,21 @@ class _Summary:
     mean_score: float
 
 
-def _summaries(tracks: Tracks, ids: Iterable[int]) -> dict[int, _Summary]:
-    out = {}
-    for t in ids:
-        frames, joints, scores = tracks.trajectory(int(t))
-        if frames.size:
-            out[int(t)] = _Summary(frames, joints[:, :15].mean(axis=1), float(scores.mean()))
-    return out
+def _trajectories(tracks: Tracks) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every track's ``(frames (T,), joints (T, 15, 3) mm, scores (T,))``, in one pass over the frames
+    (``Tracks.trajectory`` per track would search every frame once per track)."""
+    rows: dict[int, tuple[list[int], list[np.ndarray], list[float]]] = {}
+    for ft in tracks.frames:
+        for r, t in enumerate(ft.ids.tolist()):
+            entry = rows.setdefault(t, ([], [], []))
+            entry[0].append(ft.frame)
+            entry[1].append(ft.joints[r, :15])
+            entry[2].append(float(ft.scores[r]))
+    return {t: (np.array(f, dtype=np.int64), np.stack(j), np.array(s)) for t, (f, j, s) in rows.items()}
+
+
+def _summaries(paths: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> dict[int, _Summary]:
+    return {t: _Summary(f, j.mean(axis=1), float(s.mean())) for t, (f, j, s) in paths.items()}
 
 
 def _track_hits(
@@ -253,7 +274,8 @@ def _track_hits(
     """Ghost and anomaly findings of the tracks ``ids``, and fragments that end or start in one of them.
     ``bounds`` (2, 2): the space's floor [[x0, y0], [x1, y1]] in world mm, or None (no edge test)."""
     ids = sorted({int(t) for t in ids})
-    everyone = _summaries(tracks, tracks.ids.tolist())
+    paths = _trajectories(tracks)
+    everyone = _summaries(paths)
     hits: list[_Hit] = []
     first, last = int(tracks.frame_numbers[0]), int(tracks.frame_numbers[-1])
     for t in ids:
@@ -277,7 +299,7 @@ def _track_hits(
                 )
             )
             continue  # a ghost's anomalies and fragments add nothing
-        hits += _anomalies(tracks, t, s, config, fps)
+        hits += _anomalies(paths[t][0], paths[t][1], t, s, config, fps)
     # Fragments: pair each end with the nearest start that can continue it (ids touched on either side).
     wanted = set(ids)
     starts = sorted(((int(s.frames[0]), t) for t, s in everyone.items()), key=lambda x: x[0])
@@ -323,9 +345,10 @@ def _inside(point: np.ndarray, bounds: np.ndarray | None, margin: float) -> bool
     return bool(np.all(point[:2] >= bounds[0] + margin) and np.all(point[:2] <= bounds[1] - margin))
 
 
-def _anomalies(tracks: Tracks, t: int, s: _Summary, config: ReviewConfig, fps: float) -> list[_Hit]:
-    frames, joints, _ = tracks.trajectory(t)
-    joints = joints[:, :15]  # (T, 15, 3)
+def _anomalies(
+    frames: np.ndarray, joints: np.ndarray, t: int, s: _Summary, config: ReviewConfig, fps: float
+) -> list[_Hit]:
+    """Bone, flip and jump findings of track ``t``: ``frames`` (T,), ``joints`` (T, 15, 3) mm."""
     hits = []
     a = np.array([b[0] for b in BONES])
     b = np.array([b[1] for b in BONES])
