@@ -53,7 +53,7 @@ class Reviews:
             if hit is not None and hit.results is results:
                 queue = hit.queue if hit.queue.tracks is tracks else hit.queue.update(tracks)
             else:
-                queue = results_queue(results, tracks)
+                queue = results_queue(results, tracks, raw=self.corrections.journal(name).base)
             with self._lock:
                 self._cache[name] = _Cached(results, queue)
         return queue

@@ -250,13 +250,78 @@ def run(
     return "\n".join(lines)
 
 
+def truth_switches(tracks: Tracks, truth: Tracks, *, max_mm: float = 500.0) -> list[tuple[int, tuple[int, int]]]:
+    """(frame, (old track, new track)) each time a true person's track changes (CLEAR MOT's ID switches,
+    matched by mean-joint distance within ``max_mm``)."""
+    from scipy.optimize import linear_sum_assignment
+
+    out = []
+    holder: dict[int, int] = {}
+    for ft in tracks.frames:
+        i = truth.position(ft.frame)
+        if i is None or not len(ft) or not len(truth.frames[i]):
+            continue
+        gt = truth.frames[i]
+        d = np.linalg.norm(gt.joints[:, None, :15] - ft.joints[None, :, :15], axis=-1).mean(-1)  # (G, P)
+        rows, cols = linear_sum_assignment(np.where(d <= max_mm, d, 1e9))
+        for g, p in zip(rows.tolist(), cols.tolist(), strict=True):
+            if d[g, p] > max_mm:
+                continue
+            person, track = int(gt.ids[g]), int(ft.ids[p])
+            if person in holder and holder[person] != track:
+                out.append((ft.frame, (holder[person], track)))
+            holder[person] = track
+    return out
+
+
+def session_report(session: str) -> str:
+    """The queue against a real run's own mistakes: SESSION/results and SESSION/ground_truth.json (the
+    synthetic demo session has both)."""
+    from pathlib import Path
+
+    from .io.results import open_results
+    from .io.reviews import results_queue
+    from .tracks import read_tracks
+
+    folder = Path(session)
+    truth = read_tracks(folder / "ground_truth.json")
+    with open_results(folder / "results") as results:
+        tracks = results.tracks()
+        fps = results.meta.frame_rate or 25.0
+        start = time.perf_counter()
+        queue = results_queue(results)
+        ms = 1000 * (time.perf_counter() - start) / max(len(tracks.frames), 1)
+    switches = truth_switches(tracks, truth)
+    minutes = len(tracks.frames) / fps / 60
+    lines = [
+        f"{folder.name}: {len(tracks.frames)} frames ({minutes * 60:.1f} s), {len(tracks.ids)} tracks,"
+        f" {len(queue.flags)} flags ({len(queue.flags) / minutes:.1f} per minute); queue {ms:.2f} ms per frame",
+        f"{'kind':<10} {'flags':>6}",
+    ]
+    for kind in KINDS:
+        lines.append(f"{kind:<10} {sum(f.kind == kind for f in queue.flags):6d}")
+    lines.append(f"the run's own ID switches against ground_truth.json: {len(switches)}")
+    for frame, (old, new) in switches:
+        near = [
+            f"{f.kind} {f.first_frame}-{f.last_frame} {list(f.tracks)}"
+            for f in queue.flags
+            if {old, new} & set(f.tracks) and f.first_frame - WINDOW <= frame <= f.last_frame + WINDOW
+        ]
+        lines.append(f"  frame {frame}: track {old} -> {new}: {'; '.join(near) if near else 'NOT FLAGGED'}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Review queue: recall of injected errors, flags per minute")
     parser.add_argument("--sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=1500)
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--session", help="instead: the queue against a run's own mistakes (needs ground_truth.json)")
     args = parser.parse_args(argv)
+    if args.session:
+        print(session_report(args.session))
+        return
     torch.set_num_threads(1)
     print(run(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed))
 

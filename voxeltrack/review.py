@@ -144,16 +144,21 @@ def link_risks(linking: Iterable[Mapping[str, Any]], config: ReviewConfig | None
             continue
         row_of = {int(t): r for r, t in enumerate(rows)}
         pairs = [(row_of[int(t)], int(p), int(t)) for t, p in matched if int(t) in row_of]
-        for i in range(len(pairs)):
-            ra, pa, ta = pairs[i]
-            for k in range(i):
-                rb, pb, tb = pairs[k]
-                app_margin = A[ra, pb] + A[rb, pa] - A[ra, pa] - A[rb, pb]  # > 0: appearance agrees
-                if not np.isfinite(app_margin) or app_margin > -config.appearance_margin:
-                    continue
-                cost_margin = C[ra, pb] + C[rb, pa] - C[ra, pa] - C[rb, pb]
-                low, high = sorted((ta, tb))
-                out.append(LinkRisk(int(doc["frame"]), low, high, float(-app_margin), float(cost_margin)))
+        if len(pairs) < 2:
+            continue
+        r_idx = np.array([r for r, _, _ in pairs])
+        p_idx = np.array([p for _, p, _ in pairs])
+        ids = [t for _, _, t in pairs]
+        sub_a = A[np.ix_(r_idx, p_idx)]  # (M, M): matched track i against the pose of matched track k
+        sub_c = C[np.ix_(r_idx, p_idx)]
+        own_a, own_c = np.diag(sub_a), np.diag(sub_c)
+        app_margin = sub_a + sub_a.T - own_a[:, None] - own_a[None]  # > 0: appearance agrees with the choice
+        cost_margin = sub_c + sub_c.T - own_c[:, None] - own_c[None]
+        with np.errstate(invalid="ignore"):
+            doubtful = np.triu(app_margin < -config.appearance_margin, 1)
+        for i, k in zip(*np.nonzero(doubtful), strict=True):
+            low, high = sorted((ids[i], ids[k]))
+            out.append(LinkRisk(int(doc["frame"]), low, high, float(-app_margin[i, k]), float(cost_margin[i, k])))
     return out
 
 

@@ -48,11 +48,13 @@ def results_queue(
     *,
     config: ReviewConfig | None = None,
     risks: list[LinkRisk] | None = None,
+    raw: Tracks | None = None,
 ) -> ReviewQueue:
     """The queue of ``tracks`` (default: the run's own) over a results folder: its frame rate, its capture
-    space's edges, its tracker's links (``risks``, when already read)."""
+    space's edges, its tracker's links (``risks``, when already read). ``raw``: the run's tracks.json when
+    already read."""
     meta = results.meta
-    raw = results.tracks()
+    raw = results.tracks() if raw is None else raw
     space = meta.space
     return build_queue(
         raw if tracks is None else tracks,
