@@ -250,6 +250,47 @@ def run(
     return "\n".join(lines)
 
 
+def sweep(*, sequences: int = 1, frames: int = 1500, people: int = 10, seed: int = 0) -> str:
+    """Identity findings against ``swap_margin_mm``: each setup tracked once, the queue built per value."""
+    values = (0.0, 30.0, 60.0, 120.0, 250.0)
+    rows = {v: {n: [0, 0, 0, 0, 0] for n in SETUPS} for v in values}  # found, injected, base flags, own hit, own
+    for k in range(sequences):
+        for name, (_, fps, tracker_config) in SETUPS.items():
+            count = int(round(frames * fps / 25.0))
+            seq = make_sequence(
+                SequenceConfig(num_people=people, num_frames=count, fps=fps, ghost_rate=0.0), seed=seed + k
+            )
+            bounds = space_bounds(np.zeros(3), np.array([seq.config.space_mm, seq.config.space_mm, 2000.0]))
+            tracked = track(seq, tracker_config)
+            injected, errors = inject(tracked.tracks, np.random.default_rng(seed + k))
+            switches = own_switches(tracked)
+            for v in values:
+                config = ReviewConfig(swap_margin_mm=v)
+                risks = link_risks(tracked.linking, config)
+                base = build_queue(tracked.tracks, config=config, fps=fps, bounds=bounds, links=risks).flags
+                flags = build_queue(injected, config=config, fps=fps, bounds=bounds, links=risks).flags
+                row = rows[v][name]
+                swaps = [e for e in errors if e.kind == "identity"]
+                row[0] += sum(found(e, flags) for e in swaps)
+                row[1] += len(swaps)
+                row[2] += sum(f.kind == "identity" for f in base)
+                row[3] += sum(flagged_switch(f, i, base) for f, i in switches)
+                row[4] += len(switches)
+    minutes = sequences * frames / 25.0 / 60
+    lines = [
+        f"swap_margin_mm sweep: {sequences} sequence(s) x {minutes / sequences:.1f} min, {people} people",
+        f"{'margin mm':>10}" + "".join(f" | {SETUPS[n][0]:^40}" for n in SETUPS),
+        f"{'':>10}" + "".join(f" | {'swaps found':>12} {'identity/min':>13} {'own flagged':>12}" for _ in SETUPS),
+    ]
+    for v in values:
+        cells = ""
+        for n in SETUPS:
+            f_, i_, b_, h_, o_ = rows[v][n]
+            cells += f" | {f'{f_}/{i_}':>12} {b_ / minutes:13.2f} {f'{h_}/{o_}':>12}"
+        lines.append(f"{v:10.0f}{cells}")
+    return "\n".join(lines)
+
+
 def truth_switches(tracks: Tracks, truth: Tracks, *, max_mm: float = 500.0) -> list[tuple[int, tuple[int, int]]]:
     """(frame, (old track, new track)) each time a true person's track changes (CLEAR MOT's ID switches,
     matched by mean-joint distance within ``max_mm``)."""
@@ -317,12 +358,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=1500)
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sweep", action="store_true", help="instead: identity findings against swap_margin_mm")
     parser.add_argument("--session", help="instead: the queue against a run's own mistakes (needs ground_truth.json)")
     args = parser.parse_args(argv)
     if args.session:
         print(session_report(args.session))
         return
     torch.set_num_threads(1)
+    if args.sweep:
+        print(sweep(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed))
+        return
     print(run(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed))
 
 

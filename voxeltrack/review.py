@@ -48,7 +48,9 @@ class ReviewConfig:
     weaker tracks are ghosts. ``duplicate_mm``: two poses of one frame closer than this (mean joint) are one
     person. ``bone_ratio`` / ``bone_mm``: a bone outside [1 / r, r] times its track's median length and
     farther from it than ``bone_mm`` and six robust deviations of the track's own lengths. ``max_speed_mm_s``: faster
-    centroid motion is a jump. ``join_frames``: findings of one kind and tracks this close in time are one flag.
+    centroid motion is a jump. ``lookback_s``: a track lost this long is still compared with the poses of
+    a frame (another track may have taken its person). ``join_frames``: findings of one kind and tracks
+    this close in time are one flag.
     """
 
     swap_margin_mm: float = 60.0
@@ -64,6 +66,7 @@ class ReviewConfig:
     bone_mm: float = 80.0
     max_speed_mm_s: float = 5000.0
     join_frames: int = 5
+    lookback_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("fragment_gap_s", "fragment_mm", "walk_speed_mm_s", "duplicate_mm", "max_speed_mm_s"):
@@ -168,8 +171,10 @@ def link_risks(linking: Iterable[Mapping[str, Any]], config: ReviewConfig | None
 def _frame_hits(tracks: Tracks, rows: range, config: ReviewConfig, fps: float) -> list[_Hit]:
     """Identity and duplicate findings at the frames ``rows`` (indices into ``tracks.frames``)."""
     hits: list[_Hit] = []
-    frames, numbers = tracks.frames, tracks.frame_numbers
+    frames = tracks.frames
     step = config.max_speed_mm_s / fps
+    lookback = max(1, int(round(config.lookback_s * fps)))
+    row_maps: dict[int, dict[int, int]] = {}
     for i in rows:
         ft = frames[i]
         if len(ft) < 2:
@@ -197,51 +202,90 @@ def _frame_hits(tracks: Tracks, rows: range, config: ReviewConfig, fps: float) -
                         True,
                     )
                 )
-        if i == 0 or numbers[i - 1] != ft.frame - 1:
+        recent = _recent(tracks, i, lookback, row_maps)
+        if len(recent) < 2:
             continue
-        prev = frames[i - 1]
-        prev_row = {t: r for r, t in enumerate(prev.ids.tolist())}
-        pairs = [(c, prev_row[t]) for c, t in enumerate(ids.tolist()) if t in prev_row]
-        if len(pairs) < 2:
-            continue
-        cur_rows = np.array([c for c, _ in pairs])
-        prev_rows = np.array([r for _, r in pairs])
-        common = ids[cur_rows]
-        predicted = prev.joints[prev_rows, :15]  # (C, 15, 3): carried forward by each track's velocity
-        if i >= 2 and numbers[i - 2] == ft.frame - 2:
-            before = frames[i - 2]
-            before_row = {t: r for r, t in enumerate(before.ids.tolist())}
-            both = [(k, before_row[t]) for k, t in enumerate(common.tolist()) if t in before_row]
-            if both:
-                in_prev = np.array([k for k, _ in both])
-                in_before = np.array([r for _, r in both])
-                velocity = prev.joints[prev_rows[in_prev], :15].mean(1) - before.joints[in_before, :15].mean(1)
-                norm = np.sqrt(np.einsum("ck,ck->c", velocity, velocity))[:, None]
-                velocity = velocity * np.minimum(1.0, step / np.maximum(norm, 1e-9))  # a jump predicts nothing
-                predicted = predicted.copy()
-                predicted[in_prev] += velocity[:, None]
-        current = joints[cur_rows]  # (C, 15, 3)
-        diff = predicted[:, None] - current[None]
-        D = np.sqrt(np.einsum("abjk,abjk->abj", diff, diff)).mean(-1)  # (C, C): track a -> pose of b
-        own = np.diag(D)
-        margin = D + D.T - own[:, None] - own[None]  # swapped - chosen, mm
-        C = len(common)
-        for a, b in zip(*np.nonzero((margin < config.swap_margin_mm) & upper[:C, :C]), strict=True):
-            m = float(margin[a, b])
-            ta, tb = sorted((int(common[a]), int(common[b])))
+        rec_ids = list(recent)
+        predicted = np.stack([_predict(tracks, recent[t], ft.frame, step, row_maps) for t in rec_ids])  # (R, 15, 3)
+        diff = predicted[:, None] - joints[None]
+        D = np.sqrt(np.einsum("rpjk,rpjk->rpj", diff, diff)).mean(-1)  # (R, P): track r's prediction -> pose p
+        row_now = _row_map(row_maps, frames, i)
+        here = np.array([t in row_now for t in rec_ids])
+        present = np.flatnonzero(here)  # (C,) rows of D of the tracks in this frame
+        cols = np.array([row_now[rec_ids[k]] for k in present], dtype=np.int64)  # (C,) their poses
+        own = D[present, cols]  # (C,)
+        # Both tracks here: would the swapped assignment fit the motion as well? (swapped - chosen, mm)
+        pair = D[np.ix_(present, cols)]  # (C, C): track a's prediction -> the pose of track b
+        margin = pair + pair.T - own[:, None] - own[None]
+        for x, y in zip(*np.nonzero(np.triu(margin < config.swap_margin_mm, 1)), strict=True):
+            m = float(margin[x, y])
             hits.append(
-                _Hit(
-                    "identity",
-                    ft.frame,
-                    (ta, tb),
-                    float(np.clip(0.7 + 0.3 * (config.swap_margin_mm - m) / 500.0, 0.0, 1.0)),
-                    {"op": "swap", "id_a": ta, "id_b": tb, "from_frame": ft.frame, "to_frame": None},
-                    f"swapping tracks {ta} and {tb} would fit the motion {'better' if m < 0 else 'almost as well'}"
-                    f" (margin {m:.0f} mm)",
-                    True,
-                )
+                _identity(rec_ids[present[x]], rec_ids[present[y]], ft.frame, m, config, "would fit the motion")
             )
+        # A track not here: did one that is take its person? (on the scale of a pair's margin)
+        absent = np.flatnonzero(~here)
+        if absent.size:
+            taken = 2 * (D[np.ix_(absent, cols)] - own[None])  # (B, C)
+            for b, x in zip(*np.nonzero(taken < -config.swap_margin_mm), strict=True):
+                m = float(taken[b, x])
+                hits.append(
+                    _identity(rec_ids[present[x]], rec_ids[absent[b]], ft.frame, m, config, "(one just lost) fits")
+                )
     return hits
+
+
+def _row_map(cache: dict[int, dict[int, int]], frames: Sequence[Any], i: int) -> dict[int, int]:
+    """Track id -> row in frame ``i``, computed once per frame."""
+    hit = cache.get(i)
+    if hit is None:
+        hit = cache[i] = {t: r for r, t in enumerate(frames[i].ids.tolist())}
+    return hit
+
+
+def _identity(ta: int, tb: int, frame: int, margin: float, config: ReviewConfig, how: str) -> _Hit:
+    ta, tb = sorted((int(ta), int(tb)))
+    better = "better" if margin < 0 else "almost as well"
+    return _Hit(
+        "identity",
+        frame,
+        (ta, tb),
+        float(np.clip(0.7 + 0.3 * (config.swap_margin_mm - margin) / 500.0, 0.0, 1.0)),
+        {"op": "swap", "id_a": ta, "id_b": tb, "from_frame": frame, "to_frame": None},
+        f"tracks {ta} and {tb} swapped {how} {better} (margin {margin:.0f} mm)",
+        True,
+    )
+
+
+def _recent(tracks: Tracks, i: int, lookback: int, cache: dict[int, dict[int, int]]) -> dict[int, tuple[int, int]]:
+    """Tracks seen in the ``lookback`` frames before row ``i``: id -> (row of its last pose, its index)."""
+    out: dict[int, tuple[int, int]] = {}
+    frame = tracks.frames[i].frame
+    for j in range(i - 1, max(i - 1 - lookback, -1), -1):
+        if frame - tracks.frames[j].frame > lookback:
+            break
+        for t, r in _row_map(cache, tracks.frames, j).items():
+            out.setdefault(t, (j, r))
+    return out
+
+
+def _predict(
+    tracks: Tracks, last: tuple[int, int], frame: int, step: float, cache: dict[int, dict[int, int]]
+) -> np.ndarray:
+    """Track's pose (15, 3) mm carried from its last frame to ``frame`` by its centroid velocity (from the
+    frame before it, when there is one), at most ``step`` mm per frame."""
+    j, r = last
+    ft = tracks.frames[j]
+    pose = ft.joints[r, :15]
+    if j == 0:
+        return pose
+    before = tracks.frames[j - 1]
+    k = _row_map(cache, tracks.frames, j - 1).get(int(ft.ids[r]))
+    if k is None or ft.frame - before.frame != 1:
+        return pose
+    velocity = pose.mean(0) - before.joints[k, :15].mean(0)
+    speed = float(np.sqrt(velocity @ velocity))
+    velocity = velocity * min(1.0, step / max(speed, 1e-9))  # a jump predicts nothing
+    return pose + velocity * (frame - ft.frame)
 
 
 # --- per-track findings ----------------------------------------------------------------------------------
@@ -378,7 +422,10 @@ def _anomalies(
     # A flip turns the body half round in one frame; the mirrored pose fits the last one better than this one.
     mirrored = np.linalg.norm(joints[1:, list(FLIP)] - joints[:-1], axis=-1).mean(-1)
     plain = np.linalg.norm(joints[1:] - joints[:-1], axis=-1).mean(-1)
-    for k in np.flatnonzero(consecutive & (cos < -0.5) & (mirrored < plain)).tolist():
+    # ... while the face still points the same way (a person turning round turns the nose too).
+    facing = joints[:, J["nose"], :2] - joints[:, J["neck"], :2]
+    same_way = np.sum(facing[1:] * facing[:-1], axis=1) > 0
+    for k in np.flatnonzero(consecutive & (cos < -0.5) & (mirrored < plain) & same_way).tolist():
         hits.append(_anomaly(t, int(frames[k + 1]), 0.8, f"track {t}: left and right flipped"))
     speed = np.linalg.norm(np.diff(s.centroids, axis=0), axis=1) / (np.diff(frames) / fps)  # mm/s
     for k in np.flatnonzero(speed > config.max_speed_mm_s).tolist():
@@ -424,7 +471,8 @@ class ReviewQueue:
         changed = [i for i, (a, b) in enumerate(zip(old.frames, tracks.frames, strict=True)) if a is not b]
         if not changed:
             return replace(self, tracks=tracks)
-        rows = sorted({j for i in changed for j in (i, i + 1, i + 2) if j < len(tracks.frames)})
+        reach = max(1, int(round(self.config.lookback_s * self.fps))) + 2  # frames whose motion uses a changed one
+        rows = sorted({j for i in changed for j in range(i, i + reach) if j < len(tracks.frames)})
         frames = {int(tracks.frames[i].frame) for i in rows}
         ids = {int(x) for i in changed for ft in (old.frames[i], tracks.frames[i]) for x in ft.ids.tolist()}
         kept = [
