@@ -59,7 +59,7 @@ def test_export_writes_the_review_log_beside_the_tracks(tmp_path: Path):
     assert log["format"] == "voxeltrack.review-log/1" and log["counts"]["open"] == len(log["flags"]) > 0
     folder = tmp_path / "trc"
     assert _run("export", str(session), "--format", "trc", "--out", str(folder)).returncode == 0
-    assert json.loads((folder / "review.json").read_text())["counts"] == log["counts"]
+    assert json.loads((tmp_path / "trc.review.json").read_text())["counts"] == log["counts"]
 
 
 def test_review_of_a_folder_without_results_is_one_line(tmp_path: Path):

@@ -83,8 +83,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         export.write_trc(out, tracks, frame_rate=rate)
     else:
         export.write_easymocap(out, tracks)
-    # The review log goes beside the tracks: into the folder of a folder export, next to a file export.
-    log_path = out / "review.json" if out.is_dir() else out.with_name(f"{out.stem}.review.json")
+    # The review log goes beside the tracks, never into a folder export (its readers take every file there).
+    log_path = out.with_name(f"{out.name}.review.json") if out.is_dir() else out.with_name(f"{out.stem}.review.json")
     _write_json(log_path, log)
     print(out)
     return 0

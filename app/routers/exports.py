@@ -44,17 +44,6 @@ def _scratch(state: AppState, write: Callable[[Path], object]) -> Path:
     return work
 
 
-def _logged(state: AppState, name: str, write: Callable[[Path], object]) -> Callable[[Path], None]:
-    """``write`` of a folder export, then the review log into the folder: the log travels with the corrected
-    tracks (which flags were applied, dismissed, or left)."""
-
-    def both(out: Path) -> None:
-        write(out)
-        (out / "review.json").write_text(json.dumps(state.reviews.log(name), indent=1) + "\n")
-
-    return both
-
-
 def _zip_folder(folder: Path, prefix: str) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -90,7 +79,7 @@ def export_trc(name: str, state: AppState) -> Response:
     meta = state.workspace.results(name).meta
     rate = meta.frame_rate or _DEFAULT_RATE
     up = up_axis(meta.space.R_world_space)
-    work = _scratch(state, _logged(state, name, lambda out: write_trc(out, tracks, frame_rate=rate, stem=name, up=up)))
+    work = _scratch(state, lambda out: write_trc(out, tracks, frame_rate=rate, stem=name, up=up))
     try:
         return _download(_zip_folder(work / "out", f"{name}-trc"), "application/zip", f"{name}-trc.zip")
     finally:
@@ -103,7 +92,7 @@ def export_trc(name: str, state: AppState) -> Response:
 def export_keypoints3d(name: str, state: AppState) -> Response:
     """EasyMocap keypoints3d: one JSON per frame (metres, BODY_25 order), zipped."""
     tracks = state.corrections.tracks(name)
-    work = _scratch(state, _logged(state, name, lambda out: write_easymocap(out, tracks)))
+    work = _scratch(state, lambda out: write_easymocap(out, tracks))
     try:
         return _download(_zip_folder(work / "out", f"{name}-keypoints3d"), "application/zip", f"{name}-keypoints3d.zip")
     finally:

@@ -3,9 +3,6 @@ undone), dismissals kept in review.json across a restart, refusals, and the revi
 
 from __future__ import annotations
 
-import io
-import json
-import zipfile
 from pathlib import Path
 
 from fastapi.testclient import TestClient
@@ -82,6 +79,3 @@ def test_exports_carry_the_review_log(client: TestClient, sessions_dir: Path, se
     status = {f["id"]: f["status"] for f in log["flags"]}
     assert status[identity["id"]] == "applied" and status[ghost["id"]] == "dismissed"
     assert log["counts"]["applied"] == 1 and log["counts"]["dismissed"] == 1
-    archive = zipfile.ZipFile(io.BytesIO(client.get(f"/api/sessions/{name}/exports/trc.zip").content))
-    inside = json.loads(archive.read(f"{name}-trc/review.json"))
-    assert inside["counts"] == log["counts"]
