@@ -70,16 +70,25 @@ def main(argv: list[str] | None = None) -> int:
         started = time.perf_counter()
         write_long_session(root / "sessions" / "long", frames=args.frames, people=args.people)
         print(f"session: {args.frames} frames, {args.people} people ({time.perf_counter() - started:.1f} s to make)")
+        # The queue's first computation alone (the server does it in the background at start), before the
+        # server runs, so that nothing shares the process with it.
+        from .corrections import Corrections
+        from .reviews import Reviews
+        from .workspace import Workspace
+
+        workspace = Workspace(root / "sessions")
+        corrections = Corrections(workspace)
+        corrections.tracks("long")  # tracks.json read, as the server holds it
+        cold = []
+        for _ in range(2):
+            start = time.perf_counter()
+            queue = Reviews(workspace, corrections).queue("long")
+            cold.append(time.perf_counter() - start)
         settings = Settings(sessions_dir=root / "sessions", port=_free_port(), viser_port=None)
         with serving(settings) as (base, state):
-            # The server began computing the queue in the background at start; time it directly on a fresh
-            # service too, so the figure is the computation alone.
-            from .reviews import Reviews
-
-            fresh = Reviews(state.workspace, state.corrections)
             start = time.perf_counter()
-            queue = fresh.queue("long")
-            cold = time.perf_counter() - start
+            _get(f"{base}/api/sessions/long")  # the session's own first load (its detections), not the panel's
+            session_load = time.perf_counter() - start
             _get(f"{base}/api/sessions/long/review")  # the server's own warm-up is done
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
@@ -99,8 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(queue.flags)} flags")
         print(f"{'what':<58} {'time':>10}")
         print("-" * 70)
-        print(f"{'queue, first computation (links read, every frame)':<58} {cold:9.2f}s")
-        print(f"{'  per frame':<58} {1000 * cold / args.frames:8.3f}ms")
+        for k, t in enumerate(cold):
+            print(f"{f'queue, first computation, links read (try {k + 1})':<58} {t:9.2f}s")
+            print(f"{'  per frame':<58} {1000 * t / args.frames:8.3f}ms")
+        print(f"{'the session detail, first load (not the panel)':<58} {session_load:9.2f}s")
         for k, t in enumerate(opened):
             print(f"{f'panel open in Chromium, queue ready (try {k + 1})':<58} {t:9.2f}s")
         print(f"{'apply a fix: edit + queue recomputed (POST .../apply)':<58} {applied:9.2f}s")

@@ -44,6 +44,7 @@ def frame_findings(tracks: Tracks, rows: range, config: ReviewConfig, fps: float
     step = config.max_speed_mm_s / fps
     lookback = max(1, int(round(config.lookback_s * fps)))
     row_maps: dict[int, dict[int, int]] = {}
+    centroids: dict[int, np.ndarray] = {}
     for i in rows:
         ft = frames[i]
         if len(ft) < 2:
@@ -75,7 +76,7 @@ def frame_findings(tracks: Tracks, rows: range, config: ReviewConfig, fps: float
         if len(recent) < 2:
             continue
         rec_ids = list(recent)
-        predicted = np.stack([_predict(tracks, recent[t], ft.frame, step, row_maps) for t in rec_ids])  # (R, 15, 3)
+        predicted = np.stack([_predict(tracks, recent[t], ft.frame, step, row_maps, centroids) for t in rec_ids])
         diff = predicted[:, None] - joints[None]
         D = np.sqrt(np.einsum("rpjk,rpjk->rpj", diff, diff)).mean(-1)  # (R, P): track r's prediction -> pose p
         row_now = _row_map(row_maps, frames, i)
@@ -101,6 +102,14 @@ def frame_findings(tracks: Tracks, rows: range, config: ReviewConfig, fps: float
                     _identity(rec_ids[present[x]], rec_ids[absent[b]], ft.frame, m, config, "(one just lost) fits")
                 )
     return hits
+
+
+def _centroids(cache: dict[int, np.ndarray], frames: Sequence[Any], i: int) -> np.ndarray:
+    """(P, 3) mm: the mean of each pose's 15 joints in frame ``i``, computed once per frame."""
+    hit = cache.get(i)
+    if hit is None:
+        hit = cache[i] = frames[i].joints[:, :15].mean(axis=1)
+    return hit
 
 
 def _row_map(cache: dict[int, dict[int, int]], frames: Sequence[Any], i: int) -> dict[int, int]:
@@ -138,7 +147,12 @@ def _recent(tracks: Tracks, i: int, lookback: int, cache: dict[int, dict[int, in
 
 
 def _predict(
-    tracks: Tracks, last: tuple[int, int], frame: int, step: float, cache: dict[int, dict[int, int]]
+    tracks: Tracks,
+    last: tuple[int, int],
+    frame: int,
+    step: float,
+    cache: dict[int, dict[int, int]],
+    centroids: dict[int, np.ndarray],
 ) -> np.ndarray:
     """Track's pose (15, 3) mm carried from its last frame to ``frame`` by its centroid velocity (from the
     frame before it, when there is one), at most ``step`` mm per frame."""
@@ -151,7 +165,7 @@ def _predict(
     k = _row_map(cache, tracks.frames, j - 1).get(int(ft.ids[r]))
     if k is None or ft.frame - before.frame != 1:
         return pose
-    velocity = pose.mean(0) - before.joints[k, :15].mean(0)
+    velocity = _centroids(centroids, tracks.frames, j)[r] - _centroids(centroids, tracks.frames, j - 1)[k]
     speed = float(np.sqrt(velocity @ velocity))
     velocity = velocity * min(1.0, step / max(speed, 1e-9))  # a jump predicts nothing
     return pose + velocity * (frame - ft.frame)
