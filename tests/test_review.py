@@ -118,3 +118,18 @@ def test_link_where_appearance_preferred_the_swap_is_flagged():
 def test_config_refuses_nonsense():
     with pytest.raises(ValueError, match="bone_ratio"):
         ReviewConfig(bone_ratio=0.9)
+
+
+def test_track_resuming_with_another_build_suggests_a_split():
+    joints, scores = walking(people=2, spacing_mm=1500)
+    joints[:, 1, :, 2] *= 1.15  # the second person is taller: longer bones
+    taller = joints[:, 1].copy()
+    joints[25:, 0] = taller[25:]  # track 1 loses its person at frame 20 and takes up the taller one at 25
+    tracks = tracks_of(joints[:, :1], scores[:, :1])
+    tracks = edits.delete(tracks, 1, from_frame=20, to_frame=24)
+    flags = build_queue(tracks, bounds=BOUNDS).flags
+    resumed = [f for f in flags if f.kind == "identity"]
+    assert [(f.tracks, f.first_frame) for f in resumed] == [((1,), 25)]
+    assert resumed[0].suggestion == {"op": "split", "track_id": 1, "at_frame": 25, "new_id": None}
+    same = edits.delete(tracks_of(*walking(people=1)), 1, from_frame=20, to_frame=24)  # the same person back
+    assert not [f for f in build_queue(same, bounds=BOUNDS).flags if f.kind == "identity"]

@@ -51,7 +51,9 @@ class ReviewConfig:
     person. ``bone_ratio`` / ``bone_mm``: a bone outside [1 / r, r] times its track's median length and
     farther from it than ``bone_mm`` and six robust deviations of the track's own lengths. ``max_speed_mm_s``: faster
     centroid motion is a jump. ``lookback_s``: a track lost this long is still compared with the poses of
-    a frame (another track may have taken its person). ``join_frames``: findings of one kind and tracks
+    a frame (another track may have taken its person). ``build_mm`` / ``build_window_s``: a track that
+    resumes after a gap with bones this much off (median over the window either side) took up someone else.
+    ``join_frames``: findings of one kind and tracks
     this close in time are one flag.
     """
 
@@ -69,6 +71,8 @@ class ReviewConfig:
     max_speed_mm_s: float = 5000.0
     join_frames: int = 5
     lookback_s: float = 0.5
+    build_mm: float = 20.0
+    build_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("fragment_gap_s", "fragment_mm", "walk_speed_mm_s", "duplicate_mm", "max_speed_mm_s"):

@@ -232,6 +232,7 @@ def track_findings(
             )
             continue  # a ghost's anomalies and fragments add nothing
         hits += _anomalies(paths[t][0], paths[t][1], t, s, config, fps)
+        hits += _resumed(paths[t][0], paths[t][1], t, config, fps)
     # Fragments: pair each end with the nearest start that can continue it (ids touched on either side).
     wanted = set(ids)
     starts = sorted(((int(s.frames[0]), t) for t, s in everyone.items()), key=lambda x: x[0])
@@ -320,6 +321,45 @@ def _anomalies(
                 f"track {t}: jumps at {speed[k] / 1000:.1f} m/s",
             )
         )
+    return hits
+
+
+def _resumed(frames: np.ndarray, joints: np.ndarray, t: int, config: ReviewConfig, fps: float) -> list[Finding]:
+    """A track that comes back after a gap with another build: its bones, median over ``build_window_s``
+    either side, differ by more than ``build_mm`` on average and by four times what the track's own noise
+    gives medians. A tracker that lost a person and took up someone else does this."""
+    gaps = np.flatnonzero(np.diff(frames) > 1)
+    if not gaps.size:
+        return []
+    a = np.array([b[0] for b in BONES])
+    b = np.array([b[1] for b in BONES])
+    length = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)  # (T, B) mm
+    w = max(3, int(round(config.build_window_s * fps)))
+    hits = []
+    for k in gaps.tolist():
+        before, after = length[max(0, k + 1 - w) : k + 1], length[k + 1 : k + 1 + w]
+        if len(before) < 3 or len(after) < 3:
+            continue
+        med_before, med_after = np.median(before, axis=0), np.median(after, axis=0)  # (B,)
+        change = float(np.abs(med_after - med_before).mean())
+        # Each side's own spread (a whole-track spread would count the change itself as noise).
+        spread = np.concatenate([before - med_before, after - med_after])
+        noise = 1.4826 * np.median(np.abs(spread), axis=0)  # (B,) mm per frame
+        n = min(len(before), len(after))
+        expected = float(noise.mean()) * 1.25 * np.sqrt(2.0 / n) * 0.8  # mean |difference of two medians|
+        if change > max(config.build_mm, 4 * expected):
+            f, gap = int(frames[k + 1]), int(frames[k + 1] - frames[k] - 1)
+            hits.append(
+                Finding(
+                    "identity",
+                    f,
+                    (t,),
+                    float(np.clip(0.6 + 0.3 * change / (4 * config.build_mm), 0.0, 0.95)),
+                    {"op": "split", "track_id": t, "at_frame": f, "new_id": None},
+                    f"track {t} resumes after {gap} missing frames with another build (bones {change:.0f} mm off)",
+                    False,
+                )
+            )
     return hits
 
 
