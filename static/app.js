@@ -334,6 +334,7 @@ function describeFix(s) {
   if (!s) return "no automatic fix: look and fix by hand";
   if (s.op === "swap") return `swap #${s.id_a} and #${s.id_b} from frame ${s.from_frame}`;
   if (s.op === "merge") return `merge #${s.other_id} into #${s.keep_id}`;
+  if (s.op === "split") return `split #${s.track_id} at frame ${s.at_frame} into a new track`;
   if (s.op === "delete") {
     const range = s.from_frame === undefined || s.from_frame === null ? "" : ` in frames ${s.from_frame}–${s.to_frame}`;
     return `delete #${s.track_id}${range}`;
