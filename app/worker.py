@@ -20,10 +20,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from voxeltrack.errors import VoxelTrackError
+from voxeltrack.executor import ExecutorConfig
 from voxeltrack.io.atomic import fsync_tree, replace_dir, temp_sibling
 
-from .jobs import Job, State, read_job, write_job
-from .workspace import JOB_FILE, JOURNAL, RESULTS
+from .jobs import Job, State, read_job, remove_stale_runs, write_job
+from .workspace import JOB_FILE, JOURNAL, RESULTS, public_message
 
 # At most this often (s) does progress reach the job file: progress may be reported per frame.
 _PROGRESS_EVERY_S = 0.2
@@ -48,7 +49,7 @@ class _Stop:
         return self.signalled or self.orphaned
 
 
-def run(session_dir: Path, runner_spec: str) -> int:
+def run(session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None = None) -> int:
     from voxeltrack.io.session import load_session
 
     job_path = session_dir / JOB_FILE
@@ -70,12 +71,15 @@ def run(session_dir: Path, runner_spec: str) -> int:
             last_write = now
 
     results = session_dir / RESULTS
+    remove_stale_runs(session_dir)
     out_dir = temp_sibling(results, tag="run")
     out_dir.mkdir()
     try:
         runner = load_runner(runner_spec)
         session = load_session(session_dir)
-        runner(session, out_dir, progress=progress, should_stop=stop)
+        # Only a run sent to a cluster passes ``execution``: stand-in runners need not know of it.
+        extra = {} if execution is None else {"execution": execution}
+        runner(session, out_dir, progress=progress, should_stop=stop, **extra)
         if stop():
             raise _Stopped
         fsync_tree(out_dir)
@@ -89,7 +93,7 @@ def run(session_dir: Path, runner_spec: str) -> int:
         elif stop.signalled or isinstance(e, _Stopped):
             state, error = "cancelled", None
         else:
-            state, error = "failed", _one_line(e)
+            state, error = "failed", public_message(_one_line(e), session_dir.parent)
             traceback.print_exc()
         write_job(job_path, replace(job, state=state, error=error, finished=time.time()))
         return 0 if state == "cancelled" else 1
@@ -126,9 +130,14 @@ def _one_line(e: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.worker")
     parser.add_argument("--runner", default="voxeltrack.pipeline:run_session")
+    parser.add_argument("--scheduler", default=None, help="the Dask scheduler for the per-frame work")
+    parser.add_argument("--chunk-frames", type=int, default=64)
     parser.add_argument("session", type=Path)
     args = parser.parse_args(argv)
-    return run(args.session.resolve(), args.runner)
+    execution = None
+    if args.scheduler:
+        execution = ExecutorConfig(scheduler=args.scheduler, chunk_frames=args.chunk_frames)
+    return run(args.session.resolve(), args.runner, execution=execution)
 
 
 if __name__ == "__main__":
