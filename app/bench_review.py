@@ -44,14 +44,15 @@ def write_long_session(folder: Path, *, frames: int, people: int) -> Path:
     return folder
 
 
-def _post(url: str) -> dict:
-    request = urllib.request.Request(url, method="POST")
+def _post(url: str, token: str) -> dict:
+    request = urllib.request.Request(url, method="POST", headers={"Authorization": f"Bearer {token}"})
     with urllib.request.urlopen(request, timeout=120) as r:
         return json.load(r)
 
 
-def _get(url: str) -> dict:
-    with urllib.request.urlopen(url, timeout=120) as r:
+def _get(url: str, token: str) -> dict:
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(request, timeout=120) as r:
         return json.load(r)
 
 
@@ -87,9 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         settings = Settings(sessions_dir=root / "sessions", port=_free_port(), viser_port=None)
         with serving(settings) as (base, state):
             start = time.perf_counter()
-            _get(f"{base}/api/sessions/long")  # the session's own first load (its detections), not the panel's
+            # The session's own first load (its detections), not the panel's.
+            _get(f"{base}/api/sessions/long", settings.token)
             session_load = time.perf_counter() - start
-            _get(f"{base}/api/sessions/long/review")  # the server's own warm-up is done
+            _get(f"{base}/api/sessions/long/review", settings.token)  # the server's own warm-up is done
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -97,13 +99,13 @@ def main(argv: list[str] | None = None) -> int:
                 opened = []
                 for _ in range(3):
                     start = time.perf_counter()
-                    page.goto(f"{base}/?session=long")
+                    page.goto(f"{base}/?session=long&token={settings.token}")
                     page.wait_for_selector("#review-list li")
                     opened.append(time.perf_counter() - start)
                 browser.close()
             flag = next(f for f in queue.flags if f.suggestion is not None)
             start = time.perf_counter()
-            _post(f"{base}/api/sessions/long/review/{urllib.parse.quote(flag.id, safe='')}/apply")
+            _post(f"{base}/api/sessions/long/review/{urllib.parse.quote(flag.id, safe='')}/apply", settings.token)
             applied = time.perf_counter() - start
         print(f"{len(queue.flags)} flags")
         print(f"{'what':<58} {'time':>10}")

@@ -16,6 +16,7 @@ from app.bench import CHROMIUM, CHROMIUM_ARGS
 from app.synthetic_session import make_scene, write_session
 
 from ..review_scenes import FRAMES, SWAP_AT, with_errors, write_store
+from .conftest import TOKEN
 from .live_server import live_server
 
 pytestmark = [
@@ -25,7 +26,8 @@ pytestmark = [
 
 
 def _get(url: str):
-    with urllib.request.urlopen(url, timeout=10) as r:
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {TOKEN}"})
+    with urllib.request.urlopen(request, timeout=10) as r:
         return json.load(r)
 
 
@@ -45,11 +47,11 @@ def test_pick_apply_undo_dismiss_reload_in_a_browser(tmp_path: Path):
     sessions = tmp_path / "sessions"
     write_session(sessions / "demo", make_scene(views=3, people=2, frames=FRAMES))  # as many frames as the store
     write_store(sessions / "demo" / "results", with_errors())
-    with live_server(sessions) as (base, state), sync_playwright() as p:
+    with live_server(sessions, token=TOKEN) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.set_default_timeout(90_000)
-        page.goto(base + "/?session=demo")
+        page.goto(base + f"/?session=demo&token={TOKEN}")
         page.wait_for_selector("#review-list li")
 
         def ids_at(frame: int) -> list[int]:
