@@ -22,8 +22,9 @@ from .errors import AppError
 
 SESSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")  # whole name: fullmatch (``$`` allows "\n")
 # What the app writes into a session folder itself (workspace.py): an upload that brings its own would be
-# trusted as if the app had written it (a job "running" for ever, results and a journal nobody checked).
-APP_FILES = (".job.json", ".job.log", "results", "edits.jsonl", "edits-archive")
+# trusted as if the app had written it (a job "running" for ever, results, a journal or review states nobody
+# checked).
+APP_FILES = (".job.json", ".job.log", "results", "edits.jsonl", "edits-archive", "review.json")
 # Archive litter that is not part of a session.
 _IGNORED_PARTS = {"__MACOSX", ".DS_Store", "Thumbs.db"}
 _CHUNK = 1 << 20

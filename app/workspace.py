@@ -8,7 +8,8 @@ SESSIONS/
     results/                    what the pipeline wrote: tracks.json and the results store
     edits.jsonl                 the journal of identity corrections over results/tracks.json (kept outside
                                 results/, which a run replaces as a whole)
-    edits-archive/              journals of earlier results, kept when a new run replaced them
+    review.json                 the review queue's applied and dismissed flags (reviews.py)
+    edits-archive/              journals (and review states) of earlier results, kept when a new run replaced them
 ```
 
 Loaded sessions and results are cached by the modification time of what they were read from, so that

@@ -72,7 +72,9 @@ def test_a_journal_with_an_out_of_range_id_is_refused_on_load(client, session_wi
 # --- 3. the app's own files --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("own", [".job.json", "results/tracks.json", "edits.jsonl", "edits-archive/a.jsonl"])
+@pytest.mark.parametrize(
+    "own", [".job.json", "results/tracks.json", "edits.jsonl", "edits-archive/a.jsonl", "review.json"]
+)
 def test_uploads_with_the_apps_own_files_are_refused(client, sessions_dir, session_folder, own):
     path = session_folder / own
     path.parent.mkdir(parents=True, exist_ok=True)
