@@ -22,7 +22,8 @@ from .deps import State
 from .errors import AppError
 from .images import FrameImages
 from .jobs import ClusterSettings, JobRunner
-from .routers import edits, exports, frames, runs, sessions, tracks, viewer
+from .reviews import Reviews
+from .routers import edits, exports, frames, review, runs, sessions, tracks, viewer
 from .schemas import ValidationProblem
 from .security import Guard, GuardMiddleware
 from .settings import Settings
@@ -49,10 +50,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         corrections=Corrections(workspace),
         frame_images=FrameImages(workspace),
     )
+    state.reviews = Reviews(workspace, state.corrections)
+    state.listeners.append(state.reviews.warm)  # a run ended or an edit: the queue follows in the background
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         interrupted = state.jobs.recover()
+        for name in workspace.names():
+            if workspace.has_results(name):
+                state.reviews.warm(name)
         if interrupted:
             log.warning("runs interrupted by the last shutdown: %s", ", ".join(interrupted))
         if settings.viser_port is not None:
@@ -107,7 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.exception("%s %s failed", request.method, request.url.path)
         return JSONResponse({"detail": f"internal error ({type(exc).__name__}); see the server's log"}, 500)
 
-    for module in (sessions, runs, frames, tracks, edits, exports, viewer):
+    for module in (sessions, runs, frames, tracks, edits, exports, review, viewer):
         app.include_router(module.router)
 
     @app.get("/", include_in_schema=False)
