@@ -90,12 +90,7 @@ class RefineConfig:
     # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
     person_max_shift_mm: float = 1500.0
-    # Ties between hypotheses (two views each, one with a swapped or borrowed joint) go to the one near the
-    # joint as it came in: a bonus of this many views' weight, falling off as a Gaussian of ``prior_mm``.
-    prior_bonus: float = 0.0
     lone_ray: bool = True  # a joint one vouched view sees moves onto that view's ray
-    inlier_bonus: float = 0.0  # added to a hypothesis' score per inlier view, beside the inliers' weights
-    prior_mm: float = 100.0
     hidden_weight: float = 0.25  # weight of an observation behind a nearer pose's box
     occluder_margin_mm: float = 150.0  # ... a pose at least this much nearer the camera
     min_score: float = 0.05  # detections scored below this are ignored
@@ -512,7 +507,6 @@ def _solve(
     score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
     limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
     shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
-    score = score + cfg.inlier_bonus * inlier.sum(0) + cfg.prior_bonus * np.exp(-0.5 * (shift / cfg.prior_mm) ** 2)
     score = np.where(np.isnan(H[..., 0]) | (shift > limit), -1.0, score)
     # Ties go to the hypothesis with more inlier views, then to ARN's own joint (index 0).
     n_in = inlier.sum(0)
