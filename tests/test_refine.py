@@ -110,3 +110,16 @@ def test_no_detections_keeps_arn_joints_when_support_is_not_required():
     assert out.keep.tolist() == [True]
     np.testing.assert_allclose(out.joints, world)
     assert not out.views.any()
+
+
+def test_person_without_a_pose_is_recovered_from_unclaimed_2d_people():
+    cameras = _ring()
+    world = _people([(-350.0, 0.0), (350.0, 0.0)])
+    views = _detections(cameras, world)
+    # JEN gave one root peak for the pair: ARN has a pose for person 0 only.
+    out = refine(cameras, world[:1] + 20.0, np.array([0.9]), views)
+    assert out.keep.tolist() == [True]
+    assert len(out.added) == 1
+    assert np.linalg.norm(out.added[0] - world[1], axis=-1).max() < 5.0
+    off = refine(cameras, world[:1] + 20.0, np.array([0.9]), views, RefineConfig(recover_missed=False))
+    assert len(off.added) == 0

@@ -346,8 +346,11 @@ class PoseEstimator:
         mark("arn")
         if views is not None and cfg.refine.enabled:
             refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
-            joints, keep = refined.joints, torch.from_numpy(refined.keep)
-            centers, scores = centers[keep], scores[keep]
+            keep = torch.from_numpy(refined.keep)
+            added = torch.from_numpy(refined.added[:, ROOT]).float()
+            joints = np.concatenate([refined.joints, refined.added])
+            centers = torch.cat([centers[keep], added])
+            scores = torch.cat([scores[keep], torch.from_numpy(refined.added_scores).to(scores.dtype)])
             mark("refine")
 
         names = list(t)

@@ -39,9 +39,11 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .baselines import triangulate_people
 from .camera import Camera
 from .io.detections import FrameDetections
 from .occlusion import project_views
+from .poses import Poses3D
 from .skeleton import BONES, NUM_JOINTS, ROOT, J
 
 # Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
@@ -101,6 +103,12 @@ class RefineConfig:
     min_support_joints: int = 4
     min_tree_joints: int = 4
     duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
+    # People ARN missed, recovered from the 2D people no pose claimed (``_recover``): their roots this far from
+    # every kept pose's, and a triangulation score (mean keypoint score x share of views) of at least this.
+    recover_missed: bool = True
+    recover_gap_mm: float = 300.0
+    recover_min_score: float = 0.3
+    recover_bad_bones: int = 1
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -113,11 +121,13 @@ class RefineConfig:
 class Refined:
     """What refinement made of P input poses: ``keep`` (P,) bool, the poses it kept (ghosts and duplicates
     dropped); for the kept ones, ``joints`` (P', J, 3) world mm and ``views`` (P', J) how many views the final
-    solve of each joint used (0: the joint as ARN put it)."""
+    solve of each joint used (0: the joint as ARN put it); ``added``, people found in the 2D people alone."""
 
     keep: np.ndarray  # (P,) bool
     joints: np.ndarray  # (P', J, 3)
     views: np.ndarray  # (P', J) int
+    added: np.ndarray  # (A, J, 3) people the input poses missed, from unclaimed 2D people (``_recover``)
+    added_scores: np.ndarray  # (A,)
 
 
 @dataclass(frozen=True)
@@ -150,7 +160,8 @@ def refine(
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     P = joints.shape[0]
     if P == 0:
-        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int))
+        added = _recover(cameras, views, None, joints, config)
+        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), added.joints, added.scores)
     rig = _Rig.of(cameras)
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
@@ -160,7 +171,7 @@ def refine(
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, vouched, real = _assign(rig, current[idx], views, config, cache)
+        obs, weight, vouched, real, owner = _assign(rig, current[idx], views, config, cache)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
@@ -169,7 +180,41 @@ def refine(
     # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
-    return Refined(keep=keep, joints=current[keep], views=used[keep])
+    added = _recover(cameras, views, [o >= 0 for o in owner] if P else None, current[keep], config)
+    return Refined(keep=keep, joints=current[keep], views=used[keep], added=added.joints, added_scores=added.scores)
+
+
+def _recover(
+    cameras: Sequence[Camera],
+    views: Sequence[FrameDetections],
+    claimed: list[np.ndarray] | None,
+    kept: np.ndarray,
+    cfg: RefineConfig,
+) -> Poses3D:
+    """People ARN gave no pose to, from the 2D people no pose claimed: in a close group JEN's root channel can
+    hold one peak for two people 0.6-0.9 m apart. The unclaimed 2D people are associated across views and
+    triangulated (``baselines.triangulate_people``); a result becomes a pose if its root is ``recover_gap_mm``
+    from every kept pose's and its bones are plausible."""
+    if not cfg.recover_missed or not any(len(det.people) for det in views):
+        return Poses3D.empty()
+    taken = claimed if claimed is not None else [np.zeros(len(det.people), bool) for det in views]
+    left = [FrameDetections(people=det.people[~t]) for det, t in zip(views, taken, strict=True)]
+    if sum(len(det.people) > 0 for det in left) < 2:
+        return Poses3D.empty()
+    found = triangulate_people(cameras, left)
+    if not len(found):
+        return found
+    far = np.ones(len(found), bool)
+    if len(kept):
+        far = np.linalg.norm(found.joints[:, None, ROOT] - kept[None, :, ROOT], axis=-1).min(1) > cfg.recover_gap_mm
+    length = np.linalg.norm(found.joints[:, _BONE_A] - found.joints[:, _BONE_B], axis=-1)
+    # Bones of joints it could not triangulate have length 0 (``triangulate_people`` puts such a joint on its
+    # parent): a few of those are allowed, a body of wrong proportions is not.
+    unseen = length < 1.0
+    wrong = ~unseen & ((length < _BONE_LO) | (length > _BONE_HI))
+    plausible = (wrong.sum(-1) <= cfg.recover_bad_bones) & (unseen.sum(-1) <= 4)
+    ok = far & plausible & (found.scores >= cfg.recover_min_score)
+    return Poses3D(joints=found.joints[ok], scores=found.scores[ok])
 
 
 def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray, limit_mm: float) -> np.ndarray:
@@ -192,10 +237,11 @@ def _assign(
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
     cache: dict[int, tuple[np.ndarray, np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
-    (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``)."""
+    (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``), and per
+    view the pose each 2D person was given to (-1: none)."""
     V, (P, Jn) = len(rig.cameras), joints.shape[:2]
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
     pixels = pixels.reshape(V, P, Jn, 2)
@@ -206,6 +252,7 @@ def _assign(
     obs = np.full((V, P, Jn, 2), np.nan)
     weight = np.zeros((V, P, Jn))
     grouped = np.zeros((V, P, Jn), bool)
+    owner = [np.full(len(det.people), -1) for det in views]  # per view: the pose each 2D person went to
     for v, det in enumerate(views):
         people = det.people
         if len(people):
@@ -218,6 +265,7 @@ def _assign(
             with np.errstate(all="ignore"):
                 cost = np.where(enough, np.nanmedian(np.where(enough[..., None], dist, 0.0), axis=-1), np.inf)
             for p, d in _gated_match(cost, cfg.person_gate_mm):
+                owner[v][d] = p
                 person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
                 take = (person[:, 2] >= cfg.min_score) & ok[v, p]
                 obs[v, p, take] = person[take, :2]
@@ -248,7 +296,7 @@ def _assign(
     real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
-    return obs, weight, grouped | found[None], real
+    return obs, weight, grouped | found[None], real, owner
 
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
