@@ -394,29 +394,40 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
     DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
     V = len(cands)
     xy = [_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(cands)]
-    # Every pair of candidates of every pair of views, triangulated in one batch.
-    pair_xy, pair_w, ends = [], [], []
+    # Every pair of candidates of two views near each other's epipolar line, triangulated in one batch of
+    # two-view (4 x 4) DLT systems.
+    rows, hyps = [], []
     for a, b in combinations(range(V), 2):
         na, nb = len(cands[a]), len(cands[b])
         if not na or not nb:
             continue
         ia, ib = np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
-        block = np.zeros((V, na * nb, 2))
-        block[a], block[b] = xy[a][ia], xy[b][ib]
-        w = np.zeros((V, na * nb))
-        w[a], w[b] = 1.0, 1.0
-        pair_xy.append(block)
-        pair_w.append(w)
-        ends.append(np.stack([np.full(na * nb, a), np.full(na * nb, b)]))
-    if not pair_xy:
-        return np.zeros((0, 3)), np.zeros((V, 0), int)
-    both_xy = np.concatenate(pair_xy, axis=1)  # (V, n, 2)
-    X = _dlt(rig.P, both_xy, np.concatenate(pair_w, axis=1)[:, None])[0]  # (n, 3)
-    err = _reprojection(rig, X[None], both_xy, cfg)[:, 0]  # (V, n)
-    ab = np.concatenate(ends, axis=1)  # (2, n)
-    n = np.arange(X.shape[0])
-    hyps = [X[(err[ab[0], n] < 1.0) & (err[ab[1], n] < 1.0)]]
-    if not len(hyps[0]):
+        # On a court of ten people most pairs are far from each other's epipolar line. Loose on purpose (about
+        # the gate of a point 1 m from the camera); the inlier test below decides.
+        near = _epipolar_distance(rig, a, b, xy[a][ia], xy[b][ib]) < max(2 * cfg.inlier_px / rig.focal[b], 0.06)
+        xa, xb = xy[a][ia[near]], xy[b][ib[near]]
+        if not len(xa):
+            continue
+        Pa, Pb = rig.P[a], rig.P[b]
+        A = np.stack(
+            [
+                xa[:, :1] * Pa[2] - Pa[0],
+                xa[:, 1:] * Pa[2] - Pa[1],
+                xb[:, :1] * Pb[2] - Pb[0],
+                xb[:, 1:] * Pb[2] - Pb[1],
+            ],
+            1,
+        )
+        rows.append((A, a, b, xa, xb))
+    for A, a, b, xa, xb in rows:
+        X4 = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            X = X4[:, :3] / X4[:, 3:]
+        pts = np.zeros((V, len(X), 2))
+        pts[a], pts[b] = xa, xb
+        err = _reprojection(rig, X[None], pts, cfg)[[a, b], 0]  # (2, n)
+        hyps.append(X[(err < 1.0).all(0)])
+    if not hyps or not sum(len(h) for h in hyps):
         return np.zeros((0, 3)), np.zeros((V, 0), int)
     H = np.concatenate(hyps)  # (K, 3)
     K = len(H)
@@ -465,6 +476,18 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
         pts[v, sel] = xy[v][members[v, sel]]
         w[v, 0, sel] = cands[v][members[v, sel], 2]
     return _dlt(rig.P, pts, w)[0], members
+
+
+def _epipolar_distance(rig: _Rig, a: int, b: int, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Distance (n,) in view b's normalised image units of points xb (n, 2) from the epipolar lines of the
+    points xa (n, 2) of view a (undistorted normalised coordinates)."""
+    Ra, ta, Rb, tb = rig.P[a, :, :3], rig.P[a, :, 3], rig.P[b, :, :3], rig.P[b, :, 3]
+    R = Rb @ Ra.T
+    t = tb - R @ ta
+    E = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ R
+    lines = np.concatenate([xa, np.ones((len(xa), 1))], axis=1) @ E.T  # (n, 3) in view b
+    num = np.abs(np.einsum("ni,ni->n", np.concatenate([xb, np.ones((len(xb), 1))], axis=1), lines))
+    return num / np.maximum(np.linalg.norm(lines[:, :2], axis=1), 1e-12)
 
 
 def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
