@@ -348,8 +348,11 @@ def _assign_joint_points(
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
         if sum(len(c) > 0 for c in cands) < 2 or not need.any():
             continue
-        if j not in cache:  # the 3D joints do not depend on the poses: once per frame
-            cache[j] = _joint_points(rig, cands, cfg)
+        if -1 not in cache:  # the 3D joints do not depend on the poses: once per frame, every type at once
+            cache.update(_candidate_joints(rig, views, cfg))
+            cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
+        if j not in cache:
+            continue
         points, members = cache[j]
         if not len(points):
             continue
@@ -386,27 +389,32 @@ def _usable(cand: np.ndarray, min_score: float) -> np.ndarray:
     return cand[cand[:, 2] >= min_score] if len(cand) else np.zeros((0, 3))
 
 
-def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
-    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score): every pair of
-    candidates in two views whose rays meet (within the inlier gate) is a hypothesis; each takes the nearest
-    candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and joints
-    within ``joint_nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
-    DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
-    V = len(cands)
-    xy = [_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(cands)]
-    # Every pair of candidates of two views near each other's epipolar line, triangulated in one batch of
-    # two-view (4 x 4) DLT systems.
-    rows, hyps = [], []
+def _candidate_joints(
+    rig: _Rig, views: Sequence[FrameDetections], cfg: RefineConfig
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``_joint_points`` of every joint type from the views' ungrouped candidates, with the two-view
+    hypotheses of all joint types triangulated together, one batch per pair of views (a loop per joint type and
+    pair cost more in numpy's per-call overhead than the arithmetic)."""
+    V = len(views)
+    cands = [[_usable(det.candidates[j], cfg.min_score) for det in views] for j in range(NUM_JOINTS)]
+    xy = [[_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
+    hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
     for a, b in combinations(range(V), 2):
-        na, nb = len(cands[a]), len(cands[b])
-        if not na or not nb:
+        xa_parts, xb_parts, labels = [], [], []
+        for j in range(NUM_JOINTS):
+            na, nb = len(cands[j][a]), len(cands[j][b])
+            if na and nb:
+                xa_parts.append(np.repeat(xy[j][a], nb, axis=0))
+                xb_parts.append(np.tile(xy[j][b], (na, 1)))
+                labels.append(np.full(na * nb, j))
+        if not labels:
             continue
-        ia, ib = np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
-        # On a court of ten people most pairs are far from each other's epipolar line. Loose on purpose (about
+        xa, xb, label = np.concatenate(xa_parts), np.concatenate(xb_parts), np.concatenate(labels)
+        # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
         # the gate of a point 1 m from the camera); the inlier test below decides.
-        near = _epipolar_distance(rig, a, b, xy[a][ia], xy[b][ib]) < max(2 * cfg.inlier_px / rig.focal[b], 0.06)
-        xa, xb = xy[a][ia[near]], xy[b][ib[near]]
-        if not len(xa):
+        near = _epipolar_distance(rig, a, b, xa, xb) < max(2 * cfg.inlier_px / rig.focal[b], 0.06)
+        xa, xb, label = xa[near], xb[near], label[near]
+        if not len(label):
             continue
         Pa, Pb = rig.P[a], rig.P[b]
         A = np.stack(
@@ -416,20 +424,28 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
                 xb[:, :1] * Pb[2] - Pb[0],
                 xb[:, 1:] * Pb[2] - Pb[1],
             ],
-            1,
-        )
-        rows.append((A, a, b, xa, xb))
-    for A, a, b, xa, xb in rows:
+            axis=1,
+        )  # (n, 4, 4): the two-view DLT rows
         X4 = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]
         with np.errstate(invalid="ignore", divide="ignore"):
             X = X4[:, :3] / X4[:, 3:]
         pts = np.zeros((V, len(X), 2))
         pts[a], pts[b] = xa, xb
-        err = _reprojection(rig, X[None], pts, cfg)[[a, b], 0]  # (2, n)
-        hyps.append(X[(err < 1.0).all(0)])
-    if not hyps or not sum(len(h) for h in hyps):
-        return np.zeros((0, 3)), np.zeros((V, 0), int)
-    H = np.concatenate(hyps)  # (K, 3)
+        meet = (_reprojection(rig, X[None], pts, cfg)[[a, b], 0] < 1.0).all(0)
+        for j in np.unique(label[meet]):
+            hyps[j].append(X[meet & (label == j)])
+    return {j: _joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), cfg) for j in range(NUM_JOINTS) if hyps[j]}
+
+
+def _joint_points(
+    rig: _Rig, cands: Sequence[np.ndarray], xy: Sequence[np.ndarray], H: np.ndarray, cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same
+    undistorted and normalised) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
+    nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
+    joints within ``joint_nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by
+    weighted DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
+    V = len(cands)
     K = len(H)
     members = np.full((V, K), -1)
     gain = np.zeros((V, K))
@@ -447,7 +463,12 @@ def _joint_points(rig: _Rig, cands: Sequence[np.ndarray], cfg: RefineConfig) -> 
         members[v, hit] = near[hit]
         gain[v, hit] = cands[v][near[hit], 2]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
-    members, first = np.unique(members, axis=1, return_index=True)
+    base = int(members.max()) + 2
+    if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
+        _, first = np.unique(((members + 1) * base ** np.arange(V)[:, None]).sum(0), return_index=True)
+    else:
+        _, first = np.unique(members, axis=1, return_index=True)
+    members = members[:, first]
     H, gain = H[first], gain[:, first]
     order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
     taken = [np.zeros(len(c), bool) for c in cands]
