@@ -519,10 +519,11 @@ def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
 
 
-# Left/right chains a 2D detector swaps (a limb, or the whole person seen from behind): (left, right) joints.
+# Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
+# right) joints.
 _SIDES = tuple(
     (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
-    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"), ("elbow", "wrist"), ("knee", "ankle"))
+    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
 )
 
 
@@ -530,7 +531,7 @@ def _unswap(person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score
     """A 2D person (J, 3) with the left and right of each arm and leg swapped back where the swapped chain
     lies nearer the pose's projections (J, 2) than the chain as detected (ok (J,): projections to trust)."""
     out = person.copy()
-    for left, right in _SIDES[:2]:
+    for left, right in _SIDES:
         both = np.concatenate([left, right])
         seen = (out[both, 2] >= min_score) & ok[both]
         if seen.sum() < 2:
