@@ -416,19 +416,7 @@ def _candidate_joints(
         xa, xb, label = xa[near], xb[near], label[near]
         if not len(label):
             continue
-        Pa, Pb = rig.P[a], rig.P[b]
-        A = np.stack(
-            [
-                xa[:, :1] * Pa[2] - Pa[0],
-                xa[:, 1:] * Pa[2] - Pa[1],
-                xb[:, :1] * Pb[2] - Pb[0],
-                xb[:, 1:] * Pb[2] - Pb[1],
-            ],
-            axis=1,
-        )  # (n, 4, 4): the two-view DLT rows
-        X4 = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            X = X4[:, :3] / X4[:, 3:]
+        X = _two_view(rig.P[a], xa, rig.P[b], xb)
         pts = np.zeros((V, len(X), 2))
         pts[a], pts[b] = xa, xb
         meet = (_reprojection(rig, X[None], pts, cfg)[[a, b], 0] < 1.0).all(0)
@@ -589,10 +577,11 @@ def _solve(
     if pairs:
         a = np.array([p[0] for p in pairs])
         b = np.array([p[1] for p in pairs])
-        pair_used = np.zeros((V, len(pairs), N), bool)
-        pair_used[a, np.arange(len(pairs))] = has[a]
-        pair_used[b, np.arange(len(pairs))] = has[b]
-        X2 = _dlt(rig.P, xy, pair_used.astype(np.float64))  # (pairs, N, 3), NaN where a view lacks
+        # Two-view solutions only where both views observe the joint: (pairs, N, 3), NaN elsewhere.
+        X2 = np.full((len(pairs), N, 3), np.nan)
+        k, n = np.nonzero(has[a] & has[b])
+        if len(k):
+            X2[k, n] = _two_view(rig.P[a[k]], xy[a[k], n], rig.P[b[k]], xy[b[k], n])
         hyps.extend(X2)
     H = np.stack(hyps)  # (1 + pairs, N, 3)
     err = _reprojection(rig, H, xy, cfg)  # (V, 1 + pairs, N)
@@ -626,6 +615,24 @@ def _solve(
         out[np.flatnonzero(lone)[near]] = on_ray[near]
         used[np.flatnonzero(lone)[near]] = 1
     return out.reshape(P, Jn, 3), used.reshape(P, Jn)
+
+
+def _two_view(Pa: np.ndarray, xa: np.ndarray, Pb: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """DLT of n points from two views each: cameras Pa, Pb (n, 3, 4) or (3, 4) in normalised coordinates,
+    points xa, xb (n, 2) -> (n, 3) world points."""
+    Pa, Pb = np.broadcast_to(Pa, (len(xa), 3, 4)), np.broadcast_to(Pb, (len(xb), 3, 4))
+    A = np.stack(
+        [
+            xa[:, :1] * Pa[:, 2] - Pa[:, 0],
+            xa[:, 1:] * Pa[:, 2] - Pa[:, 1],
+            xb[:, :1] * Pb[:, 2] - Pb[:, 0],
+            xb[:, 1:] * Pb[:, 2] - Pb[:, 1],
+        ],
+        axis=1,
+    )  # (n, 4, 4)
+    X = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]  # the null vector: smallest eigenvalue
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return X[:, :3] / X[:, 3:]
 
 
 def _dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
