@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import socket
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -24,3 +25,15 @@ def live_server(sessions_dir: Path, **settings) -> Iterator[tuple[str, object]]:
     settings.setdefault("viser_port", free_port())
     with serving(Settings(sessions_dir=sessions_dir, port=free_port(), **settings)) as running:
         yield running
+
+
+def wait_until(predicate: Callable[[], object], *, what: str, timeout: float = 30.0):
+    """``predicate()``'s first truthy value, polled every 0.1 s; an AssertionError naming ``what`` after
+    ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")

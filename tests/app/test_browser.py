@@ -22,7 +22,7 @@ from app.bench import CHROMIUM, CHROMIUM_ARGS
 from voxeltrack.tracks import read_tracks
 
 from .conftest import TOKEN, zip_folder
-from .live_server import live_server
+from .live_server import live_server, wait_until
 
 pytestmark = [
     pytest.mark.browser,
@@ -33,16 +33,6 @@ pytestmark = [
 def _get(url: str):
     with urllib.request.urlopen(url + ("&" if "?" in url else "?") + f"token={TOKEN}", timeout=10) as r:
         return json.load(r)
-
-
-def _until(predicate, *, timeout: float = 30.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _screen_point(client: dict, point_scene: np.ndarray) -> tuple[float, float]:
@@ -103,7 +93,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         # for Playwright's "stable element" wait; the click is still a real pointer click at the button.
         for _ in range(2):  # scrub: two steps forward in the scene's own panel
             scene.get_by_role("button", name="Step", exact=True).click(force=True)
-        _until(lambda: view.frame == 2, what="the scene at frame 2")
+        wait_until(lambda: view.frame == 2, what="the scene at frame 2")
         page.wait_for_function("document.querySelector('#frame').value === '2'")  # the page follows
 
         # Click a joint (the mid-hip) of a tracked person, where the client's camera shows it.
@@ -115,7 +105,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         hip = SceneFrame(meta.space).points(np.array(person["joints"][2]))
         u, v = _screen_point(client, hip.astype(np.float64))
         page.locator("#scene").click(position={"x": u, "y": v})
-        _until(lambda: view.selected == target, what=f"track {target} selected by the click")
+        wait_until(lambda: view.selected == target, what=f"track {target} selected by the click")
         page.wait_for_function(f"document.querySelector('#selected-track').textContent === '#{target}'")
 
         # Relabel it from the scene's panel; the page's table follows.
@@ -147,7 +137,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         other = browser.new_page(viewport={"width": 1000, "height": 700})
         other.set_default_timeout(90_000)
         other.goto(base + f"/?session=demo&token={TOKEN}")
-        second = _until(
+        second = wait_until(
             lambda: next((c for c in state.scene.clients.values() if c is not view and c.frames_drawn), None),
             timeout=90,
             what="a second scene client",

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,7 +17,7 @@ import httpx
 from app.synthetic_session import write_results
 
 from .conftest import TOKEN, zip_folder
-from .live_server import free_port
+from .live_server import free_port, wait_until
 
 STALLING = "tests.app.runners:stalling"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -34,7 +33,7 @@ def server_process(sessions: Path) -> Iterator[tuple[str, subprocess.Popen]]:
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        _until(lambda: _up(base), what="the server to start", timeout=60)
+        wait_until(lambda: _up(base), what="the server to start", timeout=60)
         yield base, proc
     finally:
         if proc.poll() is None:
@@ -47,16 +46,6 @@ def _up(base: str) -> bool:
         return httpx.get(f"{base}/healthz", timeout=2).status_code == 200
     except httpx.TransportError:
         return False
-
-
-def _until(predicate, *, what: str, timeout: float = 30.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _digests(folder: Path) -> dict[str, str]:
@@ -83,7 +72,7 @@ def test_kill_9_mid_run_loses_nothing_and_leaves_nothing(tmp_path: Path, session
         tracks_before = httpx.get(f"{base}/api/sessions/demo/tracks", headers=AUTH).json()
 
         assert httpx.post(f"{base}/api/sessions/demo/run", headers=AUTH).status_code == 202
-        job = _until(
+        job = wait_until(
             lambda: (j := json.loads((demo / ".job.json").read_text()))["state"] == "running" and j["done"] > 0 and j,
             what="the run to be under way",
         )
@@ -92,7 +81,7 @@ def test_kill_9_mid_run_loses_nothing_and_leaves_nothing(tmp_path: Path, session
         os.kill(server.pid, signal.SIGKILL)
         os.kill(job["pid"], signal.SIGKILL)
         server.wait(timeout=10)
-        _until(lambda: not Path(f"/proc/{job['pid']}").exists(), what="the worker to die")
+        wait_until(lambda: not Path(f"/proc/{job['pid']}").exists(), what="the worker to die")
 
     with server_process(sessions) as (base, _server):
         after = httpx.get(f"{base}/api/sessions/demo/run", headers=AUTH).json()

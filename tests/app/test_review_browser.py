@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 import urllib.request
 from pathlib import Path
 
@@ -17,7 +16,7 @@ from app.synthetic_session import make_scene, write_session
 
 from ..review_scenes import FRAMES, SWAP_AT, with_errors, write_store
 from .conftest import TOKEN
-from .live_server import live_server
+from .live_server import live_server, wait_until
 
 pytestmark = [
     pytest.mark.browser,
@@ -29,16 +28,6 @@ def _get(url: str):
     request = urllib.request.Request(url, headers={"Authorization": f"Bearer {TOKEN}"})
     with urllib.request.urlopen(request, timeout=10) as r:
         return json.load(r)
-
-
-def _until(predicate, *, timeout: float = 60.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_pick_apply_undo_dismiss_reload_in_a_browser(tmp_path: Path):
@@ -58,13 +47,15 @@ def test_pick_apply_undo_dismiss_reload_in_a_browser(tmp_path: Path):
             return [q["id"] for q in _get(f"{base}/api/sessions/demo/frames/{frame}?voxels=0")["people"]]
 
         before = ids_at(SWAP_AT)
-        view = _until(lambda: state.scene.wait_for_client(timeout=1), timeout=90, what="the scene's client")
+        view = wait_until(lambda: state.scene.wait_for_client(timeout=1), timeout=90, what="the scene's client")
         page.keyboard.press("n")  # the top flag: the swap
         page.wait_for_function(f"document.querySelector('#frame').value === '{SWAP_AT}'")
         top = page.locator("#review-list li.current")
         assert "identity" in top.text_content() and "#1 #2" in top.text_content()
         assert "swap #1 and #2 from frame" in page.text_content("#review-current")
-        _until(lambda: view.frame == SWAP_AT and view.highlighted == (1, 2), what="the scene at the flag")
+        wait_until(
+            lambda: view.frame == SWAP_AT and view.highlighted == (1, 2), timeout=60, what="the scene at the flag"
+        )
 
         page.keyboard.press("a")  # apply its fix
         page.wait_for_selector("#history li")
