@@ -180,7 +180,7 @@ def refine(
     # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
-    added = _recover(cameras, views, [o >= 0 for o in owner] if P else None, current[keep], config)
+    added = _recover(cameras, views, [o >= 0 for o in owner], current[keep], config)
     return Refined(keep=keep, joints=current[keep], views=used[keep], added=added.joints, added_scores=added.scores)
 
 
