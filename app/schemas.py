@@ -1,4 +1,5 @@
-"""What the API takes and gives, as pydantic models (they are the OpenAPI schema).
+"""What the API takes and gives, as pydantic models (they are the OpenAPI schema), and the helpers every
+router shares to build them: refusals, downloads, a run's state, the edit history.
 
 Units follow the library: world coordinates in mm (the calibration's world frame), pixels of the full image
 (origin at the top-left pixel's centre), times in Unix seconds.
@@ -6,11 +7,20 @@ Units follow the library: world coordinates in mm (the calibration's world frame
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+import dataclasses
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+from urllib.parse import quote
 
+from fastapi import Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from voxeltrack.edits import MAX_FRAME, MAX_TRACK_ID
+from voxeltrack.edits import EDIT_TYPES, MAX_FRAME, MAX_TRACK_ID, Edit, edit_to_json
+
+if TYPE_CHECKING:
+    from voxeltrack.io.journal import HistoryItem
+
+    from .jobs import Job
 
 
 class Problem(BaseModel):
@@ -31,6 +41,31 @@ class ValidationProblem(Problem):
     errors: list[FieldProblem] = []
 
 
+def refusals(*statuses: int, described: dict[int, str] | None = None) -> dict[int | str, dict[str, Any]]:
+    """A route's ``responses=``: each status answered with a ``Problem``, some with a description."""
+    described = described or {}
+    out: dict[int | str, dict[str, Any]] = {}
+    for status in sorted({*statuses, *described}):
+        out[status] = {"model": Problem, **({"description": described[status]} if status in described else {})}
+    return out
+
+
+def content_disposition(filename: str) -> str:
+    """``attachment`` with ``filename`` as RFC 6266 has it: a plain ASCII fallback (no quotes, backslashes or
+    control characters, which would end or break the header) and the exact name percent-encoded."""
+    fallback = "".join(c if c.isascii() and c.isprintable() and c not in '"\\%' else "_" for c in filename)
+    return f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(filename, safe='')}"
+
+
+def download(data: bytes, media_type: str, filename: str) -> Response:
+    """A file to save as ``filename``, never cached (exports follow the edits)."""
+    return Response(
+        data,
+        media_type=media_type,
+        headers={"Content-Disposition": content_disposition(filename), "Cache-Control": "no-store"},
+    )
+
+
 class JobOut(BaseModel):
     state: Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
     stage: str = Field(default="", description="the stage the run is in, as the pipeline names it")
@@ -41,6 +76,10 @@ class JobOut(BaseModel):
     started: float | None = None
     finished: float | None = None
     pid: int | None = None
+
+
+def job_out(job: Job | None) -> JobOut | None:
+    return None if job is None else JobOut(**dataclasses.asdict(job))
 
 
 class CameraOut(BaseModel):
@@ -180,6 +219,12 @@ class DeleteIn(_EditModel):
 EditIn = Annotated[RelabelIn | SwapIn | MergeIn | SplitIn | DeleteIn, Field(discriminator="op")]
 
 
+def edit_of(body: RelabelIn | SwapIn | MergeIn | SplitIn | DeleteIn) -> Edit:
+    """The library's edit a validated request body describes (the models mirror ``voxeltrack.edits``' records
+    field for field, and their bounds are the ones ``edit_from_json`` checks)."""
+    return EDIT_TYPES[body.op](**body.model_dump(exclude={"op"}))
+
+
 class HistoryEntry(BaseModel):
     seq: int = Field(description="the journal line that made the edit")
     edit: dict = Field(description="the edit as the journal stores it ({op, ...})")
@@ -192,6 +237,18 @@ class HistoryOut(BaseModel):
     entries: list[HistoryEntry] = Field(description="the edits in force, oldest first, then the undone ones")
     can_undo: bool
     can_redo: bool
+
+
+def history_out(items: Sequence[HistoryItem]) -> HistoryOut:
+    entries = [
+        HistoryEntry(seq=i.seq, edit=edit_to_json(i.edit), description=i.description, time=i.time, undone=i.undone)
+        for i in items
+    ]
+    return HistoryOut(
+        entries=entries,
+        can_undo=any(not e.undone for e in entries),
+        can_redo=any(e.undone for e in entries),
+    )
 
 
 class ViewerOut(BaseModel):

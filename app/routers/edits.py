@@ -4,29 +4,15 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from voxeltrack.edits import edit_from_json, edit_to_json
-
 from ..deps import AppState
-from ..schemas import EditIn, HistoryEntry, HistoryOut, Problem
+from ..schemas import EditIn, HistoryOut, edit_of, history_out, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}/edits", tags=["edits"])
-_REFUSALS: dict[int | str, dict] = {
-    404: {"model": Problem},
-    409: {"model": Problem, "description": "the edit does not apply (e.g. it would give two people one id)"},
-}
+_REFUSALS = refusals(404, described={409: "the edit does not apply (e.g. it would give two people one id)"})
 
 
 def history(state: AppState, name: str) -> HistoryOut:
-    items = state.corrections.history(name)
-    entries = [
-        HistoryEntry(seq=i.seq, edit=edit_to_json(i.edit), description=i.description, time=i.time, undone=i.undone)
-        for i in items
-    ]
-    return HistoryOut(
-        entries=entries,
-        can_undo=any(not e.undone for e in entries),
-        can_redo=any(e.undone for e in entries),
-    )
+    return history_out(state.corrections.history(name))
 
 
 @router.get("", response_model=HistoryOut, responses=_REFUSALS)
@@ -37,7 +23,7 @@ def list_edits(name: str, state: AppState) -> HistoryOut:
 @router.post("", response_model=HistoryOut, responses=_REFUSALS)
 def post_edit(name: str, edit: EditIn, state: AppState) -> HistoryOut:
     """Apply an edit to the corrected tracks and journal it; 409 with the reason when it does not apply."""
-    state.corrections.edit(name, edit_from_json(edit.model_dump(exclude_none=True)))
+    state.corrections.edit(name, edit_of(edit))
     state.notify_changed(name)
     return history(state, name)
 

@@ -12,7 +12,6 @@ import shutil
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import quote
 
 from fastapi import APIRouter, Response
 
@@ -20,26 +19,11 @@ from voxeltrack.io.export import up_axis, write_csv, write_easymocap, write_trc
 from voxeltrack.tracks import tracks_to_json
 
 from ..deps import AppState
-from ..schemas import Problem
+from ..schemas import download, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}/exports", tags=["exports"])
-_REFUSALS: dict[int | str, dict] = {404: {"model": Problem}}
+_REFUSALS = refusals(404)
 _DEFAULT_RATE = 25.0
-
-
-def _download(data: bytes, media_type: str, filename: str) -> Response:
-    return Response(
-        data,
-        media_type=media_type,
-        headers={"Content-Disposition": content_disposition(filename), "Cache-Control": "no-store"},
-    )
-
-
-def content_disposition(filename: str) -> str:
-    """``attachment`` with ``filename`` as RFC 6266 has it: a plain ASCII fallback (no quotes, backslashes or
-    control characters, which would end or break the header) and the exact name percent-encoded."""
-    fallback = "".join(c if c.isascii() and c.isprintable() and c not in '"\\%' else "_" for c in filename)
-    return f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(filename, safe='')}"
 
 
 def _scratch(state: AppState, write: Callable[[Path], object]) -> Path:
@@ -66,7 +50,7 @@ def _zip_folder(folder: Path, prefix: str) -> bytes:
 def export_tracks_json(name: str, state: AppState) -> Response:
     """The corrected tracks in the tracks.json interchange format (every frame of the session)."""
     doc = tracks_to_json(state.corrections.tracks(name))
-    return _download(json.dumps(doc).encode(), "application/json", f"{name}-tracks.json")
+    return download(json.dumps(doc).encode(), "application/json", f"{name}-tracks.json")
 
 
 @router.get("/tracks.csv", response_class=Response, responses={200: {"content": {"text/csv": {}}}, **_REFUSALS})
@@ -75,7 +59,7 @@ def export_csv(name: str, state: AppState) -> Response:
     tracks = state.corrections.tracks(name)
     work = _scratch(state, lambda out: write_csv(out, tracks))
     try:
-        return _download((work / "out").read_bytes(), "text/csv", f"{name}-tracks.csv")
+        return download((work / "out").read_bytes(), "text/csv", f"{name}-tracks.csv")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -89,7 +73,7 @@ def export_trc(name: str, state: AppState) -> Response:
     up = up_axis(meta.space.R_world_space)
     work = _scratch(state, lambda out: write_trc(out, tracks, frame_rate=rate, stem=name, up=up))
     try:
-        return _download(_zip_folder(work / "out", f"{name}-trc"), "application/zip", f"{name}-trc.zip")
+        return download(_zip_folder(work / "out", f"{name}-trc"), "application/zip", f"{name}-trc.zip")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -102,6 +86,6 @@ def export_keypoints3d(name: str, state: AppState) -> Response:
     tracks = state.corrections.tracks(name)
     work = _scratch(state, lambda out: write_easymocap(out, tracks))
     try:
-        return _download(_zip_folder(work / "out", f"{name}-keypoints3d"), "application/zip", f"{name}-keypoints3d.zip")
+        return download(_zip_folder(work / "out", f"{name}-keypoints3d"), "application/zip", f"{name}-keypoints3d.zip")
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -8,10 +8,10 @@ from ..deps import AppState
 from ..errors import NotFound
 from ..frame_view import frame_json
 from ..overlays import overlay_png
-from ..schemas import FrameOut, Problem
+from ..schemas import FrameOut, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}/frames", tags=["frames"])
-_REFUSALS: dict[int | str, dict] = {404: {"model": Problem}}
+_REFUSALS = refusals(404)
 
 
 @router.get("/{frame}", response_model=FrameOut, responses=_REFUSALS)

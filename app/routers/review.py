@@ -7,14 +7,16 @@ import json
 from fastapi import APIRouter, Response
 
 from ..deps import AppState
-from ..schemas import FocusIn, Problem, ReviewOut
+from ..schemas import FocusIn, ReviewOut, download, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}", tags=["review"])
-_REFUSALS: dict[int | str, dict] = {
-    404: {"model": Problem},
-    409: {"model": Problem, "description": "the flag suggests no edit, or its edit does not apply"},
-    422: {"model": Problem, "description": "review.json of the session is damaged"},
-}
+_REFUSALS = refusals(
+    404,
+    described={
+        409: "the flag suggests no edit, or its edit does not apply",
+        422: "review.json of the session is damaged",
+    },
+)
 
 
 def _queue(state: AppState, name: str) -> ReviewOut:
@@ -63,6 +65,4 @@ def focus(name: str, body: FocusIn, state: AppState) -> Response:
 )
 def export_review_log(name: str, state: AppState) -> Response:
     """The review log: which flags were applied, dismissed, or left open."""
-    data = json.dumps(state.reviews.log(name), indent=1).encode()
-    headers = {"Content-Disposition": f'attachment; filename="{name}-review.json"', "Cache-Control": "no-store"}
-    return Response(data, media_type="application/json", headers=headers)
+    return download(json.dumps(state.reviews.log(name), indent=1).encode(), "application/json", f"{name}-review.json")

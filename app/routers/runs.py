@@ -13,11 +13,10 @@ from starlette.concurrency import run_in_threadpool
 from ..deps import AppState
 from ..errors import NotFound
 from ..jobs import TERMINAL, read_job
-from ..schemas import JobOut, Problem
-from .sessions import job_out
+from ..schemas import JobOut, job_out, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}/run", tags=["runs"])
-_REFUSALS: dict[int | str, dict] = {s: {"model": Problem} for s in (404, 409)}
+_REFUSALS = refusals(404, 409)
 # How often (s) the progress stream looks at the job file, and how often it says it is still there.
 _POLL_S = 0.2
 _HEARTBEAT_S = 10.0

@@ -15,8 +15,7 @@ from voxeltrack.errors import VoxelTrackError
 
 from ..deps import AppState
 from ..errors import Conflict
-from ..jobs import Job
-from ..schemas import CameraOut, JobOut, Problem, SessionDetail, SessionSummary, SpaceOut
+from ..schemas import CameraOut, SessionDetail, SessionSummary, SpaceOut, job_out, refusals
 from ..uploads import Limits, SessionLimits, UploadError, check_session_name, place_files, unpack_archive
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -30,11 +29,7 @@ _ARCHIVE_TYPES = (
     "application/x-compressed-tar",
     "application/octet-stream",
 )
-_REFUSALS: dict[int | str, dict] = {s: {"model": Problem} for s in (400, 404, 409, 411, 413, 415, 422)}
-
-
-def job_out(job: Job | None) -> JobOut | None:
-    return None if job is None else JobOut(**job.__dict__)
+_REFUSALS = refusals(400, 404, 409, 411, 413, 415, 422)
 
 
 def summary(state: AppState, name: str, *, detail: bool = False) -> SessionSummary | SessionDetail:

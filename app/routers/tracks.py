@@ -6,12 +6,12 @@ import numpy as np
 from fastapi import APIRouter
 
 from ..deps import AppState
-from ..schemas import Problem, TrackOut
+from ..schemas import TrackOut, refusals
 
 router = APIRouter(prefix="/api/sessions/{name}/tracks", tags=["tracks"])
 
 
-@router.get("", response_model=list[TrackOut], responses={404: {"model": Problem}})
+@router.get("", response_model=list[TrackOut], responses=refusals(404))
 def list_tracks(name: str, state: AppState) -> list[TrackOut]:
     tracks = state.corrections.tracks(name)
     first: dict[int, int] = {}

@@ -13,7 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.jobs import remove_stale_runs
-from app.routers.exports import content_disposition
+from app.schemas import content_disposition
 from voxeltrack.errors import VoxelTrackError
 from voxeltrack.io.journal import Journal
 
