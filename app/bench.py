@@ -27,6 +27,7 @@ import numpy as np
 from .frame_view import frame_view
 from .overlays import overlay_rgba
 from .scene_draw import SceneFrame, skeletons, voxel_cloud
+from .scene_panel import set_value
 from .settings import Settings
 from .synthetic_session import make_scene, write_results, write_session
 
@@ -112,11 +113,12 @@ def main(argv: list[str] | None = None) -> int:
             page_ready = time.perf_counter() - t
             t = time.perf_counter()
             page.click("#sessions li[data-name='bench']")
+            assert state.scene is not None
             view = state.scene.wait_for_client(timeout=120)
             if view is None:
                 raise RuntimeError("no scene client drew a frame within 120 s")
             scene_ready = time.perf_counter() - t
-            view.g_voxel_min.value = 0.15  # draw every stored voxel: the worst case
+            set_value(view.panel.voxel_min, 0.15)  # draw every stored voxel: the worst case
             rng = np.random.default_rng(0)
             frames = [int(f) for f in rng.integers(0, args.frames, size=args.switches)]
             switch_ms, scene_ms, views_ms = [], [], []

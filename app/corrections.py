@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from voxeltrack.edits import Edit, edit_from_json
+from voxeltrack.edits import Edit
 from voxeltrack.io.journal import HistoryItem, Journal
 from voxeltrack.tracks import Tracks
 
@@ -52,10 +52,8 @@ class Corrections:
         """The corrected tracks: the run's tracks with every edit in force applied."""
         return self.journal(name).current
 
-    def edit(self, name: str, edit: Edit | dict) -> Tracks:
+    def edit(self, name: str, edit: Edit) -> Tracks:
         """Apply one edit and journal it; EditError (nothing journaled) when it cannot be applied."""
-        if isinstance(edit, dict):
-            edit = edit_from_json(edit)
         return self.journal(name).append(edit)
 
     def undo(self, name: str) -> Tracks:

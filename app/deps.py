@@ -4,16 +4,23 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 from fastapi import Depends, Request
+
+from voxeltrack.io.results import RunMeta
 
 from .corrections import Corrections
 from .errors import NotFound
 from .frame_view import FrameView, frame_view
+from .images import FrameImages
 from .jobs import JobRunner
+from .reviews import Reviews
 from .settings import Settings
 from .workspace import Workspace
+
+if TYPE_CHECKING:  # the scene imports viser, which an app without a scene never needs
+    from .scene import SceneServer
 
 
 @dataclass
@@ -24,9 +31,9 @@ class State:
     workspace: Workspace
     jobs: JobRunner
     corrections: Corrections
-    frame_images: Any  # images.FrameImages
-    reviews: Any = None  # reviews.Reviews
-    scene: Any = None  # scene.SceneServer, or None when the app runs without one
+    frame_images: FrameImages
+    reviews: Reviews
+    scene: SceneServer | None = None  # None when the app runs without one
     # Called with a session's name whenever its results or tracks change (a run ended, an edit, a delete),
     # so that views of it (the 3D scene) refresh.
     listeners: list[Callable[[str], None]] = field(default_factory=list)
@@ -35,7 +42,7 @@ class State:
         for listener in list(self.listeners):
             listener(name)
 
-    def frame(self, name: str, frame: int) -> tuple[FrameView, Any]:
+    def frame(self, name: str, frame: int) -> tuple[FrameView, RunMeta]:
         """Frame ``frame`` of session ``name`` after corrections, and the run's ``RunMeta``."""
         results = self.workspace.results(name)
         try:

@@ -38,6 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     guard = Guard(token=settings.token, allowed_hosts=settings.allowed_hosts)
     workspace = Workspace(settings.sessions_dir)
+    corrections = Corrections(workspace)
     state = State(
         settings=settings,
         workspace=workspace,
@@ -47,10 +48,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             on_end=lambda name: state.notify_changed(name),
             cluster=ClusterSettings(settings.run_workers, settings.run_scheduler, settings.run_chunk_frames),
         ),
-        corrections=Corrections(workspace),
+        corrections=corrections,
         frame_images=FrameImages(workspace),
+        reviews=Reviews(workspace, corrections),
     )
-    state.reviews = Reviews(workspace, state.corrections)
     state.listeners.append(state.reviews.warm)  # a run ended or an edit: the queue follows in the background
 
     @contextlib.asynccontextmanager

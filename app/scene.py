@@ -21,8 +21,8 @@ import time
 import viser
 
 from .errors import AppError
+from .scene_client import ClientScene
 from .scene_guard import guarded_viser_server
-from .scene_panel import ClientScene
 from .schemas import ViewerClientOut
 from .security import Guard
 

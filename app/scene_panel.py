@@ -1,540 +1,129 @@
-"""One browser client's view of the 3D scene: its GUI panel (session, frame slider, play/pause/step, what to
-show, the selected track and its edits) and the drawing of a frame into its own scene."""
+"""The GUI panel of one client of the 3D scene: the widgets and what they say. It only builds them and reads
+them; ``scene_client.ClientScene`` wires their callbacks and acts on them."""
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import threading
-import time
-from typing import Any
+from dataclasses import dataclass
+from typing import TypeVar
 
-import numpy as np
+import viser
 
-from voxeltrack.edits import EditError
 from voxeltrack.skeleton import JOINTS
 
-from .errors import AppError
-from .overlays import blend, overlay_rgba
-from .scene_draw import (
-    PEAK_RADIUS_M,
-    SPHERE_FACES,
-    SPHERE_VERTICES,
-    SceneFrame,
-    frustum_shape,
-    peak_colors,
-    skeletons,
-    voxel_cloud,
-)
-
-log = logging.getLogger("voxeltrack.scene")
 NO_SESSION = "(no session with results)"
-PICTURE_WIDTH = 192  # px of the pictures shown in the camera frustums
-MAX_PLAY_FPS = 15.0
+SELECT_HINT = "Click a skeleton to select its track."
+T = TypeVar("T")
 
 
-class ClientScene:
-    """Session, frame and selection of one client, and everything it draws. Thread-safe: GUI callbacks,
-    the player thread and session refreshes may call in at once; drawing is serialised, latest frame wins."""
+def set_value(handle: viser.GuiInputHandle[T], value: T) -> None:
+    """``handle.value = value``, which sends it to the client and fires the handle's ``on_update``. mypy reads
+    viser 1.1.1's ``value`` as read-only (the setter sits on a generic base), so the panel's assignments
+    go through here."""
+    handle.value = value  # type: ignore[misc]
 
-    def __init__(self, owner, client) -> None:
-        self.owner = owner
-        self.state = owner.state
-        self.client = client
-        self.session: str | None = None
-        self.frame = 0
-        self.selected: int | None = None
-        self.highlighted: tuple[int, ...] = ()  # tracks the review panel points at
-        self.tab = ""  # the token of the page's tab that embeds this client
-        self.frames_drawn = 0
-        self.last_draw_ms = 0.0  # the last frame's 3D content, ms
-        self.last_views_ms = 0.0  # the last frame's views in the frustums, ms
-        self._drawn_view: tuple[Any, Any, int] | None = None
-        self._frame_numbers = np.zeros(0, np.int64)
-        self._meta: Any = None
-        self._scene_frame: SceneFrame | None = None
-        self._frustums: list[Any] = []
-        scene = client.scene
-        self._joints = _Spheres(scene, "/vt/people/joints", on_click=self._on_joint_click)
-        self._peaks = _Spheres(scene, "/vt/peaks")
-        self._person_labels = _Labels(scene, "/vt/people/label", anchor="bottom-center")
-        self._peak_labels = _Labels(scene, "/vt/peak_label", anchor="top-center")
-        self._drawn_ids = np.zeros(0, np.int64)  # track id of each person drawn, for clicks
-        self._drawn_J = 15
-        self._draw_lock = threading.Lock()
-        self._want: int | None = None
-        self._busy = False
-        self._playing = threading.Event()
-        self._closed = False
-        self._build_gui()
 
-    # --- GUI -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ShowOptions:
+    """What the panel's "Show" folder asks the scene to draw."""
 
-    def _build_gui(self) -> None:
-        gui = self.client.gui
-        self.g_session = gui.add_dropdown("Session", options=self._session_options(), hint="sessions with results")
-        self.g_session.on_update(lambda _: self._session_picked())
-        with gui.add_folder("Frame"):
-            self.g_frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
-            self.g_frame.on_update(lambda _: self.request(int(self.g_frame.value)))
-            self.g_prev = gui.add_button("Step back", icon=viser_icon("PLAYER_TRACK_PREV"))
-            self.g_play = gui.add_button("Play", icon=viser_icon("PLAYER_PLAY"))
-            self.g_next = gui.add_button("Step", icon=viser_icon("PLAYER_TRACK_NEXT"))
-            self.g_prev.on_click(lambda _: self.step(-1))
-            self.g_next.on_click(lambda _: self.step(+1))
-            self.g_play.on_click(lambda _: self.toggle_play())
-        with gui.add_folder("Show"):
-            self.g_voxels = gui.add_dropdown("Voxels", options=("max", "off", *JOINTS), initial_value="max")
-            self.g_voxel_min = gui.add_slider("Voxel min", min=0.15, max=1.0, step=0.05, initial_value=0.3)
-            self.g_peaks = gui.add_checkbox("Root peaks", initial_value=True)
-            self.g_pictures = gui.add_checkbox("Views and occlusion", initial_value=True)
-            for g in (self.g_voxels, self.g_voxel_min, self.g_peaks, self.g_pictures):
-                g.on_update(lambda _: self.request(self.frame))
-        with gui.add_folder("Selected track"):
-            self.g_selection = gui.add_markdown("Click a skeleton to select its track.")
-            self.g_new_id = gui.add_number("New id", initial_value=0, min=0, step=1)
-            self.g_relabel = gui.add_button("Relabel", hint="give the selected track the new id")
-            self.g_other_id = gui.add_number("Other id", initial_value=0, min=0, step=1)
-            self.g_swap = gui.add_button("Swap", hint="exchange the two ids from this frame on")
-            self.g_merge = gui.add_button("Merge", hint="join the other track into the selected one")
-            self.g_split = gui.add_button("Split here", hint="the selected track takes a new id from this frame on")
-            self.g_delete = gui.add_button("Delete", color="red", hint="remove the selected track")
-        with gui.add_folder("History"):
-            self.g_undo = gui.add_button("Undo")
-            self.g_redo = gui.add_button("Redo")
-            self.g_status = gui.add_markdown("")
-        self.g_relabel.on_click(lambda _: self._edit(self._relabel))
-        self.g_swap.on_click(
-            lambda _: self._edit(
-                lambda t: {
-                    "op": "swap",
-                    "id_a": t,
-                    "id_b": int(self.g_other_id.value),
-                    "from_frame": self.frame,
-                }
-            )
-        )
-        self.g_merge.on_click(
-            lambda _: self._edit(lambda t: {"op": "merge", "keep_id": t, "other_id": int(self.g_other_id.value)})
-        )
-        self.g_split.on_click(lambda _: self._edit(lambda t: {"op": "split", "track_id": t, "at_frame": self.frame}))
-        self.g_delete.on_click(lambda _: self._edit(lambda t: {"op": "delete", "track_id": t}))
-        self.g_undo.on_click(lambda _: self._history(self.state.corrections.undo))
-        self.g_redo.on_click(lambda _: self._history(self.state.corrections.redo))
+    voxels: str  # "max", "off", or a joint name of ``skeleton.JOINTS``
+    voxel_min: float  # voxels below this value are not drawn
+    peaks: bool
+    pictures: bool  # the views and their occlusion masks in the camera frustums
 
-    def _session_options(self) -> tuple[str, ...]:
-        names = [n for n in self.state.workspace.names() if self.state.workspace.has_results(n)]
-        return tuple(names) or (NO_SESSION,)
+    @property
+    def voxel_joint(self) -> int | None:
+        """The joint whose voxels are drawn, or None for all of them (coloured by their maximum)."""
+        return None if self.voxels == "max" else JOINTS.index(self.voxels)
 
-    def _session_picked(self) -> None:
-        value = str(self.g_session.value)
-        if value != self.session and value != NO_SESSION:
-            self.open(value)
 
-    # --- session and frame ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenePanel:
+    """The handles of the panel's widgets, by folder."""
 
-    def open(self, name: str | None) -> None:
-        """Show session ``name`` (or the first with results), from its first frame."""
-        options = self._session_options()
-        self.g_session.options = options
-        if name not in options:
-            name = options[0]
-        if name == NO_SESSION:
-            self._clear()
-            self.session = None
-            return
-        results = self.state.workspace.results(name)
-        self._playing.clear()
-        with self._draw_lock:
-            self.session, self.selected, self.highlighted = name, None, ()
-            self._meta = results.meta
-            self._scene_frame = SceneFrame(results.meta.space)
-            self._frame_numbers = np.asarray(results.frame_numbers)
-        if self.g_session.value != name:
-            self.g_session.value = name
-        first = int(self._frame_numbers[0]) if self._frame_numbers.size else 0
-        last = int(self._frame_numbers[-1]) if self._frame_numbers.size else 1
-        self.g_frame.min, self.g_frame.max = first, max(last, first + 1)
-        self._draw_static()
-        self._look_at_space()
-        self._select(None)
-        if int(self.g_frame.value) != first:
-            self.g_frame.value = first  # fires on_update, which draws the frame
-        else:
-            self.request(first)
+    session: viser.GuiDropdownHandle[str]
+    # Frame
+    frame: viser.GuiSliderHandle[int]
+    prev: viser.GuiButtonHandle
+    play: viser.GuiButtonHandle
+    next: viser.GuiButtonHandle
+    # Show
+    voxels: viser.GuiDropdownHandle[str]
+    voxel_min: viser.GuiSliderHandle[float]
+    peaks: viser.GuiCheckboxHandle
+    pictures: viser.GuiCheckboxHandle
+    # Selected track
+    selection: viser.GuiMarkdownHandle
+    new_id: viser.GuiNumberHandle[int]
+    relabel: viser.GuiButtonHandle
+    other_id: viser.GuiNumberHandle[int]
+    swap: viser.GuiButtonHandle
+    merge: viser.GuiButtonHandle
+    split: viser.GuiButtonHandle
+    delete: viser.GuiButtonHandle
+    # History
+    undo: viser.GuiButtonHandle
+    redo: viser.GuiButtonHandle
+    status: viser.GuiMarkdownHandle
 
-    def session_changed(self, name: str) -> None:
-        self.g_session.options = self._session_options()
-        if name != self.session:
-            if self.session is None:
-                self.open(name)
-            return
-        try:
-            self.state.workspace.path(name)
-            has = self.state.workspace.has_results(name)
-        except AppError:
-            has = False
-        if not has:
-            self._clear()
-            self.session = None
-            return
-        results = self.state.workspace.results(name)
-        if results.meta is not self._meta:  # a new run: start over
-            self.open(name)
-        else:
-            self.request(self.frame)
-
-    def focus(self, frame: int, tracks: tuple[int, ...]) -> None:
-        """Show ``frame`` with ``tracks`` highlighted (the review panel's flag), the first one selected."""
-        self._playing.clear()
-        self.highlighted = tuple(tracks)
-        if tracks:
-            self._select(int(tracks[0]))
-        if int(self.g_frame.value) != frame:
-            self.g_frame.value = frame  # fires on_update, which draws the frame
-        else:
-            self.request(frame)
-
-    def step(self, delta: int) -> None:
-        if self._frame_numbers.size:
-            lo, hi = int(self._frame_numbers[0]), int(self._frame_numbers[-1])
-            self.g_frame.value = int(np.clip(self.frame + delta, lo, hi))
-
-    def toggle_play(self) -> None:
-        if self._playing.is_set():
-            self._playing.clear()
-            self.g_play.label = "Play"
-            return
-        self._playing.set()
-        self.g_play.label = "Pause"
-        threading.Thread(target=self._play, daemon=True, name=f"play-{self.client.client_id}").start()
-
-    def _play(self) -> None:
-        fps = min(MAX_PLAY_FPS, float(getattr(self._meta, "frame_rate", None) or MAX_PLAY_FPS))
-        while self._playing.is_set() and not self._closed and self._frame_numbers.size:
-            started = time.monotonic()
-            lo, hi = int(self._frame_numbers[0]), int(self._frame_numbers[-1])
-            self.g_frame.value = lo if self.frame >= hi else self.frame + 1
-            time.sleep(max(0.0, 1.0 / fps - (time.monotonic() - started)))
-
-    def request(self, frame: int) -> None:
-        """Draw ``frame`` now, or as soon as the current drawing ends (only the newest request is drawn)."""
-        with self._draw_lock:
-            self._want = int(frame)
-            if self._busy:
-                return
-            self._busy = True
-        try:
-            while True:
-                with self._draw_lock:
-                    want, self._want = self._want, None
-                    if want is None or self._closed:
-                        self._busy = False
-                        return
-                self._draw(want)
-                with self._draw_lock:
-                    newer = self._want is not None
-                # The views in the frustums follow once scrubbing pauses: while frames are asked for faster
-                # than they are drawn, only the 3D content (skeletons, voxels, peaks) keeps up.
-                if not newer:
-                    self._draw_views()
-        except BaseException:
-            with self._draw_lock:
-                self._busy = False
-            raise
-
-    def wait_idle(self, *, timeout: float) -> bool:
-        """Whether drawing finished within ``timeout`` s (tests, benchmark: a request made while a drawing
-        runs returns at once and is drawn by that drawing's thread)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self._draw_lock:
-                if not self._busy:
-                    return True
-            time.sleep(0.01)
-        return False
-
-    # --- drawing -------------------------------------------------------------------------------------
-
-    def _draw_static(self) -> None:
-        """What stays over frames: the floor and the cameras."""
-        scene, meta, sf = self.client.scene, self._meta, self._scene_frame
-        assert sf is not None
-        width, depth = sf.floor_size
-        scene.add_grid("/vt/floor", width=width, height=depth, cell_size=0.5, section_size=1.0)
-        for handle in self._frustums:
-            handle.remove()
-        self._frustums = []
-        for v, cam in enumerate(meta.cameras):
-            fov, aspect = frustum_shape(cam)
-            wxyz, position = sf.camera_pose(cam)
-            self._frustums.append(
-                scene.add_camera_frustum(
-                    f"/vt/cameras/{v}",
-                    fov=fov,
-                    aspect=aspect,
-                    scale=0.45,
-                    color=(60, 60, 60),
-                    wxyz=wxyz,
-                    position=position,
-                )
-            )
-            scene.add_label(f"/vt/cameras/{v}/name", f"cam {cam.name}", position=(0.0, 0.0, 0.0))
-
-    def _look_at_space(self) -> None:
-        sf = self._scene_frame
-        assert sf is not None
-        w, d = sf.floor_size
-        span = max(w, d)
-        with contextlib.suppress(AssertionError):
-            # Position first: setting the position carries the look-at point along with it.
-            self.client.camera.position = np.array([0.0, -0.9 * span, 0.75 * span])
-            self.client.camera.look_at = sf.center.astype(np.float64)
-
-    def _draw(self, frame: int) -> None:
-        name = self.session
-        if name is None:
-            return
-        started = time.perf_counter()
-        try:
-            view, meta = self.state.frame(name, frame)
-        except AppError as e:
-            self.g_status.content = f"_{e}_"
-            return
-        sf = self._scene_frame
-        assert sf is not None
-        sk = skeletons(view, sf, selected=self.selected, highlighted=self.highlighted)
-        self._drawn_ids, self._drawn_J = sk.ids, (view.joints.shape[1] if len(view) else 15)
-        with self.client.atomic():
-            self._joints.show(sk.joint_positions, sk.joint_scales, sk.joint_colors)
-            if sk.bones.shape[0]:
-                self.client.scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
-            else:
-                self.client.scene.add_line_segments(
-                    "/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
-                )
-            self._person_labels.show(sk.labels, sk.label_positions)
-            self._draw_voxels(view, sf, meta)
-            self._draw_peaks(view, sf)
-        self.frame = frame
-        self._drawn_view = (view, meta, frame)
-        self.frames_drawn += 1
-        self.last_draw_ms = (time.perf_counter() - started) * 1000
-        self.client.local_storage.set_item("voxeltrack.frame", f"{name}:{frame}")
-
-    def _draw_views(self) -> None:
-        if self._drawn_view is None:
-            return
-        started = time.perf_counter()
-        view, meta, frame = self._drawn_view
-        with self.client.atomic():
-            self._draw_pictures(view, meta, frame)
-        self.last_views_ms = (time.perf_counter() - started) * 1000
-
-    def _draw_voxels(self, view, sf: SceneFrame, meta) -> None:
-        mode = str(self.g_voxels.value)
-        if mode == "off" or view.record.voxel_value.shape[0] == 0:
-            self.client.scene.add_point_cloud("/vt/voxels", np.zeros((1, 3), np.float32), (0, 0, 0), visible=False)
-            return
-        joint = None if mode == "max" else JOINTS.index(mode)
-        cloud = voxel_cloud(
-            view, sf, joint=joint, limit=self.state.settings.scene_max_voxels, min_value=float(self.g_voxel_min.value)
-        )
-        points, colors = cloud.points, cloud.colors
-        if points.shape[0] == 0:
-            points, colors = np.zeros((1, 3), np.float16), np.zeros((1, 3), np.uint8)
-        # Points in voxel units, placed by the node's scale and position; the point size is in voxels too.
-        self.client.scene.add_point_cloud(
-            "/vt/voxels",
-            points,
-            colors,
-            point_size=0.6,  # gaps between the voxels let the skeletons show through
-            point_shape="square",
-            scale=cloud.scale,
-            position=cloud.offset,
+    def show(self) -> ShowOptions:
+        return ShowOptions(
+            voxels=str(self.voxels.value),
+            voxel_min=float(self.voxel_min.value),
+            peaks=bool(self.peaks.value),
+            pictures=bool(self.pictures.value),
         )
 
-    def _draw_peaks(self, view, sf: SceneFrame) -> None:
-        peaks = view.record.root_peaks
-        show = bool(self.g_peaks.value)
-        k = peaks.shape[0] if show else 0
-        positions = sf.points(peaks[:k])
-        self._peaks.show(positions, np.full(k, PEAK_RADIUS_M, np.float32), peak_colors(view.record.root_scores[:k]))
-        self._peak_labels.show(tuple(f"{v:.2f}" for v in view.record.root_scores[:k]), positions)
-
-    def _draw_pictures(self, view, meta, frame: int) -> None:
-        """Each camera's frustum shows the view (the session's picture where it has one) with every person's
-        visible mask in its colour, so occlusion can be read per view."""
-        if not bool(self.g_pictures.value):
-            for handle in self._frustums:
-                handle.image = None
-            return
-        sizes = tuple(c.image_size for c in meta.cameras)
-        has_pictures = self.state.frame_images.available(self.session)
-        for v, (cam, handle) in enumerate(zip(meta.cameras, self._frustums, strict=True)):
-            rgba = overlay_rgba(view, v, sizes, selected=self.selected)
-            picture = None
-            if has_pictures:
-                with contextlib.suppress(AppError):
-                    picture = self.state.frame_images.image(self.session, cam.name, frame, width=PICTURE_WIDTH)[
-                        ..., ::-1
-                    ]
-            # Without a picture the masks alone, at their own resolution (the frustum stretches them).
-            w, h = (PICTURE_WIDTH, max(1, round(PICTURE_WIDTH * cam.image_size[1] / cam.image_size[0])))
-            handle.image = blend(picture, rgba, (w, h) if picture is not None else (rgba.shape[1], rgba.shape[0]))
-
-    def _clear(self) -> None:
-        for handle in self._frustums:
-            handle.remove()
-        self._frustums = []
-        for pool in (self._joints, self._peaks, self._person_labels, self._peak_labels):
-            pool.clear()
-        with contextlib.suppress(Exception):
-            self.client.scene.reset()
-
-    # --- selection and edits -------------------------------------------------------------------------
-
-    def _on_joint_click(self, event) -> None:
-        self._clicked(self._drawn_ids, self._drawn_J, event.instance_index)
-
-    def _clicked(self, ids: np.ndarray, J: int, instance: int | None) -> None:
-        if instance is None or not 0 <= instance // J < ids.shape[0]:
-            return
-        track = int(ids[instance // J])
-        self.highlighted = ()
-        if track < 0:
-            self.g_status.content = "That pose is in no track (the tracker left it unassigned)."
-            return
-        self._select(track)
-        self.request(self.frame)
-
-    def _select(self, track: int | None) -> None:
-        self.selected = track
-        if track is None:
-            self.g_selection.content = "Click a skeleton to select its track."
-        else:
-            frames = self.state.corrections.tracks(self.session).frames_of(track) if self.session else []
-            span = f"frames {frames[0]}-{frames[-1]}, {len(frames)} in all" if len(frames) else "no frames"
-            self.g_selection.content = f"**Track #{track}** ({span})"
-            self.g_new_id.value = int(self.state.corrections.tracks(self.session).next_id()) if self.session else 0
-        self.client.local_storage.set_item("voxeltrack.selected", "" if track is None else str(track))
-
-    def _relabel(self, track: int) -> dict:
-        return {"op": "relabel", "track_id": track, "new_id": int(self.g_new_id.value)}
-
-    def _edit(self, make) -> None:
-        if self.session is None or self.selected is None:
-            self.g_status.content = "Select a track first: click one of its joints."
-            return
-        edit = make(self.selected)
-        try:
-            tracks = self.state.corrections.edit(self.session, edit)
-        except (EditError, AppError) as e:
-            self.g_status.content = f"Refused: {e}"
-            return
-        self.g_status.content = f"Done: {edit['op']}."
-        if edit["op"] == "relabel":
-            self.selected = edit["new_id"]
-        elif edit["op"] == "delete" or (self.selected is not None and not tracks.frames_of(self.selected).size):
-            self.selected = None
-        self._after_change()
-
-    def _history(self, action) -> None:
-        if self.session is None:
-            return
-        try:
-            action(self.session)
-        except (EditError, AppError) as e:
-            self.g_status.content = f"{e}"
-            return
-        self.g_status.content = "Done."
-        self._after_change()
-
-    def _after_change(self) -> None:
-        name = self.session
-        assert name is not None
-        self._select(self.selected)
-        self.client.local_storage.set_item("voxeltrack.edited", f"{name}:{time.time()}")
-        self.state.notify_changed(name)
-
-    def close(self) -> None:
-        self._closed = True
-        self._playing.clear()
+    def show_widgets(self) -> tuple[viser.GuiInputHandle, ...]:
+        """The widgets whose change redraws the frame."""
+        return (self.voxels, self.voxel_min, self.peaks, self.pictures)
 
 
-class _Spheres:
-    """A batched mesh of spheres kept across frames: updated in place while the count stays (people rarely
-    come and go), rebuilt when it changes. Creating a viser node costs far more than updating one."""
-
-    def __init__(self, scene, name: str, *, on_click=None, opacity: float | None = None) -> None:
-        self.scene, self.name, self.on_click, self.opacity = scene, name, on_click, opacity
-        self.handle: Any = None
-        self.count = -1
-
-    def show(self, positions: np.ndarray, radii: np.ndarray, colors: np.ndarray) -> None:
-        n = positions.shape[0]
-        if n == 0:
-            if self.handle is not None:
-                self.handle.visible = False
-            return
-        if self.handle is not None and n == self.count:
-            self.handle.batched_positions = positions
-            self.handle.batched_scales = radii
-            self.handle.batched_colors = colors
-            self.handle.visible = True
-            return
-        self.handle = self.scene.add_batched_meshes_simple(
-            self.name,
-            SPHERE_VERTICES,
-            SPHERE_FACES,
-            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1)),
-            batched_positions=positions,
-            batched_scales=radii,
-            batched_colors=colors,
-            opacity=self.opacity,
-            lod="off",
-            cast_shadow=False,
-            receive_shadow=False,
-        )
-        self.count = n
-        if self.on_click is not None:
-            self.handle.on_click(self.on_click)
-
-    def clear(self) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-        self.handle, self.count = None, -1
-
-
-class _Labels:
-    """Text labels kept across frames: reused (text and position updated), the unused ones hidden."""
-
-    def __init__(self, scene, prefix: str, *, anchor: str) -> None:
-        self.scene, self.prefix, self.anchor = scene, prefix, anchor
-        self.handles: list[Any] = []
-
-    def show(self, texts: tuple[str, ...], positions: np.ndarray) -> None:
-        for k, (text, position) in enumerate(zip(texts, positions, strict=True)):
-            if k < len(self.handles):
-                h = self.handles[k]
-                if h.text != text:  # each assignment is a message: send only what changed
-                    h.text = text
-                h.position = position
-                h.visible = True
-            else:
-                self.handles.append(
-                    self.scene.add_label(f"{self.prefix}_{k}", text, position=position, anchor=self.anchor)
-                )
-        for h in self.handles[len(texts) :]:
-            h.visible = False
-
-    def clear(self) -> None:
-        for h in self.handles:
-            h.remove()
-        self.handles = []
-
-
-def viser_icon(name: str):
-    import viser
-
-    return getattr(viser.Icon, name, None)
+def build_panel(gui: viser.GuiApi, sessions: tuple[str, ...]) -> ScenePanel:
+    """The panel, in ``gui`` (a client's), offering ``sessions`` to pick from."""
+    session = gui.add_dropdown("Session", options=sessions, hint="sessions with results")
+    with gui.add_folder("Frame"):
+        frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
+        prev = gui.add_button("Step back", icon=viser.Icon.PLAYER_TRACK_PREV)
+        play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+        next_ = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
+    with gui.add_folder("Show"):
+        voxels = gui.add_dropdown("Voxels", options=("max", "off", *JOINTS), initial_value="max")
+        voxel_min = gui.add_slider("Voxel min", min=0.15, max=1.0, step=0.05, initial_value=0.3)
+        peaks = gui.add_checkbox("Root peaks", initial_value=True)
+        pictures = gui.add_checkbox("Views and occlusion", initial_value=True)
+    with gui.add_folder("Selected track"):
+        selection = gui.add_markdown(SELECT_HINT)
+        new_id = gui.add_number("New id", initial_value=0, min=0, step=1)
+        relabel = gui.add_button("Relabel", hint="give the selected track the new id")
+        other_id = gui.add_number("Other id", initial_value=0, min=0, step=1)
+        swap = gui.add_button("Swap", hint="exchange the two ids from this frame on")
+        merge = gui.add_button("Merge", hint="join the other track into the selected one")
+        split = gui.add_button("Split here", hint="the selected track takes a new id from this frame on")
+        delete = gui.add_button("Delete", color="red", hint="remove the selected track")
+    with gui.add_folder("History"):
+        undo = gui.add_button("Undo")
+        redo = gui.add_button("Redo")
+        status = gui.add_markdown("")
+    return ScenePanel(
+        session=session,
+        frame=frame,
+        prev=prev,
+        play=play,
+        next=next_,
+        voxels=voxels,
+        voxel_min=voxel_min,
+        peaks=peaks,
+        pictures=pictures,
+        selection=selection,
+        new_id=new_id,
+        relabel=relabel,
+        other_id=other_id,
+        swap=swap,
+        merge=merge,
+        split=split,
+        delete=delete,
+        undo=undo,
+        redo=redo,
+        status=status,
+    )
