@@ -18,6 +18,7 @@ import logging
 import threading
 import time
 
+import rich
 import viser
 
 from .errors import AppError
@@ -34,9 +35,13 @@ class SceneServer:
 
     def __init__(self, state, *, host: str, port: int, guard: Guard) -> None:
         self.state = state
-        self.server = guarded_viser_server(
-            guard, host=host, port=port, app_port=state.settings.port, label="VoxelTrack", verbose=False
-        )
+        # viser prints a banner with its URLs while it starts (rich, to stdout, whatever ``verbose`` says): a
+        # port without the app's token that nobody should open. The capture is rich's and per thread, so it
+        # swallows only what this constructor prints.
+        with rich.get_console().capture():
+            self.server = guarded_viser_server(
+                guard, host=host, port=port, app_port=state.settings.port, label="VoxelTrack", verbose=False
+            )
         # viser silently moves on to the next free port when this one is taken: use the one it got.
         self.port = self.server.get_port()
         self.server.gui.configure_theme(show_share_button=False, control_width="medium", show_logo=False)

@@ -8,6 +8,7 @@ import socket
 import viser
 
 from .conftest import make_client
+from .live_server import free_port
 
 
 def test_scene_server_moves_to_a_free_port_and_says_which(sessions_dir):
@@ -22,6 +23,14 @@ def test_scene_server_moves_to_a_free_port_and_says_which(sessions_dir):
             page = client.get("/viewer/")
             assert page.status_code == 200 and "text/html" in page.headers["content-type"]
             assert viser.__version__ in page.text or "viser" in page.text.lower()
+
+
+def test_scene_server_starts_without_printing_viser_s_banner(sessions_dir, capfd):
+    capfd.readouterr()
+    with make_client(sessions_dir, viser_port=free_port()) as client:
+        port = client.get("/api/viewer").json()["port"]
+        out, err = capfd.readouterr()
+    assert port > 0 and str(port) not in out + err and "viser" not in out + err
 
 
 def test_without_a_scene_server_the_viewer_says_so(client):
