@@ -1,5 +1,6 @@
 """One browser client's view of the 3D scene: its session, frame and selection, what its panel's widgets do
-(``scene_panel`` builds them), and the drawing of a frame into its own scene."""
+(``scene_panel`` builds them), and the drawing of a frame into its own scene. The selection goes to the page
+(localStorage), whose Tracks panel edits it; edits from anywhere come back through ``session_changed``."""
 
 from __future__ import annotations
 
@@ -7,15 +8,12 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
 
-from voxeltrack.edits import Delete, Edit, EditError, Merge, Relabel, Split, Swap
 from voxeltrack.io.results import RunMeta
-from voxeltrack.tracks import Tracks
 
 from .errors import AppError
 from .frame_view import FrameView
@@ -78,13 +76,6 @@ class ClientScene:
         p.play.on_click(lambda _: self.toggle_play())
         for g in p.show_widgets():
             g.on_update(lambda _: self.request(self.frame))
-        p.relabel.on_click(lambda _: self._edit(lambda t: Relabel(t, int(p.new_id.value))))
-        p.swap.on_click(lambda _: self._edit(lambda t: Swap(t, int(p.other_id.value), from_frame=self.frame)))
-        p.merge.on_click(lambda _: self._edit(lambda t: Merge(t, int(p.other_id.value))))
-        p.split.on_click(lambda _: self._edit(lambda t: Split(t, self.frame)))
-        p.delete.on_click(lambda _: self._edit(lambda t: Delete(t)))
-        p.undo.on_click(lambda _: self._history(self.state.corrections.undo))
-        p.redo.on_click(lambda _: self._history(self.state.corrections.redo))
 
     def _session_options(self) -> tuple[str, ...]:
         names = [n for n in self.state.workspace.names() if self.state.workspace.has_results(n)]
@@ -352,7 +343,7 @@ class ClientScene:
         with contextlib.suppress(Exception):
             self.client.scene.reset()
 
-    # --- selection and edits -------------------------------------------------------------------------
+    # --- selection -----------------------------------------------------------------------------------
 
     def _on_joint_click(self, event: viser.SceneNodePointerEvent) -> None:
         self._clicked(self._drawn_ids, self._drawn_J, event.instance_index)
@@ -362,6 +353,7 @@ class ClientScene:
             return
         track = int(ids[instance // J])
         self.highlighted = ()
+        self.panel.status.content = ""
         if track < 0:
             self.panel.status.content = "That pose is in no track (the tracker left it unassigned)."
             return
@@ -375,46 +367,8 @@ class ClientScene:
         else:
             frames = self.state.corrections.tracks(self.session).frames_of(track) if self.session else []
             span = f"frames {frames[0]}-{frames[-1]}, {len(frames)} in all" if len(frames) else "no frames"
-            self.panel.selection.content = f"**Track #{track}** ({span})"
-            set_value(
-                self.panel.new_id, int(self.state.corrections.tracks(self.session).next_id()) if self.session else 0
-            )
+            self.panel.selection.content = f"**Track #{track}** ({span}): edit it in the page's Tracks panel."
         self.client.local_storage.set_item("voxeltrack.selected", "" if track is None else str(track))
-
-    def _edit(self, make: Callable[[int], Edit]) -> None:
-        if self.session is None or self.selected is None:
-            self.panel.status.content = "Select a track first: click one of its joints."
-            return
-        edit = make(self.selected)
-        try:
-            tracks = self.state.corrections.edit(self.session, edit)
-        except (EditError, AppError) as e:
-            self.panel.status.content = f"Refused: {e}"
-            return
-        self.panel.status.content = f"Done: {edit.op}."
-        if isinstance(edit, Relabel):
-            self.selected = edit.new_id
-        elif isinstance(edit, Delete) or (self.selected is not None and not tracks.frames_of(self.selected).size):
-            self.selected = None
-        self._after_change()
-
-    def _history(self, action: Callable[[str], Tracks]) -> None:
-        if self.session is None:
-            return
-        try:
-            action(self.session)
-        except (EditError, AppError) as e:
-            self.panel.status.content = f"{e}"
-            return
-        self.panel.status.content = "Done."
-        self._after_change()
-
-    def _after_change(self) -> None:
-        name = self.session
-        assert name is not None
-        self._select(self.selected)
-        self.client.local_storage.set_item("voxeltrack.edited", f"{name}:{time.time()}")
-        self.state.notify_changed(name)
 
     def close(self) -> None:
         self._closed = True

@@ -1,5 +1,9 @@
 """The GUI panel of one client of the 3D scene: the widgets and what they say. It only builds them and reads
-them; ``scene_client.ClientScene`` wires their callbacks and acts on them."""
+them; ``scene_client.ClientScene`` wires their callbacks and acts on them.
+
+The panel picks the session and frame, says what to draw, and shows the track a click on a skeleton selected.
+It has no identity edits: those are the page's (its Tracks panel, with the history and the review queue, over
+the same API), which follows the scene's selection, so there is one set of edit controls, not two."""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ import viser
 from voxeltrack.skeleton import JOINTS
 
 NO_SESSION = "(no session with results)"
-SELECT_HINT = "Click a skeleton to select its track."
+SELECT_HINT = "Click a skeleton to select its track; edit it in the page's Tracks panel."
 T = TypeVar("T")
 
 
@@ -54,17 +58,7 @@ class ScenePanel:
     pictures: viser.GuiCheckboxHandle
     # Selected track
     selection: viser.GuiMarkdownHandle
-    new_id: viser.GuiNumberHandle[int]
-    relabel: viser.GuiButtonHandle
-    other_id: viser.GuiNumberHandle[int]
-    swap: viser.GuiButtonHandle
-    merge: viser.GuiButtonHandle
-    split: viser.GuiButtonHandle
-    delete: viser.GuiButtonHandle
-    # History
-    undo: viser.GuiButtonHandle
-    redo: viser.GuiButtonHandle
-    status: viser.GuiMarkdownHandle
+    status: viser.GuiMarkdownHandle  # why a click or a frame could not be shown
 
     def show(self) -> ShowOptions:
         return ShowOptions(
@@ -94,16 +88,6 @@ def build_panel(gui: viser.GuiApi, sessions: tuple[str, ...]) -> ScenePanel:
         pictures = gui.add_checkbox("Views and occlusion", initial_value=True)
     with gui.add_folder("Selected track"):
         selection = gui.add_markdown(SELECT_HINT)
-        new_id = gui.add_number("New id", initial_value=0, min=0, step=1)
-        relabel = gui.add_button("Relabel", hint="give the selected track the new id")
-        other_id = gui.add_number("Other id", initial_value=0, min=0, step=1)
-        swap = gui.add_button("Swap", hint="exchange the two ids from this frame on")
-        merge = gui.add_button("Merge", hint="join the other track into the selected one")
-        split = gui.add_button("Split here", hint="the selected track takes a new id from this frame on")
-        delete = gui.add_button("Delete", color="red", hint="remove the selected track")
-    with gui.add_folder("History"):
-        undo = gui.add_button("Undo")
-        redo = gui.add_button("Redo")
         status = gui.add_markdown("")
     return ScenePanel(
         session=session,
@@ -116,14 +100,5 @@ def build_panel(gui: viser.GuiApi, sessions: tuple[str, ...]) -> ScenePanel:
         peaks=peaks,
         pictures=pictures,
         selection=selection,
-        new_id=new_id,
-        relabel=relabel,
-        other_id=other_id,
-        swap=swap,
-        merge=merge,
-        split=split,
-        delete=delete,
-        undo=undo,
-        redo=redo,
         status=status,
     )

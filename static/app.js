@@ -9,7 +9,6 @@ const TERMINAL = ["done", "failed", "cancelled", "interrupted"];
 const KEY_SESSION = "viser-user:voxeltrack.session";
 const KEY_FRAME = "viser-user:voxeltrack.frame";
 const KEY_SELECTED = "viser-user:voxeltrack.selected";
-const KEY_EDITED = "viser-user:voxeltrack.edited";
 const KEY_TAB = "viser-user:voxeltrack.tab"; // names this tab to its scene, so the review panel moves only it
 
 const state = {
@@ -553,8 +552,8 @@ function drawPerson(g, person, view, scale) {
 
 // --- wiring ----------------------------------------------------------------------------------------------
 
-// The 3D scene reports its frame, selection and edits through localStorage; a page sees other documents'
-// writes (the iframe's) as storage events.
+// The 3D scene reports its frame and selection through localStorage (the edits are the page's own); a page
+// sees other documents' writes (the iframe's) as storage events.
 window.addEventListener("storage", (e) => {
   if (!state.current || e.newValue === null) return;
   if (e.key === KEY_FRAME) {
@@ -563,8 +562,6 @@ window.addEventListener("storage", (e) => {
   } else if (e.key === KEY_SELECTED) {
     const id = e.newValue === "" ? null : Number(e.newValue);
     if (id !== state.selected) select(id); // the scene echoing a review flag's choice keeps its highlight
-  } else if (e.key === KEY_EDITED && e.newValue.startsWith(`${state.current}:`)) {
-    afterEdit();
   }
 });
 

@@ -1,6 +1,7 @@
 """End to end in a real browser (headless Chromium driven by Playwright): upload a session through the page,
-run it, open the 3D scene, scrub, click a skeleton, relabel its track in the scene's panel, export, and check
-the export carries the edit; the scene's screenshot must not be blank.
+run it, open the 3D scene, scrub, click a skeleton, relabel its track in the page's Tracks panel (the scene's
+panel selects, the page edits), export, and check the export carries the edit; the scene's screenshot must not
+be blank.
 
 Needs Debian's chromium at /usr/bin/chromium (``.ci/browser-setup.sh``); skipped where it is missing.
 """
@@ -108,10 +109,12 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         wait_until(lambda: view.selected == target, what=f"track {target} selected by the click")
         page.wait_for_function(f"document.querySelector('#selected-track').textContent === '#{target}'")
 
-        # Relabel it from the scene's panel; the page's table follows.
-        scene.get_by_label("New id").fill(str(new_id))
-        scene.get_by_role("button", name="Relabel").click(force=True)
+        # The scene's panel names the selection and has no edit buttons of its own; relabel it from the page.
+        assert scene.get_by_role("button", name="Relabel").count() == 0
+        page.fill("#edit-new-id", str(new_id))
+        page.click("#edit-form button[data-op='relabel']")
         page.wait_for_selector(f"#tracks tbody tr[data-id='{new_id}']")
+        wait_until(lambda: new_id in view._drawn_ids.tolist(), what="the scene redrawn with the new id")
 
         # Export tracks.json from the page: the file carries the edit.
         with page.expect_download() as download:
