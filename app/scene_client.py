@@ -18,7 +18,17 @@ from voxeltrack.io.results import RunMeta
 from .errors import AppError
 from .frame_view import FrameView
 from .overlays import blend, overlay_rgba
-from .scene_draw import PEAK_RADIUS_M, SceneFrame, frustum_shape, peak_colors, skeletons, voxel_cloud
+from .scene_draw import (
+    BONE_THICKNESS_M,
+    PEAK_OPACITY,
+    PEAK_RADIUS_M,
+    VOXEL_POINT_SIZE,
+    SceneFrame,
+    frustum_shape,
+    peak_colors,
+    skeletons,
+    voxel_cloud,
+)
 from .scene_nodes import LabelPool, SpherePool
 from .scene_panel import NO_SESSION, SELECT_HINT, build_panel, set_value
 
@@ -53,9 +63,11 @@ class ClientScene:
         self._frustums: list[viser.CameraFrustumHandle] = []
         scene = client.scene
         self._joints = SpherePool(scene, "/vt/people/joints", on_click=self._on_joint_click)
-        self._peaks = SpherePool(scene, "/vt/peaks")
-        self._person_labels = LabelPool(scene, "/vt/people/label", anchor="bottom-center")
-        self._peak_labels = LabelPool(scene, "/vt/peak_label", anchor="top-center")
+        self._peaks = SpherePool(scene, "/vt/peaks", opacity=PEAK_OPACITY)
+        # Labels are drawn over everything (viser's labels skip the depth test): the ids large, the peaks'
+        # scores small, so that an id is never lost behind a score.
+        self._person_labels = LabelPool(scene, "/vt/people/label", anchor="bottom-center", font_scale=1.6)
+        self._peak_labels = LabelPool(scene, "/vt/peak_label", anchor="top-center", font_scale=0.75)
         self._drawn_ids = np.zeros(0, np.int64)  # track id of each person drawn, for clicks
         self._drawn_J = 15
         self._draw_lock = threading.Lock()
@@ -265,7 +277,9 @@ class ClientScene:
         with self.client.atomic():
             self._joints.show(sk.joint_positions, sk.joint_scales, sk.joint_colors)
             if sk.bones.shape[0]:
-                self.client.scene.add_line_segments("/vt/people/bones", sk.bones, sk.bone_colors, thickness=0.018)
+                self.client.scene.add_line_segments(
+                    "/vt/people/bones", sk.bones, sk.bone_colors, thickness=BONE_THICKNESS_M
+                )
             else:
                 self.client.scene.add_line_segments(
                     "/vt/people/bones", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False
@@ -301,7 +315,7 @@ class ClientScene:
             "/vt/voxels",
             points,
             colors,
-            point_size=0.6,  # gaps between the voxels let the skeletons show through
+            point_size=VOXEL_POINT_SIZE,
             point_shape="square",
             scale=cloud.scale,
             position=cloud.offset,

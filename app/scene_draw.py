@@ -20,8 +20,15 @@ from voxeltrack.volume import Space
 from .frame_view import FrameView, top_voxels
 from .overlays import SELECTED_RGB, track_rgbs
 
-JOINT_RADIUS_M = 0.045
+# How the scene reads at a glance: the skeletons are what one looks for, so they are drawn larger than the
+# evidence around them. The voxels of a person surround its bones (their values peak at the joints), so they
+# are drawn as small dots, a fraction of a voxel wide, that leave the bones in view between them; root peaks
+# are translucent, as they sit on the hips.
+JOINT_RADIUS_M = 0.05
+BONE_THICKNESS_M = 0.04  # about a limb's width
+VOXEL_POINT_SIZE = 0.3  # voxels: the width of a voxel's dot
 PEAK_RADIUS_M = 0.1
+PEAK_OPACITY = 0.35
 
 
 @dataclass(frozen=True)

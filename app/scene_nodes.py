@@ -67,8 +67,8 @@ class SpherePool:
 class LabelPool:
     """Text labels: reused (text and position updated), the unused ones hidden."""
 
-    def __init__(self, scene: viser.SceneApi, prefix: str, *, anchor: LabelAnchor) -> None:
-        self.scene, self.prefix, self.anchor = scene, prefix, anchor
+    def __init__(self, scene: viser.SceneApi, prefix: str, *, anchor: LabelAnchor, font_scale: float = 1.0) -> None:
+        self.scene, self.prefix, self.anchor, self.font_scale = scene, prefix, anchor, font_scale
         self.handles: list[viser.LabelHandle] = []
 
     def show(self, texts: tuple[str, ...], positions: np.ndarray) -> None:
@@ -81,7 +81,13 @@ class LabelPool:
                 h.visible = True
             else:
                 self.handles.append(
-                    self.scene.add_label(f"{self.prefix}_{k}", text, position=position, anchor=self.anchor)
+                    self.scene.add_label(
+                        f"{self.prefix}_{k}",
+                        text,
+                        position=position,
+                        anchor=self.anchor,
+                        font_screen_scale=self.font_scale,
+                    )
                 )
         for h in self.handles[len(texts) :]:
             h.visible = False
