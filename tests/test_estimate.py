@@ -142,3 +142,34 @@ def test_a_voxel_needs_blobs_in_half_the_views_that_see_it(estimator):
     assert np.any(
         seen_by(plain.estimate(plain.rig(scene.cameras, scene.space, _size(scene)), apply_root_rule(hm.clone()))) >= 5
     )
+
+
+@pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
+def test_two_people_under_one_root_peak_are_both_estimated(estimator, grouping):
+    from dataclasses import replace
+
+    from voxeltrack.io.detections import ungrouped
+    from voxeltrack.refine import RefineConfig
+    from voxeltrack.synthetic import Placement
+
+    rng = np.random.default_rng(31)
+    cams = random_rig(rng, num_cameras=5)
+    scene = make_scene(
+        rng, cams, floor_space(), num_people=2, corruption=Corruption.clean(), placement=Placement.close_groups(),
+        render="detections",
+    )  # fmt: skip
+    views = scene.detections if grouping == "grouped" else tuple(ungrouped(v) for v in scene.detections)
+    # An NMS window wider than the pair leaves JEN one root peak for both, as a close group does on real rigs.
+    one_peak = replace(estimator.config, peak_window_mm=2600.0)
+    hm = apply_root_rule(scene.heatmaps.clone())
+    found = []
+    for recover in (True, False):
+        cfg = replace(one_peak, refine=RefineConfig(recover_missed=recover))
+        est = PoseEstimator(estimator.jen, estimator.arn, cfg)
+        rig = est.rig(scene.cameras, scene.space, _size(scene))
+        found.append(est.estimate(rig, hm, views=views).poses.joints)
+    assert len(found[1]) == 1  # the premise: one peak, one pose
+    assert len(found[0]) == 2
+    err = np.linalg.norm(found[0][:, None] - scene.poses[None], axis=-1).mean(-1)  # (P, G)
+    assert sorted(err.argmin(1).tolist()) == [0, 1]  # one pose each
+    assert err.min(1).max() < 40.0, err

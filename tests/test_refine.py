@@ -112,14 +112,22 @@ def test_no_detections_keeps_arn_joints_when_support_is_not_required():
     assert not out.views.any()
 
 
-def test_person_without_a_pose_is_recovered_from_unclaimed_2d_people():
+@pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
+def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
     cameras = _ring()
     world = _people([(-350.0, 0.0), (350.0, 0.0)])
     views = _detections(cameras, world)
+    if grouping == "ungrouped":
+        views = [ungrouped(v) for v in views]
     # JEN gave one root peak for the pair: ARN has a pose for person 0 only.
     out = refine(cameras, world[:1] + 20.0, np.array([0.9]), views)
     assert out.keep.tolist() == [True]
-    assert len(out.added) == 1
-    assert np.linalg.norm(out.added[0] - world[1], axis=-1).max() < 5.0
+    assert len(out.seeds) == 1
+    # A seed is a root for ARN: the mid-hip (grouped) or a hip (ungrouped), within a hip's width.
+    assert np.linalg.norm(out.seeds[0] - world[1, J["mid_hip"]]) < 150.0
+    assert out.seed_scores[0] > RefineConfig().recover_min_score
     off = refine(cameras, world[:1] + 20.0, np.array([0.9]), views, RefineConfig(recover_missed=False))
-    assert len(off.added) == 0
+    assert len(off.seeds) == 0
+    # Nobody without a pose: no seed.
+    both = refine(cameras, world + 20.0, np.array([0.9, 0.8]), views)
+    assert both.keep.all() and len(both.seeds) == 0

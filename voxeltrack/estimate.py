@@ -347,10 +347,17 @@ class PoseEstimator:
         if views is not None and cfg.refine.enabled:
             refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
             keep = torch.from_numpy(refined.keep)
-            added = torch.from_numpy(refined.added[:, ROOT]).float()
-            joints = np.concatenate([refined.joints, refined.added])
-            centers = torch.cat([centers[keep], added])
-            scores = torch.cat([scores[keep], torch.from_numpy(refined.added_scores).to(scores.dtype)])
+            joints, centers, scores = refined.joints, centers[keep], scores[keep]
+            if len(refined.seeds):
+                # People JEN gave no root (two people under one peak): ARN at roots seeded from the detections,
+                # then one refinement of everyone, so the new poses and the old share the detections fairly.
+                seeds = torch.from_numpy(refined.seeds).float()
+                joints = np.concatenate([joints, self.joints_at(rig, heatmaps, seeds).numpy().astype(np.float64)])
+                centers = torch.cat([centers, seeds])
+                scores = torch.cat([scores, torch.from_numpy(refined.seed_scores).to(scores.dtype)])
+                again = refine(rig.cameras, joints, scores.numpy(), views, replace(cfg.refine, recover_missed=False))
+                keep = torch.from_numpy(again.keep)
+                joints, centers, scores = again.joints, centers[keep], scores[keep]
             mark("refine")
 
         names = list(t)

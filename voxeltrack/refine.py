@@ -43,7 +43,6 @@ from .baselines import triangulate_people
 from .camera import Camera
 from .io.detections import FrameDetections
 from .occlusion import project_views
-from .poses import Poses3D
 from .skeleton import BONES, NUM_JOINTS, ROOT, J
 
 # Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
@@ -103,12 +102,11 @@ class RefineConfig:
     min_support_joints: int = 4
     min_tree_joints: int = 4
     duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
-    # People ARN missed, recovered from the 2D people no pose claimed (``_recover``): their roots this far from
-    # every kept pose's, and a triangulation score (mean keypoint score x share of views) of at least this.
+    # People JEN gave no root, seeded from the detections (``_seeds``) for ARN and a second refinement: seeds
+    # this far from every kept pose's root, with a score (mean keypoint score x share of views) of at least this.
     recover_missed: bool = True
     recover_gap_mm: float = 300.0
     recover_min_score: float = 0.3
-    recover_bad_bones: int = 1
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -121,13 +119,13 @@ class RefineConfig:
 class Refined:
     """What refinement made of P input poses: ``keep`` (P,) bool, the poses it kept (ghosts and duplicates
     dropped); for the kept ones, ``joints`` (P', J, 3) world mm and ``views`` (P', J) how many views the final
-    solve of each joint used (0: the joint as ARN put it); ``added``, people found in the 2D people alone."""
+    solve of each joint used (0: the joint as ARN put it); ``seeds``, roots of people no kept pose covers."""
 
     keep: np.ndarray  # (P,) bool
     joints: np.ndarray  # (P', J, 3)
     views: np.ndarray  # (P', J) int
-    added: np.ndarray  # (A, J, 3) people the input poses missed, from unclaimed 2D people (``_recover``)
-    added_scores: np.ndarray  # (A,)
+    seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
+    seed_scores: np.ndarray  # (S,)
 
 
 @dataclass(frozen=True)
@@ -159,15 +157,15 @@ def refine(
     if len(views) != len(cameras):
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     P = joints.shape[0]
-    if P == 0:
-        added = _recover(cameras, views, None, joints, config)
-        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), added.joints, added.scores)
     rig = _Rig.of(cameras)
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # 3D joints from candidates, per joint type
+    if P == 0:
+        seeds, seed_scores = _seeds(rig, views, joints, config, cache)
+        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores)
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
     current = initial.copy()
     used = np.zeros(current.shape[:2], int)
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # 3D joints from candidates, per joint type
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
@@ -180,41 +178,64 @@ def refine(
     # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
-    added = _recover(cameras, views, [o >= 0 for o in owner], current[keep], config)
-    return Refined(keep=keep, joints=current[keep], views=used[keep], added=added.joints, added_scores=added.scores)
+    seeds, seed_scores = _seeds(rig, views, current[keep], config, cache)
+    return Refined(keep=keep, joints=current[keep], views=used[keep], seeds=seeds, seed_scores=seed_scores)
 
 
-def _recover(
-    cameras: Sequence[Camera],
+def _seeds(
+    rig: _Rig,
     views: Sequence[FrameDetections],
-    claimed: list[np.ndarray] | None,
     kept: np.ndarray,
     cfg: RefineConfig,
-) -> Poses3D:
-    """People ARN gave no pose to, from the 2D people no pose claimed: in a close group JEN's root channel can
-    hold one peak for two people 0.6-0.9 m apart. The unclaimed 2D people are associated across views and
-    triangulated (``baselines.triangulate_people``); a result becomes a pose if its root is ``recover_gap_mm``
-    from every kept pose's and its bones are plausible."""
-    if not cfg.recover_missed or not any(len(det.people) for det in views):
-        return Poses3D.empty()
-    taken = claimed if claimed is not None else [np.zeros(len(det.people), bool) for det in views]
-    left = [FrameDetections(people=det.people[~t]) for det, t in zip(views, taken, strict=True)]
-    if sum(len(det.people) > 0 for det in left) < 2:
-        return Poses3D.empty()
-    found = triangulate_people(cameras, left)
-    if not len(found):
-        return found
-    far = np.ones(len(found), bool)
-    if len(kept):
-        far = np.linalg.norm(found.joints[:, None, ROOT] - kept[None, :, ROOT], axis=-1).min(1) > cfg.recover_gap_mm
-    length = np.linalg.norm(found.joints[:, _BONE_A] - found.joints[:, _BONE_B], axis=-1)
-    # Bones of joints it could not triangulate have length 0 (``triangulate_people`` puts such a joint on its
-    # parent): a few of those are allowed, a body of wrong proportions is not.
-    unseen = length < 1.0
-    wrong = ~unseen & ((length < _BONE_LO) | (length > _BONE_HI))
-    plausible = (wrong.sum(-1) <= cfg.recover_bad_bones) & (unseen.sum(-1) <= 4)
-    ok = far & plausible & (found.scores >= cfg.recover_min_score)
-    return Poses3D(joints=found.joints[ok], scores=found.scores[ok])
+    cache: dict[int, tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roots (S, 3) world mm and scores (S,) of people no kept pose (K, J, 3) covers, for the estimator to run
+    ARN at: in a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped
+    2D people are associated across views and triangulated (``baselines.triangulate_people``); the ungrouped
+    candidates give their 3D hips (``_candidate_joints``). A seed's score is its mean keypoint score times the
+    share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a kept root or
+    of a better seed, are dropped. The seeds' poses are ARN's and the refinement's, not these triangulations:
+    on corrupted detections a triangulated body often breaks several bones, the refinement mends them."""
+    empty = np.zeros((0, 3)), np.zeros(0)
+    if not cfg.recover_missed:
+        return empty
+    V = len(views)
+    roots, scores = [], []
+    if sum(len(det.people) > 0 for det in views) >= 2:
+        found = triangulate_people(rig.cameras, views)
+        roots.append(found.joints[:, ROOT])
+        scores.append(found.scores)
+    hips = (J["l_hip"], J["r_hip"])
+    if any(sum(len(_usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
+        if -1 not in cache:
+            cache.update(_candidate_joints(rig, views, cfg))
+            cache[-1] = (np.zeros((0, 3)), np.zeros((V, 0), int))
+        for j in hips:
+            if j not in cache or not len(cache[j][0]):
+                continue
+            points, members = cache[j]
+            score = np.zeros(members.shape)
+            for v, det in enumerate(views):
+                sel = members[v] >= 0
+                score[v, sel] = _usable(det.candidates[j], cfg.min_score)[members[v, sel], 2]
+            seen = (members >= 0).sum(0)
+            roots.append(points)
+            scores.append(score.sum(0) / np.maximum(seen, 1) * seen / V)
+    if not roots:
+        return empty
+    root, score = np.concatenate(roots), np.concatenate(scores)
+    taken = [r for r in kept[:, ROOT]]
+    out = []
+    for i in np.argsort(-score, kind="stable"):
+        if score[i] < cfg.recover_min_score:
+            break
+        if not np.isfinite(root[i]).all():
+            continue
+        if taken and np.min(np.linalg.norm(np.array(taken) - root[i], axis=-1)) <= cfg.recover_gap_mm:
+            continue
+        taken.append(root[i])
+        out.append(i)
+    return root[out].reshape(-1, 3), score[out]
 
 
 def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray, limit_mm: float) -> np.ndarray:
