@@ -41,15 +41,17 @@ def frame_index(image: np.ndarray) -> int:
     return sum(1 << b for b, m in enumerate(means) if m > 127)
 
 
-def write_video_session(folder: Path, *, frames: int, views: int = 3, people: int = 2, seed: int = 0) -> Path:
-    """SESSION/{calibration.json, session.json, videos/<camera>.mp4, ground_truth.npy (T, P, 15, 3) mm}."""
+def write_video_session(
+    folder: Path, *, frames: int, views: int = 3, people: int = 2, seed: int = 0, fps: float = 25.0
+) -> Path:
+    """SESSION/{calibration.json, session.json, videos/<camera>.mp4 at ``fps``, ground_truth.npy (T, P, 15, 3) mm}."""
     scene = make_scene(views=views, people=people, frames=frames, image_size=IMAGE_SIZE, seed=seed)
     write_session(folder, scene)
     shutil.rmtree(folder / "detections")
     (folder / "videos").mkdir()
     for cam in scene.cameras:
         writer = cv2.VideoWriter(
-            str(folder / "videos" / f"{cam.name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, IMAGE_SIZE
+            str(folder / "videos" / f"{cam.name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, IMAGE_SIZE
         )
         assert writer.isOpened()
         for t in range(frames):

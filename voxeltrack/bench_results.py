@@ -118,13 +118,13 @@ def run(*, frames: int = 100, voxels: int = 50_000, people: int = 10, views: int
     print(f"encoding one record: {_ms(encode)} ms (median, p95); write time includes fsync at finish")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--voxels", type=int, default=50_000)
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--views", type=int, default=5)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     run(frames=args.frames, voxels=args.voxels, people=args.people, views=args.views)
 
 
