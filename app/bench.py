@@ -29,7 +29,7 @@ from .overlays import overlay_rgba
 from .scene_draw import SceneFrame, skeletons, voxel_cloud
 from .scene_panel import set_value
 from .settings import Settings
-from .synthetic_session import make_scene, write_results, write_session
+from .synthetic_session import make_walking_scene, write_results, write_session
 
 # Debian's chromium (``.ci/browser-setup.sh``), or the one VOXELTRACK_CHROMIUM names; the browser test uses the same.
 CHROMIUM = os.environ.get("VOXELTRACK_CHROMIUM", "/usr/bin/chromium")
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(tempfile.mkdtemp(prefix="voxeltrack-bench-"))
     try:
         t = time.perf_counter()
-        scene = make_scene(views=args.views, people=args.people, frames=args.frames, voxel_mm=50.0)
+        scene = make_walking_scene(views=args.views, people=args.people, frames=args.frames, voxel_mm=50.0)
         write_session(root / "sessions" / "bench", scene)
         write_results(root / "sessions" / "bench" / "results", scene, session="bench", voxels=args.voxels)
         build_s = time.perf_counter() - t

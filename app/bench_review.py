@@ -26,11 +26,11 @@ from voxeltrack.volume import Space
 
 from .bench import CHROMIUM, CHROMIUM_ARGS, _free_port
 from .settings import Settings
-from .synthetic_session import make_scene, write_session
+from .synthetic_session import make_walking_scene, write_session
 
 
 def write_long_session(folder: Path, *, frames: int, people: int) -> Path:
-    scene = make_scene(views=3, people=2, frames=frames)
+    scene = make_walking_scene(views=3, people=2, frames=frames)
     write_session(folder, scene)
     seq = make_sequence(SequenceConfig(num_people=people, num_frames=frames, ghost_rate=0.01), seed=0)
     space = Space.with_voxel_size([0, 0, 1000], [11000, 11000, 2000], 200.0)

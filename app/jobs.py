@@ -33,7 +33,7 @@ from voxeltrack.io.atomic import write_text
 from .errors import Conflict, NotFound
 from .workspace import RESULTS, Workspace
 
-State = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
+JobState = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
 ACTIVE: tuple[str, ...] = ("queued", "running")
 TERMINAL: tuple[str, ...] = ("done", "failed", "cancelled", "interrupted")
 # Seconds a worker gets to stop after SIGTERM before it is killed.
@@ -47,7 +47,7 @@ _REPO = Path(__file__).resolve().parents[1]
 class Job:
     """One run's state. Times are Unix seconds; ``done`` of ``total`` counts the current stage's steps."""
 
-    state: State
+    state: JobState
     stage: str = ""
     done: int = 0
     total: int = 0
@@ -145,7 +145,7 @@ class JobRunner:
         self._local_cluster: Any = None
         # How the server asked a run to end ("cancelled" or "interrupted"), so that a worker that died of the
         # signal before it could say so itself (still starting up) ends that way, not as "failed".
-        self._ending: dict[str, State] = {}
+        self._ending: dict[str, JobState] = {}
 
     def _cluster_args(self) -> list[str]:
         """The worker's arguments that send its run to the cluster (called under the lock)."""

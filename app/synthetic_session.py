@@ -31,7 +31,7 @@ class SyntheticScene:
     space: Space
 
 
-def make_scene(
+def make_walking_scene(
     *,
     views: int = 3,
     people: int = 2,

@@ -23,7 +23,7 @@ from voxeltrack.errors import VoxelTrackError
 from voxeltrack.executor import ExecutorConfig
 from voxeltrack.io.atomic import fsync_tree, replace_dir, temp_sibling
 
-from .jobs import Job, State, read_job, remove_stale_runs, write_job
+from .jobs import Job, JobState, read_job, remove_stale_runs, write_job
 from .workspace import JOB_FILE, JOURNAL, RESULTS, public_message
 
 # At most this often (s) does progress reach the job file: progress may be reported per frame.
@@ -87,7 +87,7 @@ def run(session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None
         replace_dir(out_dir, results)
     except BaseException as e:  # every way a run ends goes into the job file
         shutil.rmtree(out_dir, ignore_errors=True)
-        state: State
+        state: JobState
         if stop.orphaned:
             state, error = "interrupted", "the server stopped during the run"
         elif stop.signalled or isinstance(e, _Stopped):

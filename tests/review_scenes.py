@@ -57,10 +57,10 @@ def with_errors(*, frames: int = FRAMES) -> Tracks:
 
 def write_store(out_dir: Path, tracks: Tracks, *, session: str = "demo") -> Path:
     """A results store holding ``tracks`` as a run writes it (no voxels, occlusion or links)."""
-    from app.synthetic_session import make_scene
+    from app.synthetic_session import make_walking_scene
     from voxeltrack.io.results import FrameRecord, ResultsWriter, RunMeta
 
-    scene = make_scene(views=3, people=2, frames=1)
+    scene = make_walking_scene(views=3, people=2, frames=1)
     meta = RunMeta(session=session, cameras=scene.cameras, space=scene.space, frame_rate=25.0)
     with ResultsWriter(out_dir, meta) as writer:
         for ft in tracks.frames:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import torch
 
-from app.synthetic_session import make_scene, write_session
+from app.synthetic_session import make_walking_scene, write_session
 from voxeltrack.camera import Camera, project
 from voxeltrack.frontend2d.frontend import FrontEndOutput, heatmap_size
 from voxeltrack.heatmaps import render_keypoints
@@ -45,7 +45,7 @@ def write_video_session(
     folder: Path, *, frames: int, views: int = 3, people: int = 2, seed: int = 0, fps: float = 25.0
 ) -> Path:
     """SESSION/{calibration.json, session.json, videos/<camera>.mp4 at ``fps``, ground_truth.npy (T, P, 15, 3) mm}."""
-    scene = make_scene(views=views, people=people, frames=frames, image_size=IMAGE_SIZE, seed=seed)
+    scene = make_walking_scene(views=views, people=people, frames=frames, image_size=IMAGE_SIZE, seed=seed)
     write_session(folder, scene)
     shutil.rmtree(folder / "detections")
     (folder / "videos").mkdir()

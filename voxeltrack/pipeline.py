@@ -25,7 +25,7 @@ from .appearance import sample_features
 from .camera import Camera
 from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule
 from .executor import Cancelled, ExecutorConfig, open_executor
-from .frontend2d.frontend import FrontEnd, find_peaks, heatmap_size
+from .frontend2d.frontend import FrontEnd, find_peaks_2d, heatmap_size
 from .heatmaps import frame_heatmaps
 from .io.detections import Detections, FrameDetections
 from .io.results import FrameRecord, ResultsWriter, RunMeta
@@ -117,7 +117,7 @@ def heatmap_peaks(heatmaps: torch.Tensor, cameras: Sequence[Camera]) -> tuple[Fr
     h, w = heatmaps.shape[-2:]
     out = []
     for maps, cam in zip(heatmaps.numpy(), cameras, strict=True):
-        peaks = find_peaks(maps, threshold=_PEAK_THRESHOLD)
+        peaks = find_peaks_2d(maps, threshold=_PEAK_THRESHOLD)
         W, H = cam.image_size
         scale = np.array([W / w, H / h, 1.0])
         shift = np.array([0.5 * W / w - 0.5, 0.5 * H / h - 0.5, 0.0])  # heatmap -> image pixel centres

@@ -84,7 +84,7 @@ def overlay_report(
     import cv2
 
     from .estimate import PoseEstimator, apply_root_rule
-    from .frontend2d.frontend import find_peaks
+    from .frontend2d.frontend import find_peaks_2d
     from .frontend2d.tfpose import TfPoseFrontEnd
     from .io.session import load_session
     from .io.video import open_frames
@@ -111,7 +111,7 @@ def overlay_report(
             peaks = []
             for v, cam in enumerate(session.cameras):
                 W, H = cam.image_size
-                per_joint = find_peaks(hm[v].numpy(), threshold=0.3)
+                per_joint = find_peaks_2d(hm[v].numpy(), threshold=0.3)
                 peaks.append([np.c_[(p[:, 0] + 0.5) * W / w - 0.5, (p[:, 1] + 0.5) * H / h - 0.5] for p in per_joint])
                 picture = draw_skeletons(images[v], cam, joints, ids)
                 cv2.imwrite(str(out_dir / f"frame{frame:04d}_{cam.name}.png"), picture)

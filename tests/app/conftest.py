@@ -13,12 +13,12 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
-from app.synthetic_session import SyntheticScene, make_scene, write_results, write_session
+from app.synthetic_session import SyntheticScene, make_walking_scene, write_results, write_session
 
 
 @pytest.fixture(scope="session")
 def scene() -> SyntheticScene:
-    return make_scene(views=3, people=2, frames=4)
+    return make_walking_scene(views=3, people=2, frames=4)
 
 
 @pytest.fixture

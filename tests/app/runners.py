@@ -6,12 +6,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from app.synthetic_session import SyntheticScene, make_scene, write_results
+from app.synthetic_session import SyntheticScene, make_walking_scene, write_results
 from voxeltrack.errors import VoxelTrackError
 
 
 def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
-    scene = make_scene(views=len(session.cameras), people=2, frames=session.num_frames)
+    scene = make_walking_scene(views=len(session.cameras), people=2, frames=session.num_frames)
     scene = SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
     for t in range(session.num_frames):
         if progress is not None:

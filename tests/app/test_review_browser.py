@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from app.bench import CHROMIUM, CHROMIUM_ARGS
-from app.synthetic_session import make_scene, write_session
+from app.synthetic_session import make_walking_scene, write_session
 
 from ..review_scenes import FRAMES, SWAP_AT, with_errors, write_store
 from .conftest import TOKEN
@@ -34,7 +34,8 @@ def test_pick_apply_undo_dismiss_reload_in_a_browser(tmp_path: Path):
     from playwright.sync_api import sync_playwright
 
     sessions = tmp_path / "sessions"
-    write_session(sessions / "demo", make_scene(views=3, people=2, frames=FRAMES))  # as many frames as the store
+    # as many frames as the store
+    write_session(sessions / "demo", make_walking_scene(views=3, people=2, frames=FRAMES))
     write_store(sessions / "demo" / "results", with_errors())
     with live_server(sessions, token=TOKEN) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from voxeltrack.errors import VoxelTrackError
-from voxeltrack.frontend2d.frontend import find_peaks
+from voxeltrack.frontend2d.frontend import find_peaks_2d
 from voxeltrack.frontend2d.tfgraph import TfGraph
 from voxeltrack.frontend2d.tfpose import FEATURE_OUTPUT, TfPoseFrontEnd, stage_output
 
@@ -153,8 +153,8 @@ def test_tfpose_graph_in_bfloat16_finds_the_confident_peaks_of_float32(tfpose_mo
     matched = total = 0
     for image in images[:3]:
         for a, b in zip(
-            find_peaks(exact.run_network(image)[0], threshold=0.3),
-            find_peaks(fast.run_network(image)[0], threshold=0.1),
+            find_peaks_2d(exact.run_network(image)[0], threshold=0.3),
+            find_peaks_2d(fast.run_network(image)[0], threshold=0.1),
             strict=True,
         ):
             for u, v, _ in a:

@@ -10,7 +10,7 @@ import torch
 
 from voxeltrack.errors import VoxelTrackError
 from voxeltrack.frontend2d.fetch import fetch_package_members
-from voxeltrack.frontend2d.frontend import find_peaks, heatmap_size
+from voxeltrack.frontend2d.frontend import find_peaks_2d, heatmap_size
 from voxeltrack.frontend2d.tfpose import (
     TfPoseFrontEnd,
     coco_peaks,
@@ -28,7 +28,7 @@ def _gaussian(shape: tuple[int, int], x: float, y: float, sigma: float, amplitud
 
 def test_find_peaks_recovers_subpixel_centre_of_each_blob():
     heat = np.maximum(_gaussian((40, 60), 12.3, 20.7, 1.5, 0.8), _gaussian((40, 60), 45.6, 9.2, 1.5, 0.5))
-    (peaks,) = find_peaks(heat[None], threshold=0.1)
+    (peaks,) = find_peaks_2d(heat[None], threshold=0.1)
     peaks = peaks[np.argsort(-peaks[:, 2])]
     assert peaks.shape == (2, 3)
     np.testing.assert_allclose(peaks[0, :2], [12.3, 20.7], atol=0.15)
@@ -38,7 +38,7 @@ def test_find_peaks_recovers_subpixel_centre_of_each_blob():
 
 def test_find_peaks_drops_peaks_below_threshold():
     heat = _gaussian((20, 20), 10, 10, 1.5, 0.05)
-    assert find_peaks(heat[None], threshold=0.1)[0].shape == (0, 3)
+    assert find_peaks_2d(heat[None], threshold=0.1)[0].shape == (0, 3)
 
 
 def test_find_peaks_treats_every_channel_on_its_own():
@@ -49,10 +49,10 @@ def test_find_peaks_treats_every_channel_on_its_own():
     ]
     maps = np.stack([np.maximum.reduce(b) for b in blobs])  # three blobs per channel, near the borders too
     maps += 0.1 * rng.random(maps.shape, dtype=np.float32)
-    together = find_peaks(maps, threshold=0.3)
+    together = find_peaks_2d(maps, threshold=0.3)
     assert sum(len(p) for p in together) > 30
     for c, peaks in enumerate(together):
-        np.testing.assert_array_equal(peaks, find_peaks(maps[c : c + 1], threshold=0.3)[0])
+        np.testing.assert_array_equal(peaks, find_peaks_2d(maps[c : c + 1], threshold=0.3)[0])
 
 
 def test_coco_peaks_map_coarse_pixels_to_image_pixels_by_the_tiling_convention():
@@ -152,8 +152,8 @@ def test_tfpose_peaks_land_on_the_same_image_pixels_at_half_resolution(front_end
     half = front_end.process([small], [camera.scaled((960, 540))]).heatmaps[0]
     assert half.shape[-2:] == (135, 240)
     for joint in ("neck", "l_shoulder", "r_shoulder"):
-        (peaks_full,) = find_peaks(full[J[joint]].numpy()[None], threshold=0.5)
-        (peaks_half,) = find_peaks(half[J[joint]].numpy()[None], threshold=0.5)
+        (peaks_full,) = find_peaks_2d(full[J[joint]].numpy()[None], threshold=0.5)
+        (peaks_half,) = find_peaks_2d(half[J[joint]].numpy()[None], threshold=0.5)
         # heatmap pixels -> full-image pixels by the tiling convention
         px_full = (peaks_full[:, :2] + 0.5) * 4 - 0.5
         px_half = (peaks_half[:, :2] + 0.5) * 8 - 0.5
@@ -192,8 +192,8 @@ def test_fewer_refinement_stages_find_the_confident_joints_of_all_six(tfpose_mod
     assert early.output != full.output
     matched = total = 0
     for image in images[:3]:
-        peaks_full = find_peaks(full.run_network(image)[0], threshold=0.3)
-        peaks_early = find_peaks(early.run_network(image)[0], threshold=0.1)
+        peaks_full = find_peaks_2d(full.run_network(image)[0], threshold=0.3)
+        peaks_early = find_peaks_2d(early.run_network(image)[0], threshold=0.1)
         for a, b in zip(peaks_full, peaks_early, strict=True):
             for u, v, _ in a:
                 total += 1

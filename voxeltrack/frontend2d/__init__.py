@@ -8,7 +8,7 @@ from .features import (
     ensure_mobilenetv2_weights,
 )
 from .fetch import default_cache_dir, ensure_pose2sim_demo, fetch_package_members
-from .frontend import FrontEnd, FrontEndOutput, find_peaks, heatmap_size, sample_maps
+from .frontend import FrontEnd, FrontEndOutput, find_peaks_2d, heatmap_size, sample_maps
 from .learned import Network2DFrontEnd
 from .network import Network2D, Network2DConfig, load_2d_network, save_2d_network
 from .tfpose import TfPoseFrontEnd, coco_peaks, ensure_tfpose_model, network_input_size, parts_to_heatmaps
@@ -32,7 +32,7 @@ __all__ = [
     "ensure_pose2sim_demo",
     "ensure_tfpose_model",
     "fetch_package_members",
-    "find_peaks",
+    "find_peaks_2d",
     "heatmap_size",
     "load_2d_network",
     "load_coco_keypoints",

@@ -87,7 +87,7 @@ def add_root_channel(heatmaps: torch.Tensor) -> torch.Tensor:
     return heatmaps
 
 
-def find_peaks(heatmaps: np.ndarray, *, threshold: float, smooth_sigma: float = 0.75) -> list[np.ndarray]:
+def find_peaks_2d(heatmaps: np.ndarray, *, threshold: float, smooth_sigma: float = 0.75) -> list[np.ndarray]:
     """Local maxima of each channel of (C, h, w) maps: one (N, 3) array (x, y, value) per channel.
 
     Positions are sub-pixel (a parabola through each axis' 3 neighbours) in the maps' own pixels. A light

@@ -38,7 +38,7 @@ from .frontend import (
     FrontEndOutput,
     add_root_channel,
     check_views,
-    find_peaks,
+    find_peaks_2d,
     heatmap_size,
     resample_maps,
     view_sigma,
@@ -261,7 +261,7 @@ def coco_peaks(parts: np.ndarray, *, image_size: tuple[int, int], threshold: flo
     These are the ungrouped ``candidates`` of the detections format (layout ``coco18``).
     """
     h8, w8 = parts.shape[1:]
-    peaks = find_peaks(np.ascontiguousarray(parts, dtype=np.float32), threshold=threshold)
+    peaks = find_peaks_2d(np.ascontiguousarray(parts, dtype=np.float32), threshold=threshold)
     out = []
     for p in peaks:
         # map pixel -> image pixel with the tiling convention (the inverse of camera.to_heatmap_pixels)

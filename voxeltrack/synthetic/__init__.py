@@ -7,14 +7,14 @@
 """
 
 from .bodies import ACTIVITIES, sample_poses
-from .corruption import Corruption, Detections, corrupt, hidden_joints, self_hidden_joints
+from .corruption import CorruptedDetections, Corruption, corrupt, hidden_joints, self_hidden_joints
 from .rigs import RigArrays, floor_space, panoptic_to_z_up, random_rig, real_rigs, real_space
 from .scenes import Placement, Scene, default_floor_z, make_scene, place_people
 
 __all__ = [
     "ACTIVITIES",
     "Corruption",
-    "Detections",
+    "CorruptedDetections",
     "Placement",
     "RigArrays",
     "Scene",

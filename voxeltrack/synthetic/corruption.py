@@ -109,7 +109,7 @@ class Corruption:
 
 
 @dataclass(frozen=True)
-class Detections:
+class CorruptedDetections:
     """What the corrupted detector reports, in each camera's own image pixels.
 
     ``keypoints`` (V, P, J, 3) as (x, y, score), score 0 = not detected, grouped per true person as a
@@ -211,7 +211,7 @@ def corrupt(
     *,
     image_sizes: np.ndarray,
     heatmap_scale: np.ndarray,
-) -> Detections:
+) -> CorruptedDetections:
     """Detections of people whose true projections are ``pixels`` (V, P, J, 2) in image px, ``depth``
     (V, P, J) mm, ``in_view`` (V, P, J). ``image_sizes`` (V, 2) W, H; ``heatmap_scale`` (V, 2) image px per
     heatmap px."""
@@ -288,7 +288,7 @@ def corrupt(
     if c.double_detection > 0:
         false_blobs = np.concatenate([false_blobs, _doubles(rng, c, keypoints, unit)], axis=0)
     hidden = by_others | by_self
-    return Detections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden, taken=taken)
+    return CorruptedDetections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden, taken=taken)
 
 
 def _doubles(rng: np.random.Generator, c: Corruption, keypoints: np.ndarray, unit: np.ndarray) -> np.ndarray:
