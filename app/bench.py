@@ -16,7 +16,6 @@ import os
 import shutil
 import socket
 import statistics
-import sys
 import tempfile
 import time
 import urllib.request
@@ -87,9 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--voxels", type=int, default=50_000)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--switches", type=int, default=40)
-    if argv is None:  # `python -m app.bench ...` reads its own arguments; a caller (`voxeltrack bench app`) none
-        argv = sys.argv[1:] if Path(sys.argv[0]).name == "bench.py" else []
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)  # None: the program's own command line (`voxeltrack bench app` runs it so)
 
     from playwright.sync_api import sync_playwright
 

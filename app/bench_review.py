@@ -1,6 +1,6 @@
 """Timings of the review panel on a long session: ``python -m app.bench_review [--frames 10000] [--people 10]``.
 
-Builds a session of people walking (``voxeltrack.sequences``), links them with the tracker (location only, so
+Builds a session of people walking (``voxeltrack.training.sequences``), links them with the tracker (location only, so
 the store holds real linking records with their cost matrices), writes the results store, serves it and
 prints: the queue's first computation (what the server does in the background at start), the panel opening
 in headless Chromium once it is ready (navigation to the first flag listed), and applying a flag's fix (the
@@ -20,8 +20,8 @@ import urllib.request
 from pathlib import Path
 
 from voxeltrack.io.results import FrameRecord, ResultsWriter, RunMeta
-from voxeltrack.sequences import SequenceConfig, make_sequence
 from voxeltrack.tracking import Tracker, TrackerConfig
+from voxeltrack.training.sequences import SequenceConfig, make_sequence
 from voxeltrack.volume import Space
 
 from .bench import CHROMIUM, CHROMIUM_ARGS, _free_port

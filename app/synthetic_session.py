@@ -20,7 +20,7 @@ import torch
 from voxeltrack.camera import Camera, look_at, project
 from voxeltrack.occlusion import occlusion
 from voxeltrack.poses import Poses3D
-from voxeltrack.synthetic import sample_poses
+from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.volume import Space
 
 

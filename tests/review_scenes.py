@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from voxeltrack.poses import Poses3D
-from voxeltrack.sequences import template_pose
 from voxeltrack.tracks import FrameTracks, Tracks
+from voxeltrack.training.sequences import template_pose
 
 FRAMES = 40
 SWAP_AT = 20

@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 
 from voxeltrack.baselines import triangulate_people
+from voxeltrack.coverage import fit_space
 from voxeltrack.failures import failure_scores
 from voxeltrack.io.calibration import load_calibration
 from voxeltrack.io.detections import FrameDetections
-from voxeltrack.rig import fit_space
 from voxeltrack.skeleton import FLIP
-from voxeltrack.synthetic import Corruption, Placement, make_scene
+from voxeltrack.training.synthetic import Corruption, Placement, make_scene
 
 FIXTURE = Path(__file__).parent / "fixtures" / "shelf_calibration.json"
 

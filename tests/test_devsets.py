@@ -6,15 +6,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from voxeltrack.coverage import fit_space
 from voxeltrack.estimate import apply_root_rule
 from voxeltrack.heatmaps import frame_heatmaps
 from voxeltrack.io.calibration import load_calibration, save_calibration
 from voxeltrack.io.detections import Detections, save_detections, ungrouped
 from voxeltrack.io.session import load_session
 from voxeltrack.pipeline import detection_heatmaps
-from voxeltrack.rig import fit_space
 from voxeltrack.skeleton import NUM_JOINTS, ROOT, J
-from voxeltrack.synthetic import Corruption, Placement, corrupt, make_scene, sample_poses
+from voxeltrack.training.synthetic import Corruption, Placement, corrupt, make_scene, sample_poses
 
 FIXTURE = Path(__file__).parent / "fixtures" / "shelf_calibration.json"
 

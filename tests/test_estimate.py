@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+from voxeltrack.checkpoint import load_weights
 from voxeltrack.estimate import PoseEstimator, apply_root_rule
 from voxeltrack.skeleton import ROOT
-from voxeltrack.synthetic import Corruption, floor_space, make_scene, random_rig
-from voxeltrack.train import load_weights
+from voxeltrack.training.synthetic import Corruption, floor_space, make_scene, random_rig
 
 VOXEL_MM = 62.5
 
@@ -150,7 +150,7 @@ def test_two_people_under_one_root_peak_are_both_estimated(estimator, grouping):
 
     from voxeltrack.io.detections import ungrouped
     from voxeltrack.refine import RefineConfig
-    from voxeltrack.synthetic import Placement
+    from voxeltrack.training.synthetic import Placement
 
     rng = np.random.default_rng(31)
     cams = random_rig(rng, num_cameras=5)

@@ -5,7 +5,7 @@ import pytest
 
 from voxeltrack.failures import failure_scores, match_poses, pcp_all
 from voxeltrack.skeleton import J
-from voxeltrack.synthetic import sample_poses
+from voxeltrack.training.synthetic import sample_poses
 
 
 def _two_people(gap_mm: float = 500.0) -> np.ndarray:

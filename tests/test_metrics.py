@@ -15,8 +15,8 @@ from voxeltrack.metrics import (
     pcp3d,
     tracking_scores,
 )
-from voxeltrack.sequences import template_pose
 from voxeltrack.skeleton import J
+from voxeltrack.training.sequences import template_pose
 
 SHELF = Path(__file__).parents[1] / ".." / "shared" / "data" / "fixtures" / "shelf_3frames"
 

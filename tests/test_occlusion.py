@@ -9,7 +9,7 @@ import torch
 from voxeltrack.camera import Camera, look_at, project
 from voxeltrack.occlusion import occlusion, occlusion_masks, project_views
 from voxeltrack.poses import Poses3D
-from voxeltrack.sequences import template_pose
+from voxeltrack.training.sequences import template_pose
 
 SIZE = (1032, 776)
 

@@ -8,7 +8,7 @@ from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.occlusion import project_views
 from voxeltrack.refine import RefineConfig, refine
 from voxeltrack.skeleton import NUM_JOINTS, J
-from voxeltrack.synthetic import sample_poses
+from voxeltrack.training.synthetic import sample_poses
 
 
 def _ring(num: int = 5, radius: float = 5000.0):

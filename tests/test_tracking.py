@@ -9,8 +9,8 @@ import pytest
 
 from voxeltrack.occlusion import Occlusion
 from voxeltrack.poses import Poses3D
-from voxeltrack.sequences import template_pose
 from voxeltrack.tracking import Tracker, TrackerConfig, track_sequence
+from voxeltrack.training.sequences import template_pose
 
 
 def _poses(*xy: tuple[float, float]) -> Poses3D:

@@ -16,11 +16,11 @@ import torch
 from .camera import project
 from .io.calibration import save_calibration
 from .io.detections import Detections, FrameDetections, save_detections
-from .sequences import SequenceConfig, make_sequence
 from .skeleton import NUM_JOINTS
-from .synthetic import Corruption, corrupt, sample_poses
-from .synthetic.rigs import RigArrays
 from .tracks import FrameTracks, Tracks, write_tracks
+from .training.sequences import SequenceConfig, make_sequence
+from .training.synthetic import Corruption, corrupt, sample_poses
+from .training.synthetic.cameras import RigArrays
 
 
 def write_synthetic_session(
@@ -140,14 +140,19 @@ def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: in
     return folder
 
 
-def prepare_demo_sessions(sessions_dir: str | Path, *, synthetic_only: bool = False, run: bool = True):
-    """Write the demo sessions into ``sessions_dir`` and run them (once: existing results are kept).
+def prepare_demo_sessions(
+    sessions_dir: str | Path, *, synthetic_only: bool = False, run: bool = True, cache_dir: Path | None = None
+):
+    """Write the demo sessions into ``sessions_dir`` and run them (once: existing results are kept). The
+    downloaded demo and the 2D model come from ``cache_dir`` (default ``paths.default_cache_dir()``).
 
     Yields one line per step for the caller to show.
     """
+    from functools import partial
+
     from .frontend2d.fetch import ensure_pose2sim_demo
     from .io.session import load_session
-    from .pipeline import run_session
+    from .pipeline import default_frontend, run_session
 
     sessions_dir = Path(sessions_dir)
     targets = []
@@ -157,7 +162,7 @@ def prepare_demo_sessions(sessions_dir: str | Path, *, synthetic_only: bool = Fa
         yield f"wrote {synthetic}"
     targets.append(synthetic)
     if not synthetic_only:
-        p2s = pose2sim_session(sessions_dir / "pose2sim-demo", ensure_pose2sim_demo())
+        p2s = pose2sim_session(sessions_dir / "pose2sim-demo", ensure_pose2sim_demo(cache_dir))
         yield f"prepared {p2s}"
         targets.append(p2s)
     if not run:
@@ -169,5 +174,10 @@ def prepare_demo_sessions(sessions_dir: str | Path, *, synthetic_only: bool = Fa
         session = load_session(folder)
         yield f"running {folder.name} ({session.num_frames} frames, {len(session.cameras)} views)"
         progress = _TenPercent(folder.name)
-        run_session(session, folder / "results", progress=progress)
+        run_session(
+            session,
+            folder / "results",
+            progress=progress,
+            frontend_factory=partial(default_frontend, cache_dir=cache_dir),
+        )
         yield f"{folder.name}: done"

@@ -90,7 +90,7 @@ def tree(root: Path) -> set[str]:
 @pytest.fixture(scope="session")
 def pipeline_weights(tmp_path_factory) -> Path | None:
     """3D weights for the real pipeline: None (the shipped ones) when they are there, else untrained ones."""
-    from voxeltrack.train import WEIGHTS_DIR
+    from voxeltrack.paths import WEIGHTS_DIR
 
     if (WEIGHTS_DIR / "voxeltrack3d.pt").is_file():
         return None
@@ -98,7 +98,7 @@ def pipeline_weights(tmp_path_factory) -> Path | None:
 
     from voxeltrack.arn import ARN
     from voxeltrack.jen import JEN
-    from voxeltrack.train import TrainConfig, save_weights
+    from voxeltrack.training.train import TrainConfig, save_weights
 
     torch.manual_seed(0)
     cfg = TrainConfig()

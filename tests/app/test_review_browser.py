@@ -34,8 +34,9 @@ def test_pick_apply_undo_dismiss_reload_in_a_browser(tmp_path: Path):
     from playwright.sync_api import sync_playwright
 
     sessions = tmp_path / "sessions"
-    # as many frames as the store
-    write_session(sessions / "demo", make_walking_scene(views=3, people=2, frames=FRAMES))
+    write_session(
+        sessions / "demo", make_walking_scene(views=3, people=2, frames=FRAMES)
+    )  # as many frames as the store
     write_store(sessions / "demo" / "results", with_errors())
     with live_server(sessions, token=TOKEN) as (base, state), sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from voxeltrack.camera import Camera
-from voxeltrack.frontend2d.fetch import default_cache_dir
+from voxeltrack.paths import default_cache_dir
 
 PANOPTIC_DEMO = Path(__file__).parents[2] / ".." / "shared" / "data" / "panoptic_demo"
 PANOPTIC_VIEWS = ("00_03", "00_06", "00_12", "00_13", "00_23")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from voxeltrack.bench_frontend import DEFAULT_LABELS, identity_auc, load_labels, roc_auc
+from voxeltrack.bench.frontend import DEFAULT_LABELS, identity_auc, load_labels, roc_auc
 from voxeltrack.camera import look_at
 from voxeltrack.frontend2d.features import ColourAppearance, TfPoseAppearance, colour_histogram_map
 from voxeltrack.frontend2d.frontend import sample_maps

@@ -9,8 +9,8 @@ import torch
 
 from voxeltrack.camera import look_at, project
 from voxeltrack.errors import VoxelTrackError
-from voxeltrack.frontend2d.fetch import default_cache_dir
 from voxeltrack.io.video import image_files, open_sources, resize_view
+from voxeltrack.paths import default_cache_dir
 
 
 def _frame(index: int, size=(64, 48)) -> np.ndarray:

@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
+from ..coverage import VOXEL_MM, check_rig, fit_space, space_rotation
 from ..errors import VoxelTrackError
-from ..rig import VOXEL_MM, check_rig, fit_space, space_rotation
 from ..volume import Space
 from .calibration import Calibration, load_calibration, up_vector
 from .detections import Detections, load_coco_results, load_detections, load_openpose_folder

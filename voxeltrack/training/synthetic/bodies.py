@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..skeleton import NUM_JOINTS, J
+from ...skeleton import NUM_JOINTS, J
 
 ACTIVITIES: tuple[str, ...] = (
     "standing",

@@ -20,14 +20,14 @@ from typing import Literal
 import numpy as np
 import torch
 
-from ..camera import Camera, project, to_heatmap_pixels
-from ..heatmaps import frame_heatmaps, heatmap_size_for, render_blobs
-from ..io.detections import FrameDetections
-from ..skeleton import BONES, NUM_JOINTS, ROOT, J
-from ..volume import Space
+from ...camera import Camera, project, to_heatmap_pixels
+from ...heatmaps import frame_heatmaps, heatmap_size_for, render_blobs
+from ...io.detections import FrameDetections
+from ...skeleton import BONES, NUM_JOINTS, ROOT, J
+from ...volume import Space
 from .bodies import sample_poses
+from .cameras import RigArrays
 from .corruption import Corruption, corrupt
-from .rigs import RigArrays
 
 _BONE_A = np.array([a for a, _ in BONES])
 _BONE_B = np.array([b for _, b in BONES])

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from voxeltrack.bench_tracking import ROWS, format_table, run_ablation
-from voxeltrack.sequences import SequenceConfig
+from voxeltrack.bench.tracking import ROWS, format_table, run_ablation
+from voxeltrack.training.sequences import SequenceConfig
 
 TINY = SequenceConfig(num_people=3, num_frames=25, image_size=(258, 194), feature_dim=8, num_cameras=3)
 

@@ -1,5 +1,5 @@
 """Timings of synthetic training data: heatmap rendering, pose sampling, whole scenes
-(``python -m voxeltrack.bench_synthetic``).
+(``python -m voxeltrack.bench.synthetic``).
 
 Prints wall and CPU time per call; on a shared machine the CPU time is the steadier number. Runs on one torch
 thread, as a data-loading worker would.
@@ -7,6 +7,7 @@ thread, as a data-loading worker would.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from collections.abc import Callable
@@ -14,8 +15,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from .heatmaps import render_points
-from .synthetic import Corruption, RigArrays, floor_space, make_scene, random_rig, sample_poses
+from ..heatmaps import render_points
+from ..training.synthetic import Corruption, RigArrays, floor_space, make_scene, random_rig, sample_poses
 
 
 def _time(fn: Callable[[], object], *, reps: int) -> tuple[float, float]:
@@ -30,7 +31,7 @@ def _time(fn: Callable[[], object], *, reps: int) -> tuple[float, float]:
     return 1e3 * statistics.median(wall), 1e3 * statistics.median(cpu)
 
 
-def main(*, reps: int = 30, seed: int = 0) -> None:
+def timing_table(*, reps: int = 30, seed: int = 0) -> str:
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
     rows: list[tuple[str, float, float]] = []
@@ -70,10 +71,15 @@ def main(*, reps: int = 30, seed: int = 0) -> None:
     rows.append(("make_scene 5 views, 4 people, 258x194, default corruption, own poses", *t))
 
     width = max(len(r[0]) for r in rows)
-    print(f"{'work':<{width}}  {'wall ms':>8}  {'cpu ms':>8}")
-    for name, wall, cpu in rows:
-        print(f"{name:<{width}}  {wall:8.2f}  {cpu:8.2f}")
+    lines = [f"{'work':<{width}}  {'wall ms':>8}  {'cpu ms':>8}"]
+    lines += [f"{name:<{width}}  {wall:8.2f}  {cpu:8.2f}" for name, wall, cpu in rows]
+    return "\n".join(lines)
 
 
-if __name__ == "__main__":
-    main()
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reps", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> str:
+    return timing_table(reps=args.reps, seed=args.seed)

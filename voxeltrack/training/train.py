@@ -23,9 +23,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .arn import ARN, ARNConfig, index_to_offset, soft_argmax3d
-from .camera import Camera
-from .estimate import (
+from ..arn import ARN, ARNConfig, index_to_offset, soft_argmax3d
+from ..camera import Camera
+from ..estimate import (
     EstimatorConfig,
     Rig,
     apply_root_rule,
@@ -35,13 +35,11 @@ from .estimate import (
     sample_cubes,
     window_inputs,
 )
-from .heatmaps import heatmap_size_for
-from .jen import JEN, JENConfig, gaussian_targets
-from .skeleton import ROOT
+from ..heatmaps import heatmap_size_for
+from ..jen import JEN, JENConfig, gaussian_targets
+from ..skeleton import ROOT
+from ..volume import Space
 from .synthetic import Corruption, floor_space, make_scene, random_rig, sample_poses
-from .volume import Space
-
-WEIGHTS_DIR = Path(__file__).parent / "weights"
 
 
 @dataclass(frozen=True)
@@ -250,22 +248,3 @@ def save_weights(path: Path, jen: JEN, arn: ARN, cfg: TrainConfig, info: dict) -
         tmp,
     )
     tmp.replace(path)
-
-
-def resolution_jen_path(root_voxel_mm: float) -> Path:
-    """Where a JEN trained for another root-volume voxel size ships (``voxeltrack train --jen-only``)."""
-    return WEIGHTS_DIR / f"jen_{root_voxel_mm:.3g}mm.pt"
-
-
-def load_weights(path: Path | None = None) -> tuple[JEN, ARN, dict]:
-    """The shipped default models, or those in ``path``."""
-    path = path or WEIGHTS_DIR / "voxeltrack3d.pt"
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: no such weights file (train with `voxeltrack train`)")
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    jcfg = blob["jen_config"]
-    jen = JEN(JENConfig(**{**jcfg, "dilations": tuple(jcfg["dilations"])}))
-    jen.load_state_dict(blob["jen"])
-    arn = ARN(ARNConfig(**blob["arn_config"]))
-    arn.load_state_dict(blob["arn"])
-    return jen.eval(), arn.eval(), blob

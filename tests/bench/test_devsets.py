@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from voxeltrack.bench_devsets import (
+from voxeltrack.bench.devsets import (
     court_rig,
     dev_set,
     evaluate_ours,
@@ -10,10 +10,10 @@ from voxeltrack.bench_devsets import (
     shelf_cameras,
     table,
 )
+from voxeltrack.checkpoint import load_weights
+from voxeltrack.coverage import fit_space
 from voxeltrack.estimate import PoseEstimator
-from voxeltrack.rig import fit_space
-from voxeltrack.synthetic import Corruption
-from voxeltrack.train import load_weights
+from voxeltrack.training.synthetic import Corruption
 
 
 def test_the_shelf_set_scores_both_methods_and_the_table_prints_them():

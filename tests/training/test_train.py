@@ -3,7 +3,8 @@ weights file round-trips."""
 
 import torch
 
-from voxeltrack.train import TrainConfig, load_weights, save_weights, train
+from voxeltrack.checkpoint import load_weights
+from voxeltrack.training.train import TrainConfig, save_weights, train
 
 
 def test_training_steps_update_jen_and_the_cube_network_only(tmp_path):

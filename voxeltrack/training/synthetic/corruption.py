@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..skeleton import FLIP, J
+from ...skeleton import FLIP, J
 
 # Joints of each limb, left then right: swapping one limb's sides swaps these pairs.
 _LIMBS = (

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera, look_at
-from ..volume import Space
+from ...camera import Camera, look_at
+from ...volume import Space
 
 IMAGE_SIZES: tuple[tuple[int, int], ...] = ((1920, 1080), (1280, 720), (1032, 776), (960, 540))
 # VoxelPose JSON has no image size; these are the datasets' own.
@@ -39,7 +39,7 @@ def real_rigs(shared_dir: str | Path) -> dict[str, list[Camera]]:
 
     Rigs whose files are absent are left out. All are z-up, mm.
     """
-    from ..io.calibration import load_calibration
+    from ...io.calibration import load_calibration
 
     data = Path(shared_dir) / "data"
     rigs: dict[str, list[Camera]] = {}

@@ -3,6 +3,7 @@ the overlays that show estimates landing on people: CMU Panoptic's five HD views
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 from dataclasses import replace
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.calibration import load_calibration, save_calibration
+from ..io.calibration import load_calibration, save_calibration
 
 PANOPTIC_CAMERAS = ("00_03", "00_06", "00_12", "00_13", "00_23")
 # The pizza images were warped from 1920x1080: u512 = (u1080 - 960) * s + 480, v512 = (v1080 - 540) * s + 256.
@@ -59,7 +60,7 @@ def reprojection_errors(joints: np.ndarray, cameras, peaks_per_view: list[list[n
     for joints with a peak within ``radius`` px. ``peaks_per_view[v][j]`` (N, >=2) image pixels."""
     import torch
 
-    from .camera import project
+    from ..camera import project
 
     out = []
     for v, cam in enumerate(cameras):
@@ -83,14 +84,14 @@ def overlay_report(
     of the projected joints to the 2D heatmap peaks (px, full image). ``frontend``: default ``TfPoseFrontEnd()``."""
     import cv2
 
-    from .estimate import PoseEstimator, apply_root_rule
-    from .frontend2d.frontend import find_peaks_2d
-    from .frontend2d.tfpose import TfPoseFrontEnd
-    from .io.session import load_session
-    from .io.video import open_frames
-    from .overlay import draw_skeletons
-    from .pipeline import heatmap_peaks
-    from .train import load_weights
+    from ..checkpoint import load_weights
+    from ..estimate import PoseEstimator, apply_root_rule
+    from ..frontend2d.frontend import find_peaks_2d
+    from ..frontend2d.tfpose import TfPoseFrontEnd
+    from ..io.session import load_session
+    from ..io.video import open_frames
+    from ..overlay import draw_skeletons
+    from ..pipeline import heatmap_peaks
 
     session = load_session(session_dir)
     jen, arn, _ = load_weights(weights)
@@ -127,3 +128,21 @@ def overlay_report(
         f"{session.name}: median reprojection error {np.median(all_err):.1f} px over {len(all_err)} joint views"
     )
     return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
+    parser.add_argument("--out", type=Path, default=Path("bench-real"), help="where the sessions and PNGs go")
+
+
+def run(args: argparse.Namespace) -> str:
+    """The overlay report of each real demo that ../shared/data holds (none: an empty table)."""
+    from ..paths import default_shared
+
+    data = default_shared() / "data"
+    reports = []
+    for name, make in (("panoptic", panoptic_demo_session), ("pizza", pizza_demo_session)):
+        if (data / f"{name}_demo").is_dir():
+            folder = make(data, args.out / f"{name}-session")
+            reports.append(overlay_report(folder, args.out / f"{name}-overlays", weights=args.weights))
+    return "\n".join(reports)

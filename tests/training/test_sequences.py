@@ -9,8 +9,8 @@ import numpy as np
 from voxeltrack.appearance import fuse, sample_features
 from voxeltrack.occlusion import occlusion
 from voxeltrack.poses import Poses3D
-from voxeltrack.sequences import SequenceConfig, make_sequence, render_feature_maps, template_pose
 from voxeltrack.skeleton import ROOT
+from voxeltrack.training.sequences import SequenceConfig, make_sequence, render_feature_maps, template_pose
 
 SMALL = SequenceConfig(num_people=4, num_frames=60, image_size=(516, 388), feature_dim=16)
 

@@ -29,17 +29,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .baselines import triangulate_people
-from .camera import Camera, look_at
-from .estimate import PoseEstimator, apply_root_rule
-from .failures import FailureScores, failure_scores, pcp_all
-from .io.detections import FrameDetections, ungrouped
-from .metrics import ap_mpjpe
-from .rig import fit_space
-from .skeleton import JOINTS
-from .synthetic import Corruption, Placement, Scene, make_scene, sample_poses
-from .synthetic.rigs import RigArrays
-from .volume import Space
+from ..baselines import triangulate_people
+from ..camera import Camera, look_at
+from ..coverage import fit_space
+from ..estimate import PoseEstimator, apply_root_rule
+from ..failures import FailureScores, failure_scores, pcp_all
+from ..io.detections import FrameDetections, ungrouped
+from ..metrics import ap_mpjpe
+from ..paths import REPO_ROOT
+from ..skeleton import JOINTS
+from ..training.synthetic import Corruption, Placement, Scene, make_scene, sample_poses
+from ..training.synthetic.cameras import RigArrays
+from ..volume import Space
 
 DEV_SEED = 2_000_003  # far from training's seeds and from bench3d's held-out stream
 # Interaction: more reaching across, crouching and sitting than the training mix.
@@ -53,7 +54,7 @@ INTERACTION = {
     "arms_raised": 0.05,
     "mixed": 0.1,
 }
-SHELF_FIXTURE = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "shelf_calibration.json"
+SHELF_FIXTURE = REPO_ROOT / "tests" / "fixtures" / "shelf_calibration.json"
 
 
 @dataclass(frozen=True)
@@ -104,8 +105,8 @@ def dev_set(
 
 def shelf_cameras(shared_dir: Path | None) -> list[Camera] | None:
     """The Shelf rig: the shared calibrations where present, else the committed test fixture."""
-    from .io.calibration import load_calibration
-    from .synthetic.rigs import REAL_IMAGE_SIZES
+    from ..io.calibration import load_calibration
+    from ..training.synthetic.cameras import REAL_IMAGE_SIZES
 
     for path in ([shared_dir / "data" / "calibrations" / "calibration_shelf.json"] if shared_dir else []) + [
         SHELF_FIXTURE
@@ -118,7 +119,7 @@ def shelf_cameras(shared_dir: Path | None) -> list[Camera] | None:
 def dev_sets(shared_dir: Path | None, *, num_frames: int = 20) -> list[DevSet]:
     """The sets whose rigs are at hand: Shelf always (fixture), Campus, Panoptic and pizza from the shared
     folder (``../shared``) when present, and the court."""
-    from .synthetic import real_rigs
+    from ..training.synthetic import real_rigs
 
     sets = []
     shelf = shelf_cameras(shared_dir)
@@ -144,8 +145,8 @@ def dev_sets(shared_dir: Path | None, *, num_frames: int = 20) -> list[DevSet]:
                 )
             )
     if shared_dir is not None and (shared_dir / "data" / "pizza_demo").is_dir():
-        from .io.calibration import load_calibration
-        from .realdata import pizza_demo_session
+        from ..io.calibration import load_calibration
+        from .real import pizza_demo_session
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = pizza_demo_session(shared_dir / "data", Path(tmp) / "pizza")
@@ -269,7 +270,7 @@ def table(rows: Sequence[tuple[str, str, str, DevResult]]) -> str:
     return "\n".join(lines)
 
 
-def run(
+def devsets_table(
     estimator: PoseEstimator,
     shared_dir: Path | None,
     *,
@@ -293,7 +294,7 @@ def run(
 def room_line(estimator: PoseEstimator, *, num_frames: int = 20) -> str:
     """Point 3's first target on bench3d's room set (default corruption): our MPJPE beside plain triangulation
     of the true joints at the set's keypoint noise alone."""
-    from .bench3d import evaluate, held_out_set, keypoint_noise_error
+    from .estimate3d import evaluate, held_out_set, keypoint_noise_error
 
     room = held_out_set(num_frames=num_frames)
     ours = evaluate(estimator, room).mpjpe

@@ -1,6 +1,6 @@
 """Benchmark of the 2D front end: speed per view-frame, 2D consistency per input size, Re-ID separation.
 
-    python -m voxeltrack.bench_frontend [--data DIR] [--labels FILE] [--repeats N]
+    python -m voxeltrack.bench.frontend [--data DIR] [--labels FILE] [--repeats N]
                                         [--skip-speed | --speed-only | --stages-only]
 
 Data: the 20 Panoptic demo images (5 HD views x 4 frames; default ``../shared/data/panoptic_demo`` next to
@@ -38,21 +38,20 @@ import cv2
 import numpy as np
 import torch
 
-from .camera import Camera, project, triangulate
-from .frontend2d.features import (
+from ..camera import Camera, project, triangulate
+from ..frontend2d.features import (
     AppearanceModel,
     ColourAppearance,
     MobileNetV2Appearance,
     TfPoseAppearance,
 )
-from .frontend2d.fetch import default_cache_dir
-from .frontend2d.frontend import find_peaks_2d, sample_maps
-from .frontend2d.tfpose import TfPoseFrontEnd
-from .skeleton import J
+from ..frontend2d.frontend import find_peaks_2d, sample_maps
+from ..frontend2d.tfpose import TfPoseFrontEnd
+from ..paths import REPO_ROOT, default_cache_dir, default_shared
+from ..skeleton import J
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DATA = REPO / ".." / "shared" / "data" / "panoptic_demo"
-DEFAULT_LABELS = REPO / "tests" / "fixtures" / "frontend2d" / "panoptic_demo_identities.json"
+DEFAULT_DATA = default_shared() / "data" / "panoptic_demo"
+DEFAULT_LABELS = REPO_ROOT / "tests" / "fixtures" / "frontend2d" / "panoptic_demo_identities.json"
 MATCH_PX = 20.0  # a neck peak this close to a labelled neck (full-image pixels) counts as finding it
 # The root channel is the max of the hips (the root rule), so its peaks sit on the hips, some 30-50 px either
 # side of the labelled pelvis in these views: a hip peak this close to the label counts as finding the root.
@@ -103,7 +102,7 @@ def load_labels(path: Path) -> list[dict]:
 
 
 def load_demo(data: Path, labels: list[dict]) -> tuple[dict[str, np.ndarray], dict[str, Camera]]:
-    from .io.calibration import load_calibration
+    from ..io.calibration import load_calibration
 
     names = sorted({o["camera"] for o in labels})
     calibration = load_calibration(data / "camera_parameters.json", cameras=names)
@@ -127,12 +126,13 @@ def _timings_ms(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     return 1000 * min(times), 1000 * statistics.median(times)
 
 
-def speed_table(front_ends: dict[str, TfPoseFrontEnd], image: np.ndarray, camera: Camera, repeats: int) -> None:
-    print(f"\n## ms per view-frame, one 1920x1080 view: fastest / median of {repeats} runs\n")
-    print(
+def speed_table(front_ends: dict[str, TfPoseFrontEnd], image: np.ndarray, camera: Camera, repeats: int) -> str:
+    out: list[str] = []
+    out.append(f"\n## ms per view-frame, one 1920x1080 view: fastest / median of {repeats} runs\n")
+    out.append(
         "| setting | input | threads | network | peaks -> heatmaps | colour maps (stride 16) | total (fastest) | load |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    out.append("|---|---|---|---|---|---|---|---|")
     size = (480, 270)
     colour = ColourAppearance()
     for name, fe in front_ends.items():
@@ -148,18 +148,20 @@ def speed_table(front_ends: dict[str, TfPoseFrontEnd], image: np.ndarray, camera
             )
             col = _timings_ms(lambda: colour.maps([image], [camera]), repeats)
             w, h = fe.input_size_for(camera.image_size)
-            print(
+            out.append(
                 f"| {name} | {w}x{h} | {threads} | {net[0]:.0f} / {net[1]:.0f} | {cond[0]:.0f} / {cond[1]:.0f} "
                 f"| {col[0]:.0f} / {col[1]:.0f} | {net[0] + cond[0] + col[0]:.0f} | {os.getloadavg()[0]:.1f} |"
             )
+    return "\n".join(out)
 
 
 def engine_label(fe: TfPoseFrontEnd) -> str:
     return "OpenCV" if fe.engine == "opencv" else f"torch {str(fe.dtype).removeprefix('torch.')}"
 
 
-def batching_lines(model: Path, image: np.ndarray, *, camera: Camera, repeats: int) -> None:
+def batching_lines(model: Path, image: np.ndarray, *, camera: Camera, repeats: int) -> str:
     """Whether one 5-view blob beats five single-view calls (OpenCV engine, 2 threads)."""
+    out: list[str] = []
     cv2.setNumThreads(2)
     for short_side in (288, 368):
         fe = TfPoseFrontEnd(model, short_side=short_side, appearance=None, engine="opencv")
@@ -173,18 +175,20 @@ def batching_lines(model: Path, image: np.ndarray, *, camera: Camera, repeats: i
 
         batch = _timings_ms(batched, max(1, repeats // 2))
         single = _timings_ms(lambda fe=fe: fe.run_network(image), repeats)  # type: ignore[misc]
-        print(
+        out.append(
             f"\nbatching at {w}x{h}, 2 threads: a 5-view blob {batch[0] / 5:.0f} ms per view (fastest), "
             f"single-view calls {single[0]:.0f} ms"
         )
+    return "\n".join(out)
 
 
-def stages_table(model: Path, images: dict[str, np.ndarray]) -> None:
+def stages_table(model: Path, images: dict[str, np.ndarray]) -> str:
     """Confident peaks (> 0.3) of one set of maps count as found when the other has a peak at all (above the
     front end's 0.1 threshold) within one map pixel."""
-    print("\n## Refinement stages at 512x288, 2 threads: network ms (median over the views), part-map peaks\n")
-    print("| stages | network ms | full-graph peaks > 0.3 found | peaks > 0.3 the full graph lacks |")
-    print("|---|---|---|---|")
+    out: list[str] = []
+    out.append("\n## Refinement stages at 512x288, 2 threads: network ms (median over the views), part-map peaks\n")
+    out.append("| stages | network ms | full-graph peaks > 0.3 found | peaks > 0.3 the full graph lacks |")
+    out.append("|---|---|---|---|")
     cv2.setNumThreads(2)
     full = TfPoseFrontEnd(model, stages=6, appearance=None)
     reference = {name: find_peaks_2d(full.run_network(image)[0], threshold=0.1) for name, image in images.items()}
@@ -201,7 +205,8 @@ def stages_table(model: Path, images: dict[str, np.ndarray]) -> None:
                 found += sum(_near(mine, p) for p in confident_ref)
                 extra += sum(not _near(ref, p) for p in confident_mine)
                 total, own = total + len(confident_ref), own + len(confident_mine)
-        print(f"| {stages} | {1000 * statistics.median(times):.0f} | {found}/{total} | {extra}/{own} |")
+        out.append(f"| {stages} | {1000 * statistics.median(times):.0f} | {found}/{total} | {extra}/{own} |")
+    return "\n".join(out)
 
 
 def _near(peaks: np.ndarray, point: np.ndarray, radius: float = 1.0) -> bool:
@@ -210,13 +215,14 @@ def _near(peaks: np.ndarray, point: np.ndarray, radius: float = 1.0) -> bool:
 
 def consistency_table(
     front_ends: dict[str, TfPoseFrontEnd], images: dict[str, np.ndarray], cameras: dict[str, Camera], labels
-) -> None:
-    print(f"\n## 2D consistency per input size (labelled joints found by a peak within {MATCH_PX:.0f} px)\n")
-    print(
+) -> str:
+    out: list[str] = []
+    out.append(f"\n## 2D consistency per input size (labelled joints found by a peak within {MATCH_PX:.0f} px)\n")
+    out.append(
         "| setting | input (16:9) | necks found | median px | raw peak value (median) | roots with a hip peak "
         "| neck triangulation RMS px |"
     )
-    print("|---|---|---|---|---|---|---|")
+    out.append("|---|---|---|---|---|---|---|")
     for name, fe in front_ends.items():
         fe.threads = 2
         found: dict[str, list[float]] = {"neck": [], "root": []}
@@ -248,10 +254,11 @@ def consistency_table(
         rms = _triangulation_rms(per_person)
         necks, roots = np.array(found["neck"]), np.array(found["root"])
         w, h = fe.input_size_for((1920, 1080))
-        print(
+        out.append(
             f"| {name} | {w}x{h} | {(necks < MATCH_PX).sum()}/{len(necks)} | {np.median(necks[necks < MATCH_PX]):.1f} "
             f"| {np.median(raw_values):.2f} | {(roots < ROOT_MATCH_PX).sum()}/{len(roots)} | {rms:.1f} |"
         )
+    return "\n".join(out)
 
 
 def _triangulation_rms(per_person: dict[tuple[str, str], list[tuple[Camera, np.ndarray]]]) -> float:
@@ -267,10 +274,11 @@ def _triangulation_rms(per_person: dict[tuple[str, str], list[tuple[Camera, np.n
     return float(np.sqrt(np.mean(errors))) if errors else float("nan")
 
 
-def appearance_table(models: dict[str, AppearanceModel], tfpose: TfPoseFrontEnd, images, cameras, labels) -> None:
-    print("\n## Re-ID: ROC AUC of same- vs different-person root features (cosine)\n")
-    print("| features | d | map | pairs across views | across frames | all pairs | fused per person | ms/view |")
-    print("|---|---|---|---|---|---|---|---|")
+def appearance_table(models: dict[str, AppearanceModel], tfpose: TfPoseFrontEnd, images, cameras, labels) -> str:
+    out: list[str] = []
+    out.append("\n## Re-ID: ROC AUC of same- vs different-person root features (cosine)\n")
+    out.append("| features | d | map | pairs across views | across frames | all pairs | fused per person | ms/view |")
+    out.append("|---|---|---|---|---|---|---|---|")
     for name, model in models.items():
         rows: dict[int, np.ndarray] = {}
         times = []
@@ -289,14 +297,14 @@ def appearance_table(models: dict[str, AppearanceModel], tfpose: TfPoseFrontEnd,
                     rows[i] = sample_maps(maps, torch.tensor([o["root_px"]]), camera.image_size)[0].numpy()
         auc = identity_auc(np.stack([rows[i] for i in range(len(labels))]), labels)
         ms = 1000 * statistics.median(times)
-        print(
+        out.append(
             f"| {name} | {len(rows[0])} | {shape} | {auc['views']:.3f} | {auc['frames']:.3f} | {auc['all']:.3f} "
             f"| {auc['fused']:.3f} | {ms:.0f} |"
         )
+    return "\n".join(out)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the panoptic_demo folder")
     parser.add_argument("--labels", type=Path, default=DEFAULT_LABELS)
     parser.add_argument("--cache", type=Path, default=None, help="model cache (default ~/.cache/voxeltrack)")
@@ -304,23 +312,25 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--speed-only", action="store_true")
     parser.add_argument("--stages-only", action="store_true")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> str:
     if not (args.data / "camera_parameters.json").is_file():
         raise SystemExit(f"{args.data}: no panoptic_demo data here (camera_parameters.json); pass --data")
     torch.set_num_threads(2)
     labels = load_labels(args.labels)
     images, cameras = load_demo(args.data, labels)
-    from .frontend2d.tfpose import ensure_tfpose_model
+    from ..frontend2d.tfpose import ensure_tfpose_model
 
     model = ensure_tfpose_model(args.cache)
     front_ends = {
         f"short side {s}": TfPoseFrontEnd(model, short_side=s, appearance=None) for s in (240, 288, 320, 368, 432)
     }
     front_ends["fixed 432x368 (stretched)"] = TfPoseFrontEnd(model, input_size=(432, 368), appearance=None)
-    print(f"# 2D front end benchmark: {len(images)} images, {len(labels)} labelled visible people")
+    out = [f"# 2D front end benchmark: {len(images)} images, {len(labels)} labelled visible people"]
     if args.stages_only:
-        stages_table(model, images)
-        return
+        out.append(stages_table(model, images))
+        return "\n".join(out)
     if not args.skip_speed:
         # Each size in both engines (the default picks one per CPU), and the default size at other stage counts.
         timed: dict[str, TfPoseFrontEnd] = {}
@@ -332,12 +342,12 @@ def main(argv: Sequence[str] | None = None) -> None:
             fe = TfPoseFrontEnd(model, stages=k, appearance=None)
             timed[f"short side 288, {k} stages, {engine_label(fe)}"] = fe
         first = next(iter(images))
-        speed_table(timed, images[first], cameras[first.split("/")[0]], args.repeats)
-        batching_lines(model, images[first], camera=cameras[first.split("/")[0]], repeats=args.repeats)
+        out.append(speed_table(timed, images[first], cameras[first.split("/")[0]], args.repeats))
+        out.append(batching_lines(model, images[first], camera=cameras[first.split("/")[0]], repeats=args.repeats))
     if args.speed_only:
-        return
-    stages_table(model, images)
-    consistency_table(front_ends, images, cameras, labels)
+        return "\n".join(out)
+    out.append(stages_table(model, images))
+    out.append(consistency_table(front_ends, images, cameras, labels))
     models: dict[str, AppearanceModel] = {
         "colour HSV, stride 8": ColourAppearance(stride=8),
         "colour HSV, stride 16 (default)": ColourAppearance(),
@@ -349,9 +359,6 @@ def main(argv: Sequence[str] | None = None) -> None:
         models["ImageNet MobileNet-V2, 1/32"] = MobileNetV2Appearance(weights, level=3)
         models["ImageNet MobileNet-V2, 1/16"] = MobileNetV2Appearance(weights, level=2)
     else:
-        print(f"\n(MobileNet-V2 rows left out: {weights} not fetched; features.ensure_mobilenetv2_weights)")
-    appearance_table(models, front_ends["short side 368"], images, cameras, labels)
-
-
-if __name__ == "__main__":
-    main()
+        out.append(f"\n(MobileNet-V2 rows left out: {weights} not fetched; features.ensure_mobilenetv2_weights)")
+    out.append(appearance_table(models, front_ends["short side 368"], images, cameras, labels))
+    return "\n".join(out)

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .camera import Camera, look_at
-from .occlusion import occlusion, project_views
-from .poses import Poses3D
-from .skeleton import BONES, JOINTS, NUM_JOINTS, J
+from ..camera import Camera, look_at
+from ..occlusion import occlusion, project_views
+from ..poses import Poses3D
+from ..skeleton import BONES, JOINTS, NUM_JOINTS, J
 
 _sample_poses: Callable[..., np.ndarray] | None
 try:  # the body model of the training data, when present; a rigid template otherwise

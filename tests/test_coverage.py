@@ -8,9 +8,9 @@ import pytest
 
 from tests.io.rig_fixtures import SHARED, ring_rig
 from voxeltrack.camera import Camera
+from voxeltrack.coverage import check_rig, fit_space, space_rotation
 from voxeltrack.io.calibration import load_calibration
 from voxeltrack.io.detections import detections_from_arrays
-from voxeltrack.rig import check_rig, fit_space, space_rotation
 from voxeltrack.volume import Space
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"

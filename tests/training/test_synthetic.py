@@ -8,7 +8,7 @@ import torch
 from voxeltrack.camera import Camera, look_at, project, to_heatmap_pixels
 from voxeltrack.heatmaps import heatmap_size_for
 from voxeltrack.skeleton import BONES, FLIP, JOINTS, ROOT, J, bone_lengths
-from voxeltrack.synthetic import (
+from voxeltrack.training.synthetic import (
     ACTIVITIES,
     Corruption,
     Placement,
@@ -23,10 +23,10 @@ from voxeltrack.synthetic import (
     sample_poses,
     self_hidden_joints,
 )
-from voxeltrack.synthetic.bodies import BONE_MM, CHILD_SCALE_RANGE, SCALE_RANGE
-from voxeltrack.synthetic.rigs import IMAGE_SIZES
+from voxeltrack.training.synthetic.bodies import BONE_MM, CHILD_SCALE_RANGE, SCALE_RANGE
+from voxeltrack.training.synthetic.cameras import IMAGE_SIZES
 
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
+SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
 
 # The nominal length of every skeleton bone in terms of the body model's segments, mm.
 _NOMINAL = {

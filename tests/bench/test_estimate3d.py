@@ -4,10 +4,10 @@ from dataclasses import replace
 
 import torch
 
-from voxeltrack.bench3d import evaluate, held_out_set, table
+from voxeltrack.bench.estimate3d import evaluate, held_out_set, table
+from voxeltrack.checkpoint import load_weights
 from voxeltrack.estimate import PoseEstimator
-from voxeltrack.synthetic import Corruption
-from voxeltrack.train import load_weights
+from voxeltrack.training.synthetic import Corruption
 
 
 def test_a_clean_set_scores_well_and_the_table_prints_every_measure():
@@ -31,7 +31,7 @@ def test_missed_people_count_against_pcp3d():
 
 
 def test_the_noise_reference_grows_with_the_noise_and_is_exact_without():
-    from voxeltrack.bench3d import keypoint_noise_error
+    from voxeltrack.bench.estimate3d import keypoint_noise_error
 
     data = held_out_set(num_frames=2)
     assert keypoint_noise_error(data, 0.0)[0] < 1e-6

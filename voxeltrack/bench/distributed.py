@@ -29,12 +29,12 @@ from pathlib import Path
 
 import torch
 
-from .chunks import ChunkResult, chunk_tasks, estimate_chunk, job_of, worker_state
-from .executor import DaskExecutor, local_cluster
-from .io.results import ResultsWriter, RunMeta
-from .io.session import Session, load_session
-from .pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, root_space_of, track_frame
-from .tracking import Tracker
+from ..chunks import ChunkResult, chunk_tasks, estimate_chunk, job_of, worker_state
+from ..executor import DaskExecutor, local_cluster
+from ..io.results import ResultsWriter, RunMeta
+from ..io.session import Session, load_session
+from ..pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, root_space_of, track_frame
+from ..tracking import Tracker
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ def _meta(session: Session, cfg: PipelineConfig) -> RunMeta:
 
 
 def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
-    from .pipeline import detection_heatmaps
+    from ..pipeline import detection_heatmaps
 
     assert session.detections is not None
     torch.set_num_threads(cfg.threads)
@@ -130,15 +130,16 @@ def round_trip_ms(client, result: ChunkResult, repeats: int = 20) -> float:
     return 1000 * statistics.median(times)
 
 
-def main(argv: list[str] | None = None) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=256)
+    parser.add_argument("--chunk-frames", type=int, nargs="+", default=[16, 32, 64])
+
+
+def run(args: argparse.Namespace) -> str:
     from distributed import Client
 
-    from .demo import write_synthetic_session
+    from ..demo import write_synthetic_session
 
-    p = argparse.ArgumentParser(prog="voxeltrack bench dask")
-    p.add_argument("--frames", type=int, default=256)
-    p.add_argument("--chunk-frames", type=int, nargs="+", default=[16, 32, 64])
-    args = p.parse_args(argv)
     cfg = PipelineConfig()
     with tempfile.TemporaryDirectory() as tmp:
         folder = write_synthetic_session(Path(tmp) / "bench", num_frames=args.frames, num_people=4, seed=0)
@@ -155,13 +156,17 @@ def main(argv: list[str] | None = None) -> None:
                         job = job_of(session, cfg, default_frontend, threads=1)
                         result = estimate_chunk(chunk_tasks(job, session, k)[1])
                         trips[k] = (round_trip_ms(client, result), len(pickle.dumps(result)) / 1000)
-    print(table(rows, session.num_frames, len(session.cameras)))
-    print()
-    print("round trip per chunk (2 workers: schedule a task that returns one chunk's results, median of 20)")
-    print(f"{'chunk frames':>12} {'round trip ms':>14} {'result kB':>10}")
-    for k, (ms, kb) in trips.items():
-        print(f"{k:>12} {ms:>14.1f} {kb:>10.0f}")
-    print(f"warm-up per cluster (weights + rig on every worker, s): {', '.join(f'{v:.1f}' for v in warm.values())}")
+    lines = [
+        table(rows, session.num_frames, len(session.cameras)),
+        "",
+        "round trip per chunk (2 workers: schedule a task that returns one chunk's results, median of 20)",
+        f"{'chunk frames':>12} {'round trip ms':>14} {'result kB':>10}",
+    ]
+    lines += [f"{k:>12} {ms:>14.1f} {kb:>10.0f}" for k, (ms, kb) in trips.items()]
+    lines.append(
+        f"warm-up per cluster (weights + rig on every worker, s): {', '.join(f'{v:.1f}' for v in warm.values())}"
+    )
+    return "\n".join(lines)
 
 
 def table(rows: list[Row], frames: int, views: int) -> str:
@@ -180,7 +185,3 @@ def table(rows: list[Row], frames: int, views: int) -> str:
             f"  {stages}"
         )
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    main()

@@ -9,18 +9,15 @@ from pathlib import Path
 
 import torch
 
-from .estimate import EstimatorConfig
+from ..checkpoint import load_weights
+from ..estimate import EstimatorConfig
+from ..paths import default_shared
 from .synthetic import real_rigs, real_space
-from .train import TrainConfig, TrainState, load_weights, save_weights, train
+from .train import TrainConfig, TrainState, save_weights, train
 
 # Real rigs the shipped weights saw; every other rig (random ones from held-out seeds, the pizza demo rig) is
 # held out for evaluation.
 TRAIN_RIGS = ("shelf", "campus", "panoptic")
-
-
-def default_shared() -> Path:
-    """The shared data folder beside the repository, if there is one."""
-    return Path(__file__).resolve().parents[2] / "shared"
 
 
 def train_default(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
 import statistics
@@ -11,7 +12,7 @@ from collections.abc import Callable
 import torch
 import torch.nn as nn
 
-from .sparse import SparseVolume, SubMConv3d, neighbour_table, submanifold_conv3d
+from ..sparse import SparseVolume, SubMConv3d, neighbour_table, submanifold_conv3d
 
 
 def clustered_coords(shape: tuple[int, int, int], occupancy: float, *, people: int = 10, seed: int = 0) -> torch.Tensor:
@@ -88,11 +89,11 @@ def _conv_pairs(features, rulebook, weight, bias):
     return out
 
 
-def _row(occ: float, n: int, ch: str, what: str, ms: tuple[float, float]) -> None:
-    print(f"{occ:>9.0%} {n:>6} {ch:>8}  {what:<47} {ms[0]:>8.1f} {ms[1]:>8.1f}", flush=True)
+def _row(occ: float, n: int, ch: str, what: str, ms: tuple[float, float]) -> str:
+    return f"{occ:>9.0%} {n:>6} {ch:>8}  {what:<47} {ms[0]:>8.1f} {ms[1]:>8.1f}"
 
 
-def _bench_tables(occ: float, coords: torch.Tensor, shape: tuple[int, int, int], reps: int) -> None:
+def _bench_tables(out: list[str], occ: float, coords: torch.Tensor, shape: tuple[int, int, int], reps: int) -> None:
     N = len(coords)
     with torch.inference_mode():
         for method in ("grid", "sorted"):
@@ -100,14 +101,14 @@ def _bench_tables(occ: float, coords: torch.Tensor, shape: tuple[int, int, int],
             def build(m=method):
                 return neighbour_table(coords, shape, 3, method=m)
 
-            _row(occ, N, "", f"neighbour_table method={method}", _median_ms(build, reps))
+            out.append(_row(occ, N, "", f"neighbour_table method={method}", _median_ms(build, reps)))
         table = neighbour_table(coords, shape, 3)
-        _row(occ, N, "", "(b) rulebook from the table", _median_ms(lambda: _rulebook(table), reps))
+        out.append(_row(occ, N, "", "(b) rulebook from the table", _median_ms(lambda: _rulebook(table), reps)))
     valid = float((table < N).float().mean())
-    print(f"{'':>9} {'':>6} {'':>8}  active neighbours per site: {valid * 27:.1f} of 27")
+    out.append(f"{'':>9} {'':>6} {'':>8}  active neighbours per site: {valid * 27:.1f} of 27")
 
 
-def _bench_layer(occ: float, vol: SparseVolume, table: torch.Tensor, cout: int, reps: int) -> None:
+def _bench_layer(out: list[str], occ: float, vol: SparseVolume, table: torch.Tensor, cout: int, reps: int) -> None:
     N, cin = vol.features.shape
     ch = f"{cin}>{cout}"
     rulebook = _rulebook(table)
@@ -121,13 +122,13 @@ def _bench_layer(occ: float, vol: SparseVolume, table: torch.Tensor, cout: int, 
             "sparse (b) per-tap pairs + index_add": lambda: _conv_pairs(x, rulebook, w, b),
         }
         for what, fn in variants.items():
-            _row(occ, N, ch, f"fwd {what}", _median_ms(fn, reps))
+            out.append(_row(occ, N, ch, f"fwd {what}", _median_ms(fn, reps)))
         dense = vol.to_dense()[None]
-        _row(occ, N, ch, "fwd dense Conv3d", _median_ms(lambda: conv(dense), max(1, reps // 2)))
+        out.append(_row(occ, N, ch, "fwd dense Conv3d", _median_ms(lambda: conv(dense), max(1, reps // 2))))
         conv_cl = copy.deepcopy(conv).to(memory_format=torch.channels_last_3d)  # type: ignore[call-overload]
         dense_cl = dense.contiguous(memory_format=torch.channels_last_3d)
         ms = _median_ms(lambda: conv_cl(dense_cl), max(1, reps // 2))
-        _row(occ, N, ch, "fwd dense Conv3d channels_last_3d", ms)
+        out.append(_row(occ, N, ch, "fwd dense Conv3d channels_last_3d", ms))
     grad = torch.randn((N, cout))
     xg = x.clone().requires_grad_()
     variants = {
@@ -140,26 +141,34 @@ def _bench_layer(occ: float, vol: SparseVolume, table: torch.Tensor, cout: int, 
         def step(fn=fn):
             fn().backward(grad)
 
-        _row(occ, N, ch, f"fwd+bwd {what}", _median_ms(step, reps))
+        out.append(_row(occ, N, ch, f"fwd+bwd {what}", _median_ms(step, reps)))
     dense_g = vol.to_dense()[None].requires_grad_()
     conv = nn.Conv3d(cin, cout, 3, padding=1)
-    _row(occ, N, ch, "fwd+bwd dense Conv3d", _median_ms(lambda: conv(dense_g).sum().backward(), 1))
+    out.append(_row(occ, N, ch, "fwd+bwd dense Conv3d", _median_ms(lambda: conv(dense_g).sum().backward(), 1)))
 
 
-def main(*, threads: int = 2, reps: int = 5) -> None:
-    """Print table-build and layer times: sparse formulations against dense Conv3d, 160x160x64, k = 3."""
+def sparse_table(*, threads: int = 2, reps: int = 5) -> str:
+    """Table-build and layer times: sparse formulations against dense Conv3d, 160x160x64, k = 3."""
     torch.set_num_threads(threads)
     shape = (160, 160, 64)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, volume {shape}, k=3, {reps} reps")
-    print(f"{'occupancy':>9} {'N':>6} {'Cin>Cout':>8}  {'what':<47} {'min ms':>8} {'med ms':>8}")
+    out = [
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, volume {shape}, k=3, {reps} reps",
+        f"{'occupancy':>9} {'N':>6} {'Cin>Cout':>8}  {'what':<47} {'min ms':>8} {'med ms':>8}",
+    ]
     for occ in (0.02, 0.05):
         coords = clustered_coords(shape, occ)
-        _bench_tables(occ, coords, shape, reps)
+        _bench_tables(out, occ, coords, shape, reps)
         table = neighbour_table(coords, shape, 3)
         for cin, cout in ((15, 32), (32, 32)):
             features = torch.rand((len(coords), cin)) * 0.85 + 0.15  # like thresholded heatmap means
-            _bench_layer(occ, SparseVolume(coords=coords, features=features, shape=shape), table, cout, reps)
+            _bench_layer(out, occ, SparseVolume(coords=coords, features=features, shape=shape), table, cout, reps)
+    return "\n".join(out)
 
 
-if __name__ == "__main__":
-    main()
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--reps", type=int, default=5)
+
+
+def run(args: argparse.Namespace) -> str:
+    return sparse_table(threads=args.threads, reps=args.reps)

@@ -1,14 +1,14 @@
 """Synthetic training data for the 3D networks: poses, camera rigs, and heatmaps of corrupted projections.
 
 - ``bodies``: a forward-kinematics pose sampler with activity priors (``sample_poses``).
-- ``rigs``: the real rigs at hand and random ones (``real_rigs``, ``random_rig``, ``floor_space``).
+- ``cameras``: the real rigs at hand and random ones (``real_rigs``, ``random_rig``, ``floor_space``).
 - ``corruption``: how detections fail (``Corruption``).
 - ``scenes``: people placed, projected, detected and rendered (``make_scene`` -> ``Scene``).
 """
 
 from .bodies import ACTIVITIES, sample_poses
+from .cameras import RigArrays, floor_space, panoptic_to_z_up, random_rig, real_rigs, real_space
 from .corruption import CorruptedDetections, Corruption, corrupt, hidden_joints, self_hidden_joints
-from .rigs import RigArrays, floor_space, panoptic_to_z_up, random_rig, real_rigs, real_space
 from .scenes import Placement, Scene, default_floor_z, make_scene, place_people
 
 __all__ = [

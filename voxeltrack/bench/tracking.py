@@ -16,12 +16,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from .appearance import sample_features
-from .metrics import TrackingScores, tracking_scores
-from .occlusion import occlusion
-from .sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
-from .skeleton import ROOT
-from .tracking import Tracker, TrackerConfig
+from ..appearance import sample_features
+from ..metrics import TrackingScores, tracking_scores
+from ..occlusion import occlusion
+from ..skeleton import ROOT
+from ..tracking import Tracker, TrackerConfig
+from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
 ROWS: dict[str, TrackerConfig] = {
     "3D poses": TrackerConfig(use_appearance=False, use_occlusion=False, use_location=True),
@@ -133,22 +133,19 @@ def format_table(table: list[AblationRow]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Tracking ablation (the paper's Table 5) on synthetic sequences")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sequences", type=int, default=1, help="number of sequences (seeds seed, seed+1, ...)")
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--frames", type=int, default=500)
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> str:
     config = SequenceConfig(num_people=args.people, num_frames=args.frames)
     torch.set_num_threads(1)  # the per-frame work is tiny; threads only add overhead
     table = run_ablation(args.seed, num_sequences=args.sequences, sequence=config)
-    print(
+    header = (
         f"{args.sequences} sequence(s) x {args.frames} frames at {config.fps:g} fps, {args.people} people, "
         f"{config.num_cameras} cameras, seed {args.seed}"
     )
-    print(format_table(table))
-
-
-if __name__ == "__main__":
-    main()
+    return "\n".join([header, format_table(table)])

@@ -24,14 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from . import edits
-from .appearance import sample_features
-from .occlusion import occlusion
-from .review import KINDS, Flag, ReviewConfig, build_queue, link_risks, space_bounds
-from .sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
-from .skeleton import BONES, FLIP, ROOT
-from .tracking import Tracker, TrackerConfig
-from .tracks import FrameTracks, Tracks
+from .. import edits
+from ..appearance import sample_features
+from ..occlusion import occlusion
+from ..review import KINDS, Flag, ReviewConfig, build_queue, link_risks, space_bounds
+from ..skeleton import BONES, FLIP, ROOT
+from ..tracking import Tracker, TrackerConfig
+from ..tracks import FrameTracks, Tracks
+from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
 WINDOW = 5  # frames: how near an error a flag must be to count
 INJECTED = ("identity", "fragment", "ghost", "glitch")
@@ -191,7 +191,7 @@ SETUPS = {
 }
 
 
-def run(
+def recall_table(
     *, sequences: int = 3, frames: int = 1500, people: int = 10, seed: int = 0, config: ReviewConfig | None = None
 ) -> str:
     config = config or ReviewConfig()
@@ -320,9 +320,9 @@ def session_report(session: str) -> str:
     synthetic demo session has both)."""
     from pathlib import Path
 
-    from .io.results import open_results
-    from .io.reviews import results_queue
-    from .tracks import read_tracks
+    from ..io.results import open_results
+    from ..io.reviews import results_queue
+    from ..tracks import read_tracks
 
     folder = Path(session)
     truth = read_tracks(folder / "ground_truth.json")
@@ -352,24 +352,19 @@ def session_report(session: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Review queue: recall of injected errors, flags per minute")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=1500)
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sweep", action="store_true", help="instead: identity findings against swap_margin_mm")
     parser.add_argument("--session", help="instead: the queue against a run's own mistakes (needs ground_truth.json)")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> str:
     if args.session:
-        print(session_report(args.session))
-        return
+        return session_report(args.session)
     torch.set_num_threads(1)
     if args.sweep:
-        print(sweep(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed))
-        return
-    print(run(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed))
-
-
-if __name__ == "__main__":
-    main()
+        return sweep(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed)
+    return recall_table(sequences=args.sequences, frames=args.frames, people=args.people, seed=args.seed)

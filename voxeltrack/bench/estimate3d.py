@@ -7,6 +7,7 @@ the VoxelPose Panoptic protocol (``metrics.ap_mpjpe``) over people whose root at
 
 from __future__ import annotations
 
+import argparse
 import resource
 import time
 from collections.abc import Sequence
@@ -17,15 +18,15 @@ from typing import Literal
 import numpy as np
 import torch
 
-from .camera import Camera, project_rig, triangulate
-from .estimate import EstimatorConfig, PoseEstimator, apply_root_rule
-from .io.detections import ungrouped
-from .jen import JEN
-from .metrics import ap_mpjpe, paper15_to_shelf14, pcp3d
-from .skeleton import ROOT
-from .synthetic import Corruption, Scene, floor_space, make_scene, random_rig, sample_poses
-from .train import load_weights, resolution_jen_path
-from .volume import Space
+from ..camera import Camera, project_rig, triangulate
+from ..checkpoint import load_weights, resolution_jen_path
+from ..estimate import EstimatorConfig, PoseEstimator, apply_root_rule
+from ..io.detections import ungrouped
+from ..jen import JEN
+from ..metrics import ap_mpjpe, paper15_to_shelf14, pcp3d
+from ..skeleton import ROOT
+from ..training.synthetic import Corruption, Scene, floor_space, make_scene, random_rig, sample_poses
+from ..volume import Space
 
 # Seeds far from training's (0 and up): a held-out stream of rigs and scenes.
 EVAL_SEED = 1_000_003
@@ -166,7 +167,7 @@ def table(rows: list[tuple[str, EvalResult]]) -> str:
     return "\n".join(lines)
 
 
-def run(
+def stage_table(
     estimator: PoseEstimator,
     *,
     num_frames: int = 30,
@@ -255,10 +256,10 @@ def court_ratio(estimator: PoseEstimator, room: EvalSet, court: EvalSet, *, roun
 def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int = 20) -> str:
     """Accuracy on the real rigs the weights were trained on and on real rigs held out of training, with the
     same held-out scene seed: does the model carry over to a rig it has not seen?"""
-    from .realdata import pizza_demo_session
-    from .rig import fit_space
-    from .synthetic import real_rigs, real_space
-    from .training_run import TRAIN_RIGS
+    from ..coverage import fit_space
+    from ..training.default_run import TRAIN_RIGS
+    from ..training.synthetic import real_rigs, real_space
+    from .real import pizza_demo_session
 
     rows: list[tuple[str, EvalResult]] = []
     for name, cams in real_rigs(data_dir.parent).items():
@@ -272,7 +273,7 @@ def generalisation(estimator: PoseEstimator, data_dir: Path, *, num_frames: int 
     if (data_dir / "pizza_demo").is_dir():
         import tempfile
 
-        from .io.calibration import load_calibration
+        from ..io.calibration import load_calibration
 
         with tempfile.TemporaryDirectory() as tmp:
             folder = pizza_demo_session(data_dir, Path(tmp) / "pizza")
@@ -299,3 +300,28 @@ def time_only(estimator: PoseEstimator, data: EvalSet, repeats: int = 3) -> dict
             estimator.estimate(rig, h, views=frame_views)
             out.setdefault("total", []).append((time.perf_counter() - t) * 1000)
     return {k: float(np.median(v)) for k, v in out.items()}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=30, help="held-out frames (the dev sets take at most 20)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--weights", type=Path, default=None, help="3D model weights (default: the shipped ones)")
+    parser.add_argument("--devsets", action="store_true", help="only the development sets' table")
+    parser.add_argument("--shared", type=Path, default=None, help="the shared data folder (default: ../shared)")
+
+
+def run(args: argparse.Namespace) -> str:
+    """The stage table and, where ../shared has the real rigs, the generalisation table; then the dev sets."""
+    from ..paths import default_shared
+    from . import devsets
+
+    estimator = PoseEstimator(*load_weights(args.weights)[:2])
+    parts = []
+    if not args.devsets:
+        parts += [stage_table(estimator, num_frames=args.frames, threads=args.threads), ""]
+        data = default_shared() / "data"
+        if data.is_dir():
+            parts += [generalisation(estimator, data, num_frames=max(5, args.frames // 2)), ""]
+    shared = args.shared or default_shared()
+    parts.append(devsets.devsets_table(estimator, shared if shared.is_dir() else None, num_frames=min(args.frames, 20)))
+    return "\n".join(parts)

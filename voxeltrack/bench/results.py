@@ -1,5 +1,5 @@
 """Benchmark of the results store: bytes per frame, write and one-frame read times, against one .npz per
-frame holding the same arrays (``python -m voxeltrack.bench_results``)."""
+frame holding the same arrays (``python -m voxeltrack.bench.results``)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import look_at
-from .io.results import FrameRecord, ResultsWriter, RunMeta, _encode, open_results
-from .poses import Poses3D
-from .volume import Space
+from ..camera import look_at
+from ..io.results import FrameRecord, ResultsWriter, RunMeta, _encode, open_results
+from ..poses import Poses3D
+from ..volume import Space
 
 
 def _meta(views: int) -> RunMeta:
@@ -71,7 +71,7 @@ def _ms(times: list[float]) -> str:
     return f"{1e3 * statistics.median(times):7.3f} {1e3 * p95:7.3f}"
 
 
-def run(*, frames: int = 100, voxels: int = 50_000, people: int = 10, views: int = 5) -> None:
+def store_table(*, frames: int = 100, voxels: int = 50_000, people: int = 10, views: int = 5) -> str:
     records = [_record(f, voxels=voxels, people=people, views=views) for f in range(frames)]
     order = np.random.default_rng(0).permutation(frames).tolist()
     with tempfile.TemporaryDirectory() as tmp:
@@ -111,22 +111,22 @@ def run(*, frames: int = 100, voxels: int = 50_000, people: int = 10, views: int
             _encode(r)
             encode.append(time.perf_counter() - t)
 
-    print(f"{frames} frames of {voxels} active voxels, {people} people, {views} views (warm page cache)")
-    print(f"{'store':<28} {'bytes/frame':>11} {'write ms/frame':>14} {'read ms: median':>15} {'p95':>7}")
-    print(f"{'frames.bin + index (ours)':<28} {size:11.0f} {1e3 * write_s / frames:14.2f} {_ms(reads):>23}")
-    print(f"{'one .npz per frame':<28} {npz_size:11.0f} {1e3 * npz_write_s / frames:14.2f} {_ms(npz_reads):>23}")
-    print(f"encoding one record: {_ms(encode)} ms (median, p95); write time includes fsync at finish")
+    lines = [
+        f"{frames} frames of {voxels} active voxels, {people} people, {views} views (warm page cache)",
+        f"{'store':<28} {'bytes/frame':>11} {'write ms/frame':>14} {'read ms: median':>15} {'p95':>7}",
+        f"{'frames.bin + index (ours)':<28} {size:11.0f} {1e3 * write_s / frames:14.2f} {_ms(reads):>23}",
+        f"{'one .npz per frame':<28} {npz_size:11.0f} {1e3 * npz_write_s / frames:14.2f} {_ms(npz_reads):>23}",
+        f"encoding one record: {_ms(encode)} ms (median, p95); write time includes fsync at finish",
+    ]
+    return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--voxels", type=int, default=50_000)
     parser.add_argument("--people", type=int, default=10)
     parser.add_argument("--views", type=int, default=5)
-    args = parser.parse_args(argv)
-    run(frames=args.frames, voxels=args.voxels, people=args.people, views=args.views)
 
 
-if __name__ == "__main__":
-    main()
+def run(args: argparse.Namespace) -> str:
+    return store_table(frames=args.frames, voxels=args.voxels, people=args.people, views=args.views)
