@@ -29,7 +29,7 @@ from .security import Guard, GuardMiddleware
 from .settings import Settings
 from .workspace import Workspace
 
-STATIC = Path(__file__).resolve().parents[1] / "static"
+STATIC = Path(__file__).resolve().parent / "static"  # package data: the wheel ships the page
 log = logging.getLogger("voxeltrack.app")
 
 

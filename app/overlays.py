@@ -1,7 +1,7 @@
 """Colours of identities and the per-view occlusion overlay, shared by the 3D scene and the view strip.
 
 A track's colour depends on its id alone (golden-angle hues), so a person keeps its colour across frames,
-clients and the web page (static/app.js computes the same colours). The overlay paints each person's visible
+clients and the web page (app/static/app.js computes the same colours). The overlay paints each person's visible
 mask (``voxeltrack.occlusion.occlusion_masks``, rebuilt from the stored boxes and depths, so it agrees with
 the stored weights) in its track's colour over the view.
 """
