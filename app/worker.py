@@ -28,6 +28,7 @@ from .workspace import JOB_FILE, JOURNAL, RESULTS, public_message
 
 # At most this often (s) does progress reach the job file: progress may be reported per frame.
 _PROGRESS_EVERY_S = 0.2
+PIPELINE_RUNNER = "voxeltrack.pipeline:run_session"
 
 
 def load_runner(spec: str):
@@ -49,8 +50,15 @@ class _Stop:
         return self.signalled or self.orphaned
 
 
-def run(session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None = None) -> int:
+def run(
+    session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None = None, cache_dir: Path | None = None
+) -> int:
+    """``cache_dir``: where the pipeline's 2D front end finds its model (``voxeltrack.paths``; the worker's
+    program passes the cache its environment names, as ``voxeltrack run`` does)."""
+    from functools import partial
+
     from voxeltrack.io.session import load_session
+    from voxeltrack.pipeline import default_frontend
 
     job_path = session_dir / JOB_FILE
     job = read_job(job_path) or Job(state="queued", created=time.time())
@@ -77,8 +85,11 @@ def run(session_dir: Path, runner_spec: str, *, execution: ExecutorConfig | None
     try:
         runner = load_runner(runner_spec)
         session = load_session(session_dir)
-        # Only a run sent to a cluster passes ``execution``: stand-in runners need not know of it.
-        extra = {} if execution is None else {"execution": execution}
+        # Only a run sent to a cluster passes ``execution``, and only the pipeline gets the front end made from the
+        # cache: stand-in runners need not know of either.
+        extra: dict = {} if execution is None else {"execution": execution}
+        if runner_spec == PIPELINE_RUNNER:
+            extra["frontend_factory"] = partial(default_frontend, cache_dir=cache_dir)
         runner(session, out_dir, progress=progress, should_stop=stop, **extra)
         if stop():
             raise _Stopped
@@ -129,7 +140,7 @@ def _one_line(e: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.worker")
-    parser.add_argument("--runner", default="voxeltrack.pipeline:run_session")
+    parser.add_argument("--runner", default=PIPELINE_RUNNER)
     parser.add_argument("--scheduler", default=None, help="the Dask scheduler for the per-frame work")
     parser.add_argument("--chunk-frames", type=int, default=64)
     parser.add_argument("session", type=Path)
@@ -137,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     execution = None
     if args.scheduler:
         execution = ExecutorConfig(scheduler=args.scheduler, chunk_frames=args.chunk_frames)
-    return run(args.session.resolve(), args.runner, execution=execution)
+    from voxeltrack.paths import cache_dir
+
+    return run(args.session.resolve(), args.runner, execution=execution, cache_dir=cache_dir(os.environ))
 
 
 if __name__ == "__main__":
