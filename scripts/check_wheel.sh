@@ -37,6 +37,7 @@ for module in (voxeltrack, app):
 assert DEFAULT_WEIGHTS.is_file(), f"the wheel lacks the shipped weights ({DEFAULT_WEIGHTS})"
 write_synthetic_session(Path("sessions") / "small", num_frames=4, num_people=2, seed=3)
 PY
+"$work/venv/bin/voxeltrack-app" --help >/dev/null  # the app's own console script
 "$work/venv/bin/voxeltrack" run sessions/small >/dev/null 2>run.log || { cat run.log; exit 1; }
 test -s sessions/small/results/tracks.json
 
