@@ -25,3 +25,24 @@ def test_unknown_bench_names_the_choices():
 
     with pytest.raises(SystemExit, match="choose from 3d, real"):
         cli.main(["bench", "nosuch"])
+
+
+def test_bench_all_runs_every_bench_but_dask_at_its_own_defaults(monkeypatch, capsys):
+    import types
+
+    from voxeltrack import bench
+
+    def fake(name: str) -> types.SimpleNamespace:
+        return types.SimpleNamespace(
+            add_arguments=lambda parser: parser.add_argument("--frames", type=int, default=7),
+            run=lambda args: f"table of {name} at {args.frames} frames",
+        )
+
+    monkeypatch.setattr(bench, "bench_module", fake)
+    monkeypatch.setattr(sys, "argv", ["voxeltrack", "bench", "all"])
+    assert cli.main(["bench", "all"]) == 0
+    out = capsys.readouterr().out
+    assert [line for line in out.splitlines() if line] == [
+        f"table of {name} at 7 frames" for name, info in bench.BENCHES.items() if info.in_all
+    ]
+    assert "dask" not in out
