@@ -38,7 +38,7 @@ from .poses import Poses3D
 
 # How a track's distances to this frame's poses become costs in [0, 1]: divided by ``gate_mm`` (1 at the
 # one-frame gate and beyond), or by the track's largest distance to this frame's poses (the literal reading of
-# the paper's per-tracklet normalisation). Measured on the synthetic sequences (bench_tracking): "max" makes a
+# the paper's per-tracklet normalisation). Measured on the synthetic sequences (bench/tracking.py): "max" makes a
 # 400 mm error cost about as much as 40 mm when someone stands at the far wall, so next to appearance the
 # location hardly counts; dividing by each track's grown gate instead favours stale tracks.
 LOCATION_NORMS = ("gate", "max")

@@ -42,7 +42,7 @@ from ..training.synthetic import Corruption, Placement, Scene, make_scene, sampl
 from ..training.synthetic.cameras import RigArrays
 from ..volume import Space
 
-DEV_SEED = 2_000_003  # far from training's seeds and from bench3d's held-out stream
+DEV_SEED = 2_000_003  # far from training's seeds and from bench/estimate3d.py's held-out stream
 # Interaction: more reaching across, crouching and sitting than the training mix.
 INTERACTION = {
     "standing": 0.2,
@@ -292,7 +292,7 @@ def devsets_table(
 
 
 def room_line(estimator: PoseEstimator, *, num_frames: int = 20) -> str:
-    """Point 3's first target on bench3d's room set (default corruption): our MPJPE beside plain triangulation
+    """Point 3's first target on estimate3d.py's room set (default corruption): our MPJPE beside plain triangulation
     of the true joints at the set's keypoint noise alone."""
     from .estimate3d import evaluate, held_out_set, keypoint_noise_error
 

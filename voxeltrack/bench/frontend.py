@@ -1,7 +1,7 @@
 """Benchmark of the 2D front end: speed per view-frame, 2D consistency per input size, Re-ID separation.
 
-    python -m voxeltrack.bench.frontend [--data DIR] [--labels FILE] [--repeats N]
-                                        [--skip-speed | --speed-only | --stages-only]
+    voxeltrack bench frontend [--data DIR] [--labels FILE] [--repeats N]
+                              [--skip-speed | --speed-only | --stages-only]
 
 Data: the 20 Panoptic demo images (5 HD views x 4 frames; default ``../shared/data/panoptic_demo`` next to
 the repository) and the hand-checked identity labels committed with the tests

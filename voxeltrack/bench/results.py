@@ -1,5 +1,5 @@
 """Benchmark of the results store: bytes per frame, write and one-frame read times, against one .npz per
-frame holding the same arrays (``python -m voxeltrack.bench.results``)."""
+frame holding the same arrays (``voxeltrack bench results``)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Timings of synthetic training data: heatmap rendering, pose sampling, whole scenes
-(``python -m voxeltrack.bench.synthetic``).
+(``voxeltrack bench synthetic``).
 
 Prints wall and CPU time per call; on a shared machine the CPU time is the steadier number. Runs on one torch
 thread, as a data-loading worker would.

@@ -1,7 +1,7 @@
 """Appearance feature maps for re-identification, sampled at each person's projected root by the tracker.
 
 No person re-identification weights can be had offline, so three stand-ins were measured on hand-labelled
-Panoptic views (``bench_frontend.py``; numbers in docs/frontend2d.md):
+Panoptic views (``bench/frontend.py``; numbers in docs/frontend2d.md):
 
 - ``ColourAppearance`` (the default): per pixel, HSV colour histograms of two windows, one above the pixel
   (the torso, when the pixel is a root) and one below it (the thighs). Best separation, cheapest.
