@@ -4,6 +4,7 @@
 # .venv (a .pth line), so nothing is downloaded and torch stays the pinned CPU build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+unset PYTHONPATH  # the installed wheel, not a checkout, must be what runs
 work=$(mktemp -d)
 server=
 cleanup() {
