@@ -25,7 +25,11 @@ def test_missed_people_count_against_pcp3d():
     """A detector that finds nobody: every true pose scores all its limbs wrong, not NaN."""
     jen, arn, _ = load_weights()
     data = held_out_set(num_frames=1, corruption=Corruption.clean())
-    blind = replace(data, scenes=tuple(replace(s, heatmaps=torch.zeros_like(s.heatmaps)) for s in data.scenes))
+    # Nobody in the heatmaps and nobody in the detections: since the refinement seeds people JEN gave no root
+    # from the frame's detections, blank heatmaps alone no longer make a blind detector.
+    blind = replace(
+        data, scenes=tuple(replace(s, heatmaps=torch.zeros_like(s.heatmaps), detections=()) for s in data.scenes)
+    )
     result = evaluate(PoseEstimator(jen, arn), blind)
     assert result.pcp == 0.0 and result.recall_500 == 0.0
 
