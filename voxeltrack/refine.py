@@ -322,11 +322,13 @@ def _assign(
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
 # joints stay one person's: a child joint must sit a plausible bone length from its parent's (already decided)
-# position. Anchors (no parent) go by distance to the pose's own joint alone.
+# position. The anchor (the neck, no parent) goes by distance to the pose's own joint alone; the hips hang from the
+# neck and from each other, since in a close group ARN's hips sit between two people while its neck and shoulders
+# are its own (Shelf-rig sequences of people 0.4-0.65 m apart, ungrouped: hips as anchors took a neighbour's).
 _TREE: tuple[tuple[str, str | None], ...] = (
     ("neck", None),
-    ("l_hip", None),
-    ("r_hip", None),
+    ("l_hip", "neck"),
+    ("r_hip", "l_hip"),
     ("nose", "neck"),
     ("l_shoulder", "neck"),
     ("r_shoulder", "neck"),
@@ -339,8 +341,9 @@ _TREE: tuple[tuple[str, str | None], ...] = (
     ("l_ankle", "l_knee"),
     ("r_ankle", "r_knee"),
 )
-# The hips' bones in this tree run to the neck (the mid-hip is derived): the torso's range, widened by a hip.
-_TREE_RANGE_MM = {**_BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("neck", "r_hip"): (300.0, 850.0)}
+# The tree's hip bones (the mid-hip is derived): neck to left hip, the torso's range widened by a hip; left to
+# right hip, twice the mid-hip's range to a hip.
+_TREE_RANGE_MM = {**_BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", "r_hip"): (100.0, 440.0)}
 
 
 def _assign_joint_points(
