@@ -25,6 +25,7 @@ class BenchInfo:
 BENCHES: dict[str, BenchInfo] = {
     "3d": BenchInfo("estimate3d", "3D stage: held-out synthetic accuracy and time per stage, then the dev sets"),
     "real": BenchInfo("real", "the pipeline on the real demo frames of ../shared: overlays and reprojection"),
+    "groups": BenchInfo("groupseq", "close groups over time on the Shelf rig: estimation and tracking, as `run` does"),
     "tracking": BenchInfo("tracking", "tracking ablation (the paper's Table 5) on synthetic sequences"),
     "sparse": BenchInfo("sparse", "sparse convolution formulations against dense Conv3d"),
     "frontend": BenchInfo("frontend", "2D front end: speed per input size, consistency, Re-ID features"),

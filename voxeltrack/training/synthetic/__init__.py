@@ -9,7 +9,7 @@
 from .bodies import ACTIVITIES, sample_poses
 from .cameras import RigArrays, floor_space, panoptic_to_z_up, random_rig, real_rigs, real_space
 from .corruption import CorruptedDetections, Corruption, corrupt, hidden_joints, self_hidden_joints
-from .scenes import Placement, Scene, default_floor_z, make_scene, place_people
+from .scenes import Placement, Scene, default_floor_z, frame_detections, make_scene, place_people
 
 __all__ = [
     "ACTIVITIES",
@@ -21,6 +21,7 @@ __all__ = [
     "corrupt",
     "default_floor_z",
     "floor_space",
+    "frame_detections",
     "hidden_joints",
     "make_scene",
     "panoptic_to_z_up",

@@ -214,7 +214,7 @@ def make_scene(
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
     # A child stream orders the rows, leaving the scene's own draws (and the older sets' numbers) as they were.
-    views, row_person = _frame_detections(rng.spawn(1)[0], kp, detections.false_blobs, V)
+    views, row_person = frame_detections(rng.spawn(1)[0], kp, detections.false_blobs, V)
     if render == "detections":
         common = (int(own[:, 0].max()), int(own[:, 1].max()))
         return Scene(
@@ -264,7 +264,7 @@ def make_scene(
     )
 
 
-def _frame_detections(
+def frame_detections(
     rng: np.random.Generator, keypoints: np.ndarray, false_blobs: np.ndarray, num_views: int
 ) -> tuple[tuple[FrameDetections, ...], tuple[np.ndarray, ...]]:
     """Per view: a row for every person with a scored joint, in a random order, and the false blobs as

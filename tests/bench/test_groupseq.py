@@ -1,0 +1,30 @@
+"""Close groups over time: the sequences meet as they should, and the table prints what the run scored."""
+
+import numpy as np
+
+from voxeltrack.bench.devsets import shelf_cameras
+from voxeltrack.bench.groupseq import evaluate, group_sequence, table
+
+
+def test_people_meet_within_a_metre_and_every_frame_has_detections():
+    cams = shelf_cameras(None)
+    assert cams is not None  # the committed fixture
+    seq = group_sequence(cams, grouped=True, seed=0, num_frames=60)
+    T, N = seq.truth.shape[:2]
+    assert (T, N) == (60, 4)
+    roots = seq.truth[:, :, 2, :2]
+    gaps = np.linalg.norm(roots[:, :, None] - roots[:, None], axis=-1) + np.eye(N) * 1e9
+    assert gaps.min() < 1000.0  # somebody stands next to somebody
+    assert np.all(np.abs(roots - seq.space.center[:2]) < seq.space.size[:2] / 2)  # everyone inside the space
+    assert all(len(d.frames) == T for d in seq.views)
+    loose = group_sequence(cams, grouped=False, seed=0, num_frames=2)
+    assert all(len(f.people) == 0 and sum(map(len, f.candidates)) > 0 for d in loose.views for f in d.frames.values())
+
+
+def test_a_short_sequence_is_tracked_and_the_table_prints_its_scores():
+    seq = group_sequence(shelf_cameras(None), grouped=True, seed=0, num_frames=8)
+    result = evaluate(seq)
+    assert result.failures.misses < 0.25 and result.failures.ghosts < 0.25
+    assert result.num_ids >= 3 and result.tracking.num_objects > 0
+    line = table([(seq.name, "grouped", result)]).splitlines()[2]
+    assert f"{100 * result.tracking.mota:.1f}" in line.split() and f"{100 * result.pcp:.1f}" in line.split()

@@ -1,0 +1,185 @@
+"""Close groups over time: the whole method, estimation and tracking, on sequences that look like a Shelf capture
+(``voxeltrack bench groups``).
+
+The single-frame development sets (``devsets.py``) score the 3D stage; a Shelf capture is judged on tracks as
+well (per-joint MOTA, IDF1, ID switches), and its failures are stretches where people stand within a metre of
+each other. Each sequence here: the Shelf rig and the space the pipeline fits to it, four people walking and
+meeting (``training.sequences``: at a waypoint most go and stand next to someone, 0.4-0.7 m apart), bodies
+weighted towards interaction, realistic detector failures in image pixels (``Corruption.realistic``), the
+detections grouped into people or ungrouped (the paper's bottom-up input). Every frame goes through what
+``voxeltrack run`` does with a detections session (``pipeline.detection_heatmaps``, ``estimate_frame``,
+``track_frame``, default settings). Everyone is in the space for the whole sequence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..coverage import fit_space
+from ..failures import FailureScores, failure_scores, pcp_all
+from ..io.detections import Detections, FrameDetections, ungrouped
+from ..metrics import TrackingScores, tracking_scores
+from ..paths import default_shared
+from ..pipeline import PipelineConfig, detection_heatmaps, estimate_frame, load_estimator, track_frame
+from ..tracking import Tracker
+from ..training.sequences import SequenceConfig, make_sequence
+from ..training.synthetic import Corruption, corrupt, frame_detections, sample_poses
+from ..training.synthetic.cameras import RigArrays
+from ..volume import Space
+from .devsets import DEV_SEED, INTERACTION, shelf_cameras
+
+
+@dataclass(frozen=True)
+class GroupSequence:
+    """World mm; ``truth`` (T, N, J, 3) every person in every frame; ``views[v]`` camera v's detections."""
+
+    name: str
+    cameras: tuple[Camera, ...]
+    space: Space
+    truth: np.ndarray
+    views: tuple[Detections, ...]
+
+
+def group_sequence(
+    cameras: list[Camera], *, grouped: bool, seed: int, num_frames: int = 150, num_people: int = 4
+) -> GroupSequence:
+    """A sequence of ``num_people`` walking and meeting in the middle 3.5 m of the space fitted to ``cameras``,
+    at 25 fps (``training.sequences`` walks with most waypoints a meeting, nobody leaving)."""
+    space = fit_space(cameras)[0]
+    config = SequenceConfig(
+        num_people=num_people,
+        num_frames=num_frames,
+        space_mm=3500.0,
+        meet_probability=0.8,
+        meet_seconds=(2.0, 5.0),
+        exit_probability=0.0,
+        speed_mm_s=(500.0, 1000.0),
+    )
+    walks = make_sequence(config, seed=DEV_SEED + seed)
+    rng = np.random.default_rng(DEV_SEED + seed)
+    bodies = sample_poses(rng, num_people, activities=INTERACTION)  # one body per person, kept all along
+    truth = _place(bodies, walks.positions, space.center)
+    rig = RigArrays.of(cameras)
+    V = len(cameras)
+    frames: list[dict[int, FrameDetections]] = [{} for _ in cameras]
+    for t in range(num_frames):
+        points = truth[t].reshape(-1, 3)
+        pixels, depth, in_view = rig.project(points)
+        shape = (V, num_people, -1)
+        det = corrupt(
+            rng,
+            Corruption.realistic(),
+            pixels.reshape(*shape, 2),
+            depth.reshape(shape),
+            in_view.reshape(shape),
+            image_sizes=rig.image_size,
+            heatmap_scale=np.full((V, 2), 4.0),
+        )
+        views, _ = frame_detections(rng, det.keypoints, det.false_blobs, V)
+        for v in range(V):
+            frames[v][t] = views[v] if grouped else ungrouped(views[v])
+    detections = tuple(Detections(c.name, c.image_size, frames[v]) for v, c in enumerate(cameras))
+    name = f"shelf rig, {num_people} people meeting, seed {seed}"
+    return GroupSequence(name, tuple(cameras), space, truth, detections)
+
+
+def _place(bodies: np.ndarray, walks: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Root-centred bodies (N, J, 3) at the walks' roots and headings (T, N, J, 3 of template poses), the
+    walks' floor centred on ``center``."""
+    heading = walks[:, :, 9, :2] - walks[:, :, 3, :2]  # right shoulder - left shoulder
+    body_heading = np.arctan2(bodies[:, 9, 1] - bodies[:, 3, 1], bodies[:, 9, 0] - bodies[:, 3, 0])
+    rot = np.arctan2(heading[..., 1], heading[..., 0]) - body_heading[None]  # (T, N)
+    c, s = np.cos(rot)[..., None], np.sin(rot)[..., None]
+    b = bodies[None]
+    root = walks[:, :, 2:3, :2]  # mid-hip
+    x = c * b[..., 0] - s * b[..., 1] + root[..., 0] + center[0]
+    y = s * b[..., 0] + c * b[..., 1] + root[..., 1] + center[1]
+    return np.stack([x, y, np.broadcast_to(b[..., 2], x.shape)], axis=-1)
+
+
+@dataclass(frozen=True)
+class GroupResult:
+    failures: FailureScores
+    pcp: float
+    tracking: TrackingScores
+    num_ids: int
+    ms: float  # mean per frame, estimation and tracking
+
+
+def evaluate(sequence: GroupSequence, config: PipelineConfig | None = None) -> GroupResult:
+    """The sequence through the method as ``voxeltrack run`` runs it, scored against the truth."""
+    cfg = config or PipelineConfig()
+    estimator = load_estimator(cfg)
+    by_name = {d.camera: d for d in sequence.views}
+    T = len(sequence.truth)
+    tracker = Tracker(cfg.tracker)
+    predicted, ids, elapsed = [], [], 0.0
+    rig = None
+    for item in detection_heatmaps(sequence.cameras, by_name, range(T)):
+        if rig is None:
+            rig = estimator.rig(sequence.cameras, sequence.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
+        start = time.perf_counter()
+        record = track_frame(tracker, estimate_frame(estimator, rig, item, cfg), cfg)
+        elapsed += time.perf_counter() - start
+        predicted.append(record.poses.joints)
+        ids.append(record.track_ids)
+    truth = list(sequence.truth)
+    true_ids = [np.arange(1, len(g) + 1) for g in truth]
+    return GroupResult(
+        failures=failure_scores(predicted, truth),
+        pcp=pcp_all(predicted, truth),
+        tracking=tracking_scores(true_ids, truth, ids, predicted),
+        num_ids=len({int(i) for frame in ids for i in frame}),
+        ms=1000.0 * elapsed / max(T, 1),
+    )
+
+
+def table(rows: list[tuple[str, str, GroupResult]]) -> str:
+    head = (
+        f"{'sequence':36s} {'input':9s} {'med':>5s} {'p90':>6s} {'>100':>5s} {'conf':>5s} {'dup':>5s} {'ghost':>5s} "
+        f"{'miss':>5s} {'PCP3D':>5s} {'MOTA':>5s} {'IDF1':>5s} {'IDsw':>5s} {'ids':>4s} {'ms':>6s}"
+    )
+    lines = [head, "-" * len(head)]
+    for name, grouping, r in rows:
+        f, t = r.failures, r.tracking
+        lines.append(
+            f"{name:36s} {grouping:9s} {f.median:5.1f} {f.p90:6.1f} {100 * f.over_100:5.1f} {100 * f.confusion:5.1f} "
+            f"{100 * f.duplicates:5.1f} {100 * f.ghosts:5.1f} {100 * f.misses:5.1f} {100 * r.pcp:5.1f} "
+            f"{100 * t.mota:5.1f} {100 * t.idf1:5.1f} {t.id_switches:5d} {r.num_ids:4d} {r.ms:6.1f}"
+        )
+    lines.append(
+        "med(ian), p90: mm over matched joints; >100: % of matched joints over 100 mm; conf: % nearer another "
+        "person's same joint; dup / ghost / miss: % of true poses; PCP3D: every true pose an actor; MOTA, IDF1: "
+        "per-joint CLEAR MOT at 150 mm, averaged over joints; IDsw: summed over joints; ids: track ids used "
+        "(the truth has one per person); ms: mean per frame, estimation and tracking"
+    )
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", type=int, default=2, help="sequences per input (seeds 0, 1, ...)")
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--shared", type=Path, default=None, help="the shared folder (default: ../shared)")
+    parser.add_argument("--threads", type=int, default=2)
+
+
+def run(args: argparse.Namespace) -> str:
+    torch.set_num_threads(args.threads)
+    shared = args.shared or default_shared()
+    cameras = shelf_cameras(shared if shared.is_dir() else None)
+    if cameras is None:
+        return "no Shelf calibration at hand"
+    config = PipelineConfig(threads=args.threads)
+    rows = []
+    for seed in range(args.seeds):
+        for grouping in ("grouped", "ungrouped"):
+            seq = group_sequence(cameras, grouped=grouping == "grouped", seed=seed, num_frames=args.frames)
+            rows.append((seq.name, grouping, evaluate(seq, config)))
+    return table(rows)
