@@ -1,10 +1,16 @@
+from pathlib import Path
+
 import cv2
 import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from voxeltrack.camera import Camera, look_at, normalized_pixels, project, to_heatmap_pixels, visible
+
+FIXTURES = Path(__file__).parent / "fixtures"
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
 
 
 def _camera(dist=(0.0, 0.0, 0.0, 0.0, 0.0)) -> Camera:
@@ -126,3 +132,59 @@ def test_triangulate_recovers_points_from_distorted_views_and_needs_two():
     out = triangulate(cams, pixels.numpy(), used)
     assert np.isnan(out[0]).all()
     assert np.abs(out[1:] - points[1:]).max() < 1e-3
+
+
+def _real_distorted_rigs() -> dict[str, list[Camera]]:
+    from voxeltrack.io.calibration import load_calibration
+
+    rigs = {"pose2sim": list(load_calibration(FIXTURES / "pose2sim_multiperson_calib.qca.txt").cameras)}
+    panoptic = SHARED / "data" / "panoptic_demo" / "camera_parameters.json"
+    if panoptic.is_file():  # strong barrel distortion (k1 about -0.3)
+        rigs["panoptic"] = list(load_calibration(panoptic).cameras)
+    return rigs
+
+
+@pytest.mark.parametrize("name", ["pose2sim", "panoptic"])
+def test_numpy_and_torch_projections_agree_with_opencv_on_real_calibrations(name):
+    from voxeltrack.camera import project_rig, project_views
+
+    rigs = _real_distorted_rigs()
+    if name not in rigs:
+        pytest.skip("shared data not present")
+    cams = [*rigs[name], _camera()]  # and a view without distortion: a mixed rig
+    assert all(c.dist.any() for c in cams[:-1])
+    centre = np.mean([c.center for c in cams], axis=0)
+    rng = np.random.default_rng(3)
+    points = centre + rng.uniform(-4000, 4000, (3000, 3))
+    pixels_np, depth_np, in_fov = project_views(cams, points)
+    pixels_rig, depth_rig, seen = project_rig(cams, torch.from_numpy(points))
+    for v, cam in enumerate(cams):
+        pixels, depth = project(cam, torch.from_numpy(points))
+        ok = seen[v].numpy()
+        assert ok.sum() > 50
+        np.testing.assert_allclose(pixels_np[v][ok], pixels.numpy()[ok], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(pixels_rig[v].numpy()[ok], pixels.numpy()[ok], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(depth_np[v], depth.numpy(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(depth_rig[v].numpy(), depth.numpy(), rtol=0, atol=1e-9)
+        assert np.array_equal(ok, in_fov[v] & (depth_np[v] > 1.0) & _inside(pixels_np[v], cam.image_size))
+        opencv, _ = cv2.projectPoints(points[ok], cam.R, cam.t, cam.K, cam.dist)  # R itself: no Rodrigues round trip
+        np.testing.assert_allclose(pixels_np[v][ok], opencv[:, 0], rtol=0, atol=1e-6)
+
+
+def _inside(pixels: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    return np.all((pixels >= -0.5) & (pixels <= np.array(image_size) - 0.5), axis=-1)
+
+
+def test_distort_is_the_same_polynomial_for_numpy_and_torch():
+    from voxeltrack.camera import distort
+
+    dist = [-0.29, 0.18, -2.5e-4, 2.2e-4, -0.046]
+    xy = np.random.default_rng(4).uniform(-3.0, 3.0, (2, 1000))  # past the trusted radius too
+    xd_np, yd_np = distort(xy[0], xy[1], dist)
+    xd_t, yd_t = distort(torch.from_numpy(xy[0]), torch.from_numpy(xy[1]), dist)
+    assert np.array_equal(xd_np, xd_t.numpy()) and np.array_equal(yd_np, yd_t.numpy())
+    inner = np.all(np.abs(xy) < 2.5, axis=0)
+    opencv = cv2.projectPoints(
+        np.stack([xy[0], xy[1], np.ones(1000)], axis=1)[inner], np.zeros(3), np.zeros(3), np.eye(3), np.array(dist)
+    )[0][:, 0]
+    np.testing.assert_allclose(np.stack([xd_np, yd_np], axis=1)[inner], opencv, rtol=0, atol=1e-9)

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from voxeltrack.camera import Camera, look_at, project
-from voxeltrack.occlusion import occlusion, occlusion_masks, project_views
+from voxeltrack.camera import Camera, look_at
+from voxeltrack.occlusion import occlusion, occlusion_masks
 from voxeltrack.poses import Poses3D
 from voxeltrack.training.sequences import template_pose
 
@@ -22,17 +21,6 @@ def _camera() -> Camera:
 def _poses(*centres: tuple[float, float]) -> Poses3D:
     joints = np.stack([template_pose() + np.array([x, y, 0.0]) for x, y in centres])
     return Poses3D(joints=joints, scores=np.ones(len(centres)))
-
-
-def testproject_views_matches_camera_project():
-    K = np.array([[900.0, 0.0, 500.0], [0.0, 880.0, 390.0], [0.0, 0.0, 1.0]])
-    distorted = Camera("d", K=K, R=_camera().R, t=_camera().t, image_size=SIZE, dist=[-0.2, 0.05, 1e-3, -2e-3, 0.01])
-    points = np.random.default_rng(0).normal(size=(50, 3)) * 800 + np.array([4000.0, 0.0, 1000.0])
-    pixels, depth, _ = project_views([_camera(), distorted], points)
-    for v, cam in enumerate([_camera(), distorted]):
-        expected, expected_depth = project(cam, torch.from_numpy(points))
-        np.testing.assert_allclose(pixels[v], expected.numpy(), atol=1e-6)
-        np.testing.assert_allclose(depth[v], expected_depth.numpy(), atol=1e-9)
 
 
 def test_lone_person_has_full_weight_and_depth_at_mean_joint_depth():

@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from voxeltrack.camera import look_at
+from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
-from voxeltrack.occlusion import project_views
 from voxeltrack.refine import RefineConfig, refine
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses

@@ -14,8 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .camera import Camera, normalized_pixels
-from .occlusion import project_views
+from .camera import Camera, normalized_pixels, project_views
 
 # A fused feature shorter than this (before normalisation) carries no direction worth comparing.
 _MIN_NORM = 1e-8
@@ -40,8 +39,8 @@ def sample_features(
     P, V, d = roots.shape[0], len(cameras), feature_maps.shape[1]
     if P == 0:
         return np.zeros((0, V, d), dtype=np.float32)
-    # camera.project's model in numpy for all views at once (occlusion.project_views, tested equal to it):
-    # torch's per-call overhead would make projection alone cost more than the rest of tracking.
+    # camera.project's model in numpy for all views at once: torch's per-call overhead would make projection
+    # alone cost more than the rest of tracking.
     pixels, depth, in_fov = project_views(cameras, roots)  # (V, P, 2), (V, P), (V, P)
     size = np.array([c.image_size for c in cameras], dtype=np.float64)[:, None]  # (V, 1, 2) (W, H)
     inside = np.all((pixels >= -0.5) & (pixels <= size - 0.5), axis=-1)

@@ -17,8 +17,9 @@ Conventions, written once for the whole project:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -79,6 +80,70 @@ class Camera:
         return replace(self, K=K, image_size=(int(new_size[0]), int(new_size[1])))
 
 
+@dataclass(frozen=True)
+class StackedCameras:
+    """V cameras' parameters stacked, for projecting many points in every view at once (``project_views``,
+    ``project_rig``). Units and frames as ``Camera``'s."""
+
+    R: np.ndarray  # (V, 3, 3) world -> camera
+    t: np.ndarray  # (V, 3) mm
+    K: np.ndarray  # (V, 3, 3)
+    dist: np.ndarray  # (V, 5) k1 k2 p1 p2 k3
+    image_size: np.ndarray  # (V, 2) W, H as float64
+
+    @classmethod
+    def of(cls, cameras: Sequence[Camera]) -> StackedCameras:
+        return cls(
+            R=np.stack([c.R for c in cameras]),
+            t=np.stack([c.t for c in cameras]),
+            K=np.stack([c.K for c in cameras]),
+            dist=np.stack([c.dist for c in cameras]),
+            image_size=np.array([c.image_size for c in cameras], dtype=np.float64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.R)
+
+
+# numpy arrays or torch tensors: the lens model below is written once for both.
+Array = TypeVar("Array", np.ndarray, torch.Tensor)
+
+
+def distort(
+    x: Array, y: Array, dist: Sequence, *, limit: float | Array = _MAX_NORMALISED_RADIUS
+) -> tuple[Array, Array]:
+    """OpenCV's lens distortion of normalised camera coordinates (x = X / Z, y = Y / Z), numpy or torch.
+
+    ``dist`` is (k1, k2, p1, p2, k3), each a number or an array broadcasting against ``x`` (a (V, 1) column per
+    view, say). Coordinates are clamped to ``limit`` first (see ``_MAX_NORMALISED_RADIUS``); a per-view limit
+    broadcasts the same way, and an infinite one leaves a view unclamped.
+    """
+    # torch's stubs take a number or a tensor for the bounds, not the union; both work.
+    x = x.clip(-limit, limit)  # type: ignore[arg-type]
+    y = y.clip(-limit, limit)  # type: ignore[arg-type]
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return xd, yd
+
+
+def fold_radius(dist: np.ndarray) -> float:
+    """Undistorted normalised radius at which ``r * radial(r)`` stops growing (inf when it never does within
+    the trusted radius) for coefficients ``dist`` (5,).
+
+    Barrel distortion (k1 < 0) eventually maps points far outside the field of view back into the image; where
+    that must not count as seeing them (synthetic detections), test the radius against this.
+    """
+    k1, k2, _, _, k3 = dist
+    r = np.linspace(0.0, _MAX_NORMALISED_RADIUS * np.sqrt(2), 2000)
+    r2 = r * r
+    slope = 1 + 3 * k1 * r2 + 5 * k2 * r2 * r2 + 7 * k3 * r2**3  # d/dr of r (1 + k1 r^2 + k2 r^4 + k3 r^6)
+    bad = np.flatnonzero(slope <= 0.05)
+    return float(r[bad[0]]) if bad.size else float("inf")
+
+
 def project(camera: Camera, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Project world points (..., 3) in mm to pixels (..., 2).
 
@@ -93,20 +158,49 @@ def project(camera: Camera, points_world: torch.Tensor) -> tuple[torch.Tensor, t
     z = depth.clamp(min=1e-6)
     x = points_cam[..., 0] / z
     y = points_cam[..., 1] / z
-    k1, k2, p1, p2, k3 = (float(c) for c in camera.dist)
-    if any((k1, k2, p1, p2, k3)):
-        # Clamp so a point far outside the field of view cannot wrap around through the polynomial.
-        x = x.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
-        y = y.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        x, y = xd, yd
+    if camera.dist.any():
+        x, y = distort(x, y, [float(c) for c in camera.dist])
     K = camera.K
     u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
     v = K[1, 1] * y + K[1, 2]
     return torch.stack([u, v], dim=-1), depth
+
+
+def _to_pixels(x: Array, y: Array, rig: StackedCameras, column: Callable[[np.ndarray], Array]) -> tuple[Array, Array]:
+    """Normalised coordinates (V, N) of every view -> pixels u, v (V, N): the lens (for the views that have
+    one, clamped to the trusted radius) then the intrinsics. ``column`` turns a per-view (V,) numpy array into
+    a (V, 1) column of ``x``'s kind."""
+    distorted = rig.dist.any(axis=1)  # (V,)
+    # The polynomial costs as much as the rest together: skip it for rigs without distortion. Views without
+    # distortion in a mixed rig get zero coefficients, the identity, and are not clamped.
+    if distorted.any():
+        limit = column(np.where(distorted, _MAX_NORMALISED_RADIUS, np.inf))
+        x, y = distort(x, y, [column(rig.dist[:, i]) for i in range(5)], limit=limit)
+    K = rig.K
+    u = column(K[:, 0, 0]) * x + column(K[:, 0, 1]) * y + column(K[:, 0, 2])
+    v = column(K[:, 1, 1]) * y + column(K[:, 1, 2])
+    return u, v
+
+
+def project_views(
+    cameras: Sequence[Camera] | StackedCameras, points_world: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``project_rig`` in numpy: points (N, 3) world mm -> pixels (V, N, 2), depth (V, N) mm, and whether each
+    point is in the trusted field of view (V, N) (``visible``'s test, less its depth and image-bounds checks).
+
+    It exists because torch's per-operation overhead makes ``project`` about 0.1 ms per view for a handful of
+    points, which alone would exceed the tracking stages' budget. Callers that project every frame through the
+    same rig may pass its ``StackedCameras`` to skip restacking it.
+    """
+    rig = cameras if isinstance(cameras, StackedCameras) else StackedCameras.of(cameras)
+    points_cam = points_world @ rig.R.transpose(0, 2, 1) + rig.t[:, None]  # (V, N, 3)
+    depth = points_cam[..., 2]
+    z = np.maximum(depth, 1e-6)
+    x = points_cam[..., 0] / z
+    y = points_cam[..., 1] / z
+    in_fov = (np.abs(x) < _MAX_NORMALISED_RADIUS) & (np.abs(y) < _MAX_NORMALISED_RADIUS)
+    u, v = _to_pixels(x, y, rig, lambda values: values[:, None])
+    return np.stack([u, v], axis=-1), depth, in_fov
 
 
 def visible(camera: Camera, points_world: torch.Tensor, *, margin: float = 0.0) -> torch.Tensor:
@@ -119,13 +213,12 @@ def visible(camera: Camera, points_world: torch.Tensor, *, margin: float = 0.0) 
 def project_rig(
     cameras: Sequence[Camera], points_world: torch.Tensor, *, margin: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``project`` and ``visible`` for every camera at once: points (N, 3) world mm ->
-    (pixels (V, N, 2), depth (V, N) mm, seen (V, N) bool). One batched computation instead of 2V calls."""
+    """``project`` and ``visible`` for every camera at once: points (N, 3) world mm -> (pixels (V, N, 2),
+    depth (V, N) mm, seen (V, N) bool). One batched computation instead of 2V calls."""
     dtype = points_world.dtype
-    R = torch.as_tensor(np.stack([c.R for c in cameras]), dtype=dtype)  # (V, 3, 3)
-    t = torch.as_tensor(np.stack([c.t for c in cameras]), dtype=dtype)  # (V, 3)
-    K = np.stack([c.K for c in cameras])  # (V, 3, 3)
-    size = np.array([c.image_size for c in cameras], dtype=np.float64)  # (V, 2)
+    rig = StackedCameras.of(cameras)
+    R = torch.as_tensor(rig.R, dtype=dtype)  # (V, 3, 3)
+    t = torch.as_tensor(rig.t, dtype=dtype)  # (V, 3)
     # (V, 3, N): each coordinate a contiguous row, which keeps the elementwise work below vectorised. One
     # (3V, 3) x (3, N) product is ~15x faster on CPU than a batched matmul or einsum over views.
     V = len(cameras)
@@ -134,23 +227,12 @@ def project_rig(
     z = depth.clamp(min=1e-6)
     x, y = x / z, y / z
     in_fov = (x.abs() < _MAX_NORMALISED_RADIUS) & (y.abs() < _MAX_NORMALISED_RADIUS)
-    # Points past the trusted radius are not seen; the clamp keeps their garbage pixels finite and small.
-    x = x.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
-    y = y.clamp(-_MAX_NORMALISED_RADIUS, _MAX_NORMALISED_RADIUS)
 
     def column(values: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(values, dtype=dtype)[:, None]  # (V, 1), broadcast over the points
 
-    dist = np.stack([c.dist for c in cameras])  # (V, 5)
-    if dist.any():  # the polynomial costs as much as the rest together: skip it for rigs without distortion
-        k1, k2, p1, p2, k3 = (column(dist[:, i]) for i in range(5))
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        x, y = xd, yd
-    u = column(K[:, 0, 0]) * x + column(K[:, 0, 1]) * y + column(K[:, 0, 2])
-    v = column(K[:, 1, 1]) * y + column(K[:, 1, 2])
+    u, v = _to_pixels(x, y, rig, column)
+    size = rig.image_size
     lo = -0.5 - margin
     inside = (u >= lo) & (v >= lo) & (u <= column(size[:, 0] - 0.5 + margin)) & (v <= column(size[:, 1] - 0.5 + margin))
     return torch.stack([u, v], dim=-1), depth, (depth > 1.0) & in_fov & inside

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .camera import _MAX_NORMALISED_RADIUS, Camera
+from .camera import Camera, project_views
 from .poses import Poses3D
 
 # Joints nearer than this (mm, camera z) count as behind the camera: their projection is meaningless.
@@ -80,61 +80,6 @@ def _nan_to_none(array: np.ndarray, decimals: int = 3) -> list:
     out = np.round(np.asarray(array, dtype=np.float64), decimals).astype(object)
     out[~np.isfinite(np.asarray(array, dtype=np.float64))] = None
     return out.tolist()
-
-
-# Stacked camera parameters per rig, reused across frames (stacking costs as much as projecting). Each entry
-# holds its cameras, so their ids cannot be reused by other objects while the entry lives.
-_STACKED: dict[tuple[int, ...], tuple[tuple[Camera, ...], tuple[np.ndarray, ...]]] = {}
-
-
-def _stacked(cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
-    """R (V, 3, 3), t (V, 3), K (V, 3, 3) and distortion (V, 5, 1) of a rig."""
-    key = tuple(id(c) for c in cameras)
-    hit = _STACKED.get(key)
-    if hit is None:
-        arrays = (
-            np.stack([c.R for c in cameras]),
-            np.stack([c.t for c in cameras]),
-            np.stack([c.K for c in cameras]),
-            np.stack([c.dist for c in cameras])[:, :, None],
-        )
-        if len(_STACKED) >= 16:
-            _STACKED.clear()
-        hit = _STACKED[key] = (tuple(cameras), arrays)
-    return hit[1]
-
-
-def project_views(cameras: Sequence[Camera], points_world: np.ndarray):
-    """``camera.project`` in numpy for all views at once: points (N, 3) world mm -> pixels (V, N, 2), depth
-    (V, N) mm, and whether each point is in the trusted field of view (V, N) (``camera.visible``'s test, less
-    its depth and image-bounds checks).
-
-    The same model and clamping as ``camera.project`` (the tests hold them equal); it exists because torch's
-    per-operation overhead makes ``project`` about 0.1 ms per view for a handful of points, which alone would
-    exceed this stage's budget.
-    """
-    R, t, K, dist = _stacked(cameras)
-    points_cam = points_world @ R.transpose(0, 2, 1) + t[:, None]  # (V, N, 3)
-    depth = points_cam[..., 2]
-    z = np.maximum(depth, 1e-6)
-    x = points_cam[..., 0] / z
-    y = points_cam[..., 1] / z
-    limit = _MAX_NORMALISED_RADIUS
-    in_fov = (np.abs(x) < limit) & (np.abs(y) < limit)
-    distorted = np.any(dist != 0, axis=1)  # (V, 1)
-    if distorted.any():
-        x = np.where(distorted, np.clip(x, -limit, limit), x)
-        y = np.where(distorted, np.clip(y, -limit, limit), y)
-        k1, k2, p1, p2, k3 = dist[:, 0], dist[:, 1], dist[:, 2], dist[:, 3], dist[:, 4]  # each (V, 1)
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        x, y = (
-            x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y,
-        )
-    u = K[:, 0, 0, None] * x + K[:, 0, 1, None] * y + K[:, 0, 2, None]
-    v = K[:, 1, 1, None] * y + K[:, 1, 2, None]
-    return np.stack([u, v], axis=-1), depth, in_fov
 
 
 def pose_boxes(joints: np.ndarray, cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:

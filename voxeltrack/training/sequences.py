@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..camera import Camera, look_at
-from ..occlusion import occlusion, project_views
+from ..camera import Camera, look_at, project_views
+from ..occlusion import occlusion
 from ..poses import Poses3D
 from ..skeleton import BONES, JOINTS, NUM_JOINTS, J
 
@@ -362,7 +362,7 @@ def render_feature_maps(sequence: TrackingSequence, frame: int) -> torch.Tensor:
     V = len(sequence.cameras)
     pixels = (pixels.reshape(V, N, NUM_JOINTS, 2) + 0.5) * s - 0.5  # feature-map cells
     depth = depth.reshape(V, N, NUM_JOINTS)
-    in_front = (in_fov.reshape(V, N, NUM_JOINTS) & (depth > 100.0)).all(axis=-1)
+    in_front = np.asarray((in_fov.reshape(V, N, NUM_JOINTS) & (depth > 100.0)).all(axis=-1))  # (V, N)
     maps_t = _background(sequence, (V, cfg.feature_dim, h, w)).clone()
     maps = maps_t.numpy()  # (V, d, h, w), shares memory with maps_t
     for v in range(V):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...camera import Camera, look_at
+from ...camera import Camera, StackedCameras, fold_radius, look_at, project_views
 from ...volume import Space
 
 IMAGE_SIZES: tuple[tuple[int, int], ...] = ((1920, 1080), (1280, 720), (1032, 776), (960, 540))
@@ -119,57 +119,29 @@ def random_rig(
 @dataclass(frozen=True)
 class RigArrays:
     """A rig's cameras stacked for numpy projection of many points at once (where torch's per-camera
-    ``camera.project`` would cost more than the work, e.g. trying placements). Same model as ``project``."""
+    ``camera.project`` would cost more than the work, e.g. trying placements): ``camera.project_views``, with
+    the image bounds and, stricter than the pipeline, the fold of the distortion (``camera.fold_radius``)."""
 
-    R: np.ndarray  # (V, 3, 3)
-    t: np.ndarray  # (V, 3) mm
-    K: np.ndarray  # (V, 3, 3)
-    dist: np.ndarray  # (V, 5)
-    image_size: np.ndarray  # (V, 2) W, H
+    cameras: StackedCameras
     fold_radius: np.ndarray  # (V,) normalised radius beyond which the distortion folds back
 
     @classmethod
     def of(cls, cameras: Sequence[Camera]) -> RigArrays:
-        return cls(
-            R=np.stack([c.R for c in cameras]),
-            t=np.stack([c.t for c in cameras]),
-            K=np.stack([c.K for c in cameras]),
-            dist=np.stack([c.dist for c in cameras]),
-            image_size=np.array([c.image_size for c in cameras], dtype=np.float64),
-            fold_radius=np.array([fold_radius(c) for c in cameras]),
-        )
+        return cls(cameras=StackedCameras.of(cameras), fold_radius=np.array([fold_radius(c.dist) for c in cameras]))
+
+    @property
+    def image_size(self) -> np.ndarray:
+        """(V, 2) W, H."""
+        return self.cameras.image_size
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World points (N, 3) mm -> pixels (V, N, 2), depth (V, N) mm, in_view (V, N) bool."""
-        cam = np.einsum("vij,nj->vni", self.R, points) + self.t[:, None]  # (V, N, 3)
-        depth = cam[..., 2]
+        pixels, depth, in_fov = project_views(self.cameras, points)
+        points_cam = points @ self.cameras.R.transpose(0, 2, 1) + self.cameras.t[:, None]  # (V, N, 3)
         z = np.maximum(depth, 1e-6)
-        x, y = cam[..., 0] / z, cam[..., 1] / z
-        r_undistorted = np.hypot(x, y)
-        in_fov = (np.abs(x) < 2.5) & (np.abs(y) < 2.5) & (r_undistorted < self.fold_radius[:, None])
-        x, y = np.clip(x, -2.5, 2.5), np.clip(y, -2.5, 2.5)
-        k1, k2, p1, p2, k3 = (self.dist[:, i, None] for i in range(5))
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        K = self.K
-        u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
-        v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
+        r_undistorted = np.hypot(points_cam[..., 0] / z, points_cam[..., 1] / z)
+        u, v = pixels[..., 0], pixels[..., 1]
         W, H = self.image_size[:, 0, None], self.image_size[:, 1, None]
         inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
-        return np.stack([u, v], axis=-1), depth, (depth > 1.0) & in_fov & inside
-
-
-def fold_radius(camera: Camera) -> float:
-    """Undistorted normalised radius at which ``r * radial(r)`` stops growing (inf when it never does).
-
-    Barrel distortion (k1 < 0) eventually maps points far outside the field of view back into the image;
-    such points must count as unseen, not as detections at the wrong place.
-    """
-    k1, k2, _, _, k3 = camera.dist
-    r = np.linspace(0.0, 2.5 * np.sqrt(2), 2000)
-    r2 = r * r
-    slope = 1 + 3 * k1 * r2 + 5 * k2 * r2 * r2 + 7 * k3 * r2**3  # d/dr of r (1 + k1 r^2 + k2 r^4 + k3 r^6)
-    bad = np.flatnonzero(slope <= 0.05)
-    return float(r[bad[0]]) if bad.size else float("inf")
+        unfolded = r_undistorted < self.fold_radius[:, None]
+        return pixels, depth, (depth > 1.0) & in_fov & unfolded & inside
