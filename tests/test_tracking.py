@@ -152,17 +152,30 @@ def test_weak_poses_only_continue_tracks_and_strong_ones_come_first():
     # strong pose and as a weak double a little nearer to its last position.
     poses = _poses((60.0, 0.0), (-4000.0, 0.0), (3100.0, 0.0), (3010.0, 0.0))
     links = tracker.update(5, poses, may_start=np.array([False, False, True, False]))
-    assert links.ids.tolist() == [1, 0, 2, 0]  # the ghost starts nothing, the strong pose beats its weak double
+    assert links.ids.tolist() == [1, -1, 2, -1]  # the ghost starts nothing, the strong pose beats its weak double
     assert links.created == () and set(links.matched) == {(1, 0), (2, 2)}
-    kept = links.select(links.ids > 0)
+    kept = links.select(links.ids != -1)
     assert kept.ids.tolist() == [1, 2] and set(kept.matched) == {(1, 0), (2, 1)}
     assert kept.cost.shape == (2, 2) and kept.location_distance[0, 0] == pytest.approx(60.0)
     # A track too young to have a streak, or one that missed the previous frame, takes no weak pose.
     young = Tracker(TrackerConfig(weak_streak=5))
     young.update(0, _poses((0.0, 0.0)))
-    assert young.update(1, _poses((50.0, 0.0)), may_start=np.array([False])).ids.tolist() == [0]
+    assert young.update(1, _poses((50.0, 0.0)), may_start=np.array([False])).ids.tolist() == [-1]
     # A weak pose alone never starts a track.
     fresh = Tracker().update(0, _poses((0.0, 0.0)), may_start=np.array([False]))
-    assert fresh.ids.tolist() == [0] and fresh.created == ()
+    assert fresh.ids.tolist() == [-1] and fresh.created == ()
     with pytest.raises(ValueError, match="may_start"):
         Tracker().update(0, _poses((0.0, 0.0)), may_start=np.array([True, False]))
+
+
+def test_a_pose_no_track_holds_gets_the_results_stores_no_track_id():
+    # The tracker and the results store must agree on "no track": a record made from the tracker's ids keeps
+    # exactly the tracked poses. Ids are any integers in tracks.json (CONTRACT.md), 0 included, so -1 it is.
+    from voxeltrack.io.results import FrameRecord
+    from voxeltrack.tracks import NO_TRACK
+
+    assert NO_TRACK == -1
+    links = Tracker().update(0, _poses((0.0, 0.0), (3000.0, 0.0)), may_start=np.array([True, False]))
+    assert links.ids.tolist() == [1, NO_TRACK]
+    record = FrameRecord(0, _poses((0.0, 0.0), (3000.0, 0.0)), track_ids=links.ids)
+    assert record.frame_tracks().ids.tolist() == [1]

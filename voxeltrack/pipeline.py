@@ -36,6 +36,7 @@ from .peaks import PeakConfig
 from .poses import Poses3D
 from .skeleton import ROOT
 from .tracking import Tracker, TrackerConfig
+from .tracks import NO_TRACK
 from .volume import Space
 
 Progress = Callable[[str, int, int], None]
@@ -272,7 +273,7 @@ def track_frame(tracker: Tracker, est: FrameEstimate, cfg: PipelineConfig) -> Fr
     links = tracker.update(
         est.frame, poses, view_features=est.view_features, occlusion=occ, may_start=poses.scores >= cfg.min_score
     )
-    tracked = links.ids > 0
+    tracked = links.ids != NO_TRACK
     if not tracked.all():
         poses = type(poses)(joints=poses.joints[tracked], scores=poses.scores[tracked])
         occ = occ.select(tracked)

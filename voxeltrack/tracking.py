@@ -35,6 +35,7 @@ from scipy.optimize import linear_sum_assignment
 from .appearance import fuse
 from .occlusion import Occlusion, _nan_to_none
 from .poses import Poses3D
+from .tracks import NO_TRACK
 
 # How a track's distances to this frame's poses become costs in [0, 1]: divided by ``gate_mm`` (1 at the
 # one-frame gate and beyond), or by the track's largest distance to this frame's poses (the literal reading of
@@ -95,7 +96,7 @@ class Links:
     """How one frame's poses were linked. Rows: the tracks that were candidates (``track_ids``, T); columns:
     the frame's poses (P). Distances in mm, costs unitless.
 
-    ``ids`` (P,): the track id each pose got, 0 for a weak pose that continued no track.
+    ``ids`` (P,): the track id each pose got, ``NO_TRACK`` for a weak pose that continued no track.
     ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the normalised distance, ``appearance_cost``
     (T, P) cosine distance (NaN where a feature is missing;
     None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
@@ -254,7 +255,7 @@ class Tracker:
 
         matched: list[tuple[int, int]] = []
         rejected: list[tuple[int, int]] = []
-        ids = np.zeros(P, dtype=np.int64)
+        ids = np.full(P, NO_TRACK, dtype=np.int64)
         matched_rows = np.zeros(T, dtype=bool)
         strong = np.ones(P, dtype=bool) if may_start is None else np.asarray(may_start, dtype=bool)
         if strong.shape != (P,):
@@ -294,7 +295,7 @@ class Tracker:
             else:
                 still_active.append(track)
         created: list[int] = []
-        for c in np.flatnonzero((ids == 0) & strong).tolist():
+        for c in np.flatnonzero((ids == NO_TRACK) & strong).tolist():
             feature = fused[c].copy() if fused is not None and has_feature[c] else None
             track = Track(id=self._next_id, pose=poses.joints[c].copy(), last_frame=frame, feature=feature)
             track.history.append(frame)

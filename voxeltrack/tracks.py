@@ -25,6 +25,9 @@ from .io.atomic import atomic_file
 from .poses import Poses3D
 
 FORMAT = "voxeltrack.tracks/1"
+# The id of a pose that no track holds, wherever ids sit beside untracked poses (the tracker's ``Links``, the
+# results store). Never in tracks.json, which holds tracked people only; any integer is an id there, 0 too.
+NO_TRACK = -1
 
 # tracks.json stores coordinates rounded to this many decimals of a millimetre (10 um: far below any pose
 # error, and it keeps the file about half the size of full float precision).

@@ -30,7 +30,7 @@ from ..occlusion import occlusion
 from ..review import KINDS, Flag, ReviewConfig, build_queue, link_risks, space_bounds
 from ..skeleton import BONES, FLIP, ROOT
 from ..tracking import Tracker, TrackerConfig
-from ..tracks import FrameTracks, Tracks
+from ..tracks import NO_TRACK, FrameTracks, Tracks
 from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
 WINDOW = 5  # frames: how near an error a flag must be to count
@@ -68,7 +68,7 @@ def track(sequence: TrackingSequence, config: TrackerConfig) -> Tracked:
             view_features = sample_features(maps, sequence.cameras, poses.joints[:, ROOT])
             occ = occlusion(poses, sequence.cameras) if config.use_occlusion else None
         links = tracker.update(t, poses, view_features=view_features, occlusion=occ)
-        keep = links.ids > 0
+        keep = links.ids != NO_TRACK
         frames.append(FrameTracks(t, links.ids[keep], poses.scores[keep], poses.joints[keep]))
         linking.append(links.to_json())
         for i, p in zip(links.ids[keep].tolist(), sequence.detection_people[t][keep].tolist(), strict=True):

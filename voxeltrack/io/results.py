@@ -35,7 +35,7 @@ from .. import skeleton
 from ..camera import Camera
 from ..errors import VoxelTrackError
 from ..poses import Poses3D
-from ..tracks import FrameTracks, Tracks, read_tracks, write_tracks
+from ..tracks import NO_TRACK, FrameTracks, Tracks, read_tracks, write_tracks
 from ..volume import Space
 from . import atomic
 
@@ -87,7 +87,7 @@ class FrameRecord:
     """What the viewer shows for one frame. World mm throughout; P people, K root peaks, N active voxels,
     V views (in ``RunMeta.cameras`` order).
 
-    ``track_ids`` (P,) is the track of each pose, -1 for a pose no confirmed track holds. ``voxel_index``
+    ``track_ids`` (P,) is the track of each pose, ``NO_TRACK`` (-1) for a pose no confirmed track holds. ``voxel_index``
     (N, 3) are integer voxel indices (x, y, z) of ``RunMeta.space``, ``voxel_value`` (N,) the thresholded
     feature there (the largest over joints), ``voxel_joint`` (N,) the joint that has it. Occlusion per pose
     and view, as ``occlusion.Occlusion`` defines it: ``occlusion_weights`` (P, V) in [0, 1],
@@ -146,8 +146,8 @@ class FrameRecord:
         return int(self.occlusion_weights.shape[1])
 
     def frame_tracks(self) -> FrameTracks:
-        """The tracked poses of this frame (those with ``track_ids >= 0``), as tracks.json holds them."""
-        keep = self.track_ids >= 0
+        """The tracked poses of this frame (those with a track id), as tracks.json holds them."""
+        keep = self.track_ids != NO_TRACK
         return FrameTracks(self.frame, self.track_ids[keep], self.poses.scores[keep], self.poses.joints[keep])
 
 
