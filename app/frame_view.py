@@ -3,7 +3,7 @@
 The results store keeps the run's track ids; the corrections (the edit journal applied to tracks.json) may
 have changed ids or deleted people since. Edits never move a joint, so each corrected person is matched to its
 record row by its joints (within ``_MATCH_MM``: tracks.json rounds to 0.01 mm, the store keeps float32); a
-record row whose person was deleted is dropped, and poses the tracker left unassigned (id -1) are kept so
+record row whose person was deleted is dropped, and poses the tracker left unassigned (``NO_TRACK``) are kept so
 that the viewer can show them as "untracked".
 """
 
@@ -16,12 +16,12 @@ import torch
 
 from voxeltrack.camera import Camera, project
 from voxeltrack.io.results import FrameRecord
-from voxeltrack.tracks import FrameTracks
+from voxeltrack.overlay import track_hex
+from voxeltrack.tracks import NO_TRACK, FrameTracks
 
 from .schemas import FrameOut, PeakOut, PersonOut, PersonView, VoxelsOut
 
 _MATCH_MM = 1.0
-UNTRACKED = -1
 
 
 @dataclass(frozen=True)
@@ -29,7 +29,7 @@ class FrameView:
     """People of one frame after corrections. ``rows`` (P,) is each person's row in ``record`` (-1: none)."""
 
     frame: int
-    ids: np.ndarray  # (P,) int64, -1 = not in any track
+    ids: np.ndarray  # (P,) int64, NO_TRACK = not in any track
     scores: np.ndarray  # (P,)
     joints: np.ndarray  # (P, J, 3) world mm
     rows: np.ndarray  # (P,) int64
@@ -47,7 +47,7 @@ def frame_view(record: FrameRecord, corrected: FrameTracks | None) -> FrameView:
     """Join a ``FrameRecord`` with the corrected tracks of its frame (None: the tracks lack the frame)."""
     rec_joints = np.asarray(record.poses.joints, dtype=np.float64)  # (R, J, 3)
     rec_ids = np.asarray(record.track_ids)
-    tracked_rows = np.flatnonzero(rec_ids >= 0)
+    tracked_rows = np.flatnonzero(rec_ids != NO_TRACK)
     ids, scores, joints, rows = [], [], [], []
     used = np.zeros(rec_joints.shape[0], dtype=bool)
     if corrected is not None and len(corrected):
@@ -69,8 +69,8 @@ def frame_view(record: FrameRecord, corrected: FrameTracks | None) -> FrameView:
             scores.append(float(corrected.scores[c]))
             joints.append(corrected.joints[c])
             rows.append(row)
-    for r in np.flatnonzero(rec_ids < 0):
-        ids.append(UNTRACKED)
+    for r in np.flatnonzero(rec_ids == NO_TRACK):
+        ids.append(NO_TRACK)
         scores.append(float(record.poses.scores[r]))
         joints.append(rec_joints[r])
         rows.append(int(r))
@@ -136,6 +136,7 @@ def frame_json(view: FrameView, meta, *, max_voxels: int) -> FrameOut:
         people.append(
             PersonOut(
                 id=int(view.ids[p]),
+                color=track_hex(int(view.ids[p])),
                 score=round(float(view.scores[p]), 4),
                 joints=np.round(view.joints[p], 2).tolist(),
                 views=views,

@@ -1,40 +1,23 @@
-"""Colours of identities and the per-view occlusion overlay, shared by the 3D scene and the view strip.
+"""The per-view occlusion overlay, and the selection's colour, shared by the 3D scene and the view strip.
 
-A track's colour depends on its id alone (golden-angle hues), so a person keeps its colour across frames,
-clients and the web page (app/static/app.js computes the same colours). The overlay paints each person's visible
-mask (``voxeltrack.occlusion.occlusion_masks``, rebuilt from the stored boxes and depths, so it agrees with
-the stored weights) in its track's colour over the view.
+Tracks keep the library's colours (``voxeltrack.overlay.track_rgb``; the web page gets them from the API).
+The overlay paints each person's visible mask (``voxeltrack.occlusion.occlusion_masks``, rebuilt from the
+stored boxes and depths, so it agrees with the stored weights) in its track's colour over the view.
 """
 
 from __future__ import annotations
-
-import colorsys
 
 import cv2
 import numpy as np
 
 from voxeltrack.occlusion import Occlusion, occlusion_masks
+from voxeltrack.overlay import track_rgbs
 
-from .frame_view import UNTRACKED, FrameView
+from .frame_view import FrameView
 
-UNTRACKED_RGB = (150, 150, 150)
 SELECTED_RGB = (255, 221, 0)
 # Raster cells per image pixel of the masks (the occlusion stage's default).
 MASK_SCALE = 1 / 8
-
-
-def track_rgb(track_id: int) -> tuple[int, int, int]:
-    """The colour (0..255 RGB) of a track; grey for untracked poses."""
-    if track_id == UNTRACKED:
-        return UNTRACKED_RGB
-    hue = (track_id * 0.618033988749895 + 0.1) % 1.0
-    r, g, b = colorsys.hsv_to_rgb(hue, 0.7, 0.95)
-    return (round(r * 255), round(g * 255), round(b * 255))
-
-
-def track_rgbs(ids: np.ndarray) -> np.ndarray:
-    """(P, 3) uint8 colours of ``ids`` (P,)."""
-    return np.array([track_rgb(int(i)) for i in ids], dtype=np.uint8).reshape(-1, 3)
 
 
 def masks_of_view(view: FrameView, v: int, image_sizes: tuple[tuple[int, int], ...]) -> np.ndarray | None:

@@ -130,7 +130,8 @@ class PersonView(BaseModel):
 
 
 class PersonOut(BaseModel):
-    id: int = Field(description="track id after the edits")
+    id: int = Field(description="track id after the edits; -1 for a pose no track holds")
+    color: str = Field(description="the track's colour, #rrggbb (voxeltrack.overlay.track_rgb)")
     score: float
     joints: list[list[float]] = Field(description="(J, 3) world mm")
     views: list[PersonView] = Field(description="one per camera, in the session's camera order")
@@ -162,6 +163,7 @@ class FrameOut(BaseModel):
 
 class TrackOut(BaseModel):
     id: int
+    color: str = Field(description="the track's colour, #rrggbb (voxeltrack.overlay.track_rgb)")
     first_frame: int
     last_frame: int
     num_frames: int

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from fastapi import APIRouter
 
+from voxeltrack.overlay import track_hex
+
 from ..deps import AppState
 from ..schemas import TrackOut, refusals
 
@@ -27,6 +29,7 @@ def list_tracks(name: str, state: AppState) -> list[TrackOut]:
     return [
         TrackOut(
             id=i,
+            color=track_hex(i),
             first_frame=first[i],
             last_frame=last[i],
             num_frames=count[i],

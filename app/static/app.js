@@ -81,17 +81,6 @@ function message(el, text, bad = false) {
   el.classList.toggle("bad", bad);
 }
 
-// A track's colour: the same golden-angle hues as the 3D scene (app/overlays.py: track_rgb).
-function trackColor(id, alpha = 1) {
-  if (id < 0) return `rgba(150,150,150,${alpha})`;
-  const h = (id * 0.618033988749895 + 0.1) % 1;
-  const s = 0.7, v = 0.95;
-  const i = Math.floor(h * 6), f = h * 6 - i;
-  const p = v * (1 - s), q = v * (1 - f * s), t = v * (1 - (1 - f) * s);
-  const [r, g, b] = [[v, t, p], [q, v, p], [p, v, t], [p, q, v], [t, p, v], [v, p, q]][i % 6];
-  return `rgba(${Math.round(r * 255)},${Math.round(g * 255)},${Math.round(b * 255)},${alpha})`;
-}
-
 function sessionUrl(path = "") {
   return `/api/sessions/${encodeURIComponent(state.current)}${path}`;
 }
@@ -290,7 +279,7 @@ async function loadTracks() {
     const tr = document.createElement("tr");
     tr.dataset.id = t.id;
     tr.classList.toggle("selected", t.id === state.selected);
-    const cells = [`<span class="swatch" style="background:${trackColor(t.id)}"></span>`, t.id, t.num_frames,
+    const cells = [`<span class="swatch" style="background:${t.color}"></span>`, t.id, t.num_frames,
       `${t.first_frame}–${t.last_frame}`, t.mean_score.toFixed(2)];
     for (const c of cells) {
       const td = document.createElement("td");
@@ -524,7 +513,7 @@ async function renderViews() {
 
 function drawPerson(g, person, view, scale) {
   const selected = person.id === state.selected || state.highlight.includes(person.id);
-  const color = selected ? "rgb(255,221,0)" : trackColor(person.id);
+  const color = selected ? "rgb(255,221,0)" : person.color; // track colours come from the API
   const px = (q) => [(q[0] + 0.5) * scale - 0.5, (q[1] + 0.5) * scale - 0.5]; // pixel centres (camera.py)
   g.lineWidth = selected ? 3 : 2;
   g.strokeStyle = color;

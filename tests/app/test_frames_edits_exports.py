@@ -46,6 +46,20 @@ def test_occlusion_overlay_is_a_mask_sized_png_with_the_tracks_colours(client, s
     assert client.get("/api/sessions/demo/frames/0/views/9/occlusion.png").status_code == 404
 
 
+def test_tracks_and_frames_carry_the_librarys_track_colours_for_the_page(client, session_with_results):
+    from pathlib import Path
+
+    from voxeltrack.overlay import track_hex, track_rgb
+
+    tracks = client.get("/api/sessions/demo/tracks").json()
+    people = client.get("/api/sessions/demo/frames/0").json()["people"]
+    assert [t["color"] for t in tracks] == [track_hex(t["id"]) for t in tracks]
+    assert [p["color"] for p in people] == [track_hex(p["id"]) for p in people]
+    assert track_hex(0) == "#{:02x}{:02x}{:02x}".format(*track_rgb(0)) and track_hex(-1) == "#969696"
+    page = (Path(__file__).parents[2] / "app" / "static" / "app.js").read_text()
+    assert "0.618033988749895" not in page  # the page draws the API's colours, it computes none
+
+
 def test_view_image_is_404_for_a_session_without_pictures(client, session_with_results):
     r = client.get("/api/sessions/demo/frames/0/views/0/image.jpg")
     assert r.status_code == 404 and "no images or video" in r.json()["detail"]

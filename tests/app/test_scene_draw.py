@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.frame_view import UNTRACKED, frame_view
-from app.overlays import overlay_rgba, track_rgb
+from app.frame_view import frame_view
+from app.overlays import overlay_rgba
 from app.scene_draw import _TURBO, SceneFrame, _wxyz, skeletons, voxel_cloud
 from app.synthetic_session import SyntheticScene
 from voxeltrack.edits import delete, relabel
 from voxeltrack.io.results import FrameRecord
+from voxeltrack.overlay import track_rgb
 from voxeltrack.poses import Poses3D
-from voxeltrack.tracks import FrameTracks
+from voxeltrack.tracks import NO_TRACK, FrameTracks
 
 
 def _matrix(wxyz: np.ndarray) -> np.ndarray:
@@ -95,7 +96,7 @@ def test_frame_view_follows_relabels_drops_deleted_people_and_keeps_untracked(sc
     assert view.ids.tolist() == [1] and view.rows.tolist() == [1]
     untracked = _record(scene, 1, ids=(0, -1))
     view = frame_view(untracked, untracked.frame_tracks())
-    assert view.ids.tolist() == [0, UNTRACKED] and view.rows.tolist() == [0, 1]
+    assert view.ids.tolist() == [0, NO_TRACK] and view.rows.tolist() == [0, 1]
 
 
 def test_skeletons_are_person_major_with_the_selected_track_highlighted(scene: SyntheticScene):
