@@ -163,13 +163,17 @@ def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
     return out
 
 
+def root_space(space: Space, config: EstimatorConfig) -> Space:
+    """The root volume's space: the capture space ``space`` at ``config.root_voxel_mm``. Its voxel indices are
+    the ones estimates and the results store use."""
+    return Space.with_voxel_size(space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space)
+
+
 def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, heatmap_size: tuple[int, int]) -> Rig:
     if len(cameras) > 255:
         raise ValueError(f"{len(cameras)} cameras: the root volume counts views in uint8, at most 255")
-    root_space = Space.with_voxel_size(
-        space.center, space.size, config.root_voxel_mm, R_world_space=space.R_world_space
-    )
-    grid = sampling_grid(cameras, root_space.voxel_centers(torch.float64).reshape(-1, 3))
+    root = root_space(space, config)
+    grid = sampling_grid(cameras, root.voxel_centers(torch.float64).reshape(-1, 3))
     count = grid.seen.sum(0)
     index = torch.nonzero(count >= config.min_views).squeeze(1)
     count = count[index]
@@ -177,7 +181,7 @@ def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, h
     return Rig(
         cameras=tuple(cameras),
         space=space,
-        root_space=root_space,
+        root_space=root,
         root_grid=SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous()),
         root_index=index,
         root_min_sum=config.threshold * count.float(),

@@ -24,7 +24,7 @@ import torch
 from .appearance import sample_features
 from .camera import Camera
 from .checkpoint import load_weights
-from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule
+from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule, root_space
 from .executor import Cancelled, ExecutorConfig, open_executor
 from .frontend2d.frontend import FrontEnd, find_peaks_2d, heatmap_size
 from .heatmaps import frame_heatmaps
@@ -37,7 +37,6 @@ from .poses import Poses3D
 from .skeleton import ROOT
 from .tracking import Tracker, TrackerConfig
 from .tracks import NO_TRACK
-from .volume import Space
 
 Progress = Callable[[str, int, int], None]
 
@@ -181,7 +180,7 @@ def run_session(
     meta = RunMeta(
         session=session.name,
         cameras=session.cameras,
-        space=root_space_of(session, cfg.estimator),
+        space=root_space(session.space, cfg.estimator),
         frame_rate=session.frame_rate,
         config={
             "source": source,
@@ -219,12 +218,6 @@ def run_session(
                     if progress is not None:
                         progress("frames", est.frame + 1, total)
         return writer.finish()
-
-
-def root_space_of(session: Session, config: EstimatorConfig) -> Space:
-    """The root volume's space, whose voxel indices the results store uses."""
-    s = session.space
-    return Space.with_voxel_size(s.center, s.size, config.root_voxel_mm, R_world_space=s.R_world_space)
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,11 @@ from pathlib import Path
 import torch
 
 from ..chunks import ChunkResult, chunk_tasks, estimate_chunk, job_of, worker_state
+from ..estimate import root_space
 from ..executor import DaskExecutor, local_cluster
 from ..io.results import ResultsWriter, RunMeta
 from ..io.session import Session, load_session
-from ..pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, root_space_of, track_frame
+from ..pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, track_frame
 from ..tracking import Tracker
 
 
@@ -48,7 +49,9 @@ class Row:
 
 
 def _meta(session: Session, cfg: PipelineConfig) -> RunMeta:
-    return RunMeta(session.name, session.cameras, root_space_of(session, cfg.estimator), frame_rate=session.frame_rate)
+    return RunMeta(
+        session.name, session.cameras, root_space(session.space, cfg.estimator), frame_rate=session.frame_rate
+    )
 
 
 def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
