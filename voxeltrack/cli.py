@@ -9,40 +9,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from .errors import VoxelTrackError
 from .paths import DEFAULT_WEIGHTS
-
-
-class _Bar:
-    """A progress bar on stderr (tqdm when the stream is a terminal, plain lines otherwise)."""
-
-    def __init__(self, desc: str) -> None:
-        self.desc = desc
-        self.bar: Any = None
-        self.last = -1
-        self.start = time.monotonic()
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if sys.stderr.isatty():
-            from tqdm import tqdm
-
-            if self.bar is None:
-                self.bar = tqdm(total=total, desc=self.desc, unit="frame")
-            self.bar.update(done - self.bar.n)
-        else:
-            pct = int(100 * done / max(total, 1))
-            if pct // 10 != self.last // 10 or done == total:
-                rate = done / max(time.monotonic() - self.start, 1e-9)
-                print(f"{self.desc}: {stage} {done}/{total} ({rate:.1f}/s)", file=sys.stderr, flush=True)
-                self.last = pct
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+from .progress import ProgressPrinter
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -59,8 +31,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(session.space_report or f"capture space: {session.space_source}", file=sys.stderr)
     for w in session.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    bar = _Bar(session.name)
-    try:
+    with ProgressPrinter(session.name) as bar:
         path = run_session(
             session,
             out,
@@ -69,8 +40,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             progress=bar,
             frontend_factory=partial(default_frontend, cache_dir=cache_dir(os.environ)),
         )
-    finally:
-        bar.close()
     print(path / "tracks.json")
     return 0
 

@@ -7,7 +7,6 @@ It needs no download, so it is the demo that always works, and the end-to-end te
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import torch
 from .camera import project
 from .io.calibration import save_calibration
 from .io.detections import Detections, FrameDetections, save_detections
+from .progress import ProgressPrinter
 from .skeleton import NUM_JOINTS
 from .tracks import FrameTracks, Tracks, write_tracks
 from .training.sequences import SequenceConfig, make_sequence
@@ -103,20 +103,6 @@ def write_synthetic_session(
     return folder
 
 
-class _TenPercent:
-    """Prints a run's progress every 10%."""
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.last = -1
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        pct = 100 * done // max(total, 1)
-        if pct // 10 != self.last // 10:
-            print(f"{self.name}: {done}/{total} frames", file=sys.stderr, flush=True)
-            self.last = pct
-
-
 def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: int | None = None) -> Path:
     """A session folder for the Pose2Sim multi-person demo (fetched by ``frontend2d.fetch``): its four videos
     and its Qualisys calibration, copied in (hard links where possible)."""
@@ -173,11 +159,11 @@ def prepare_demo_sessions(
             continue
         session = load_session(folder)
         yield f"running {folder.name} ({session.num_frames} frames, {len(session.cameras)} views)"
-        progress = _TenPercent(folder.name)
-        run_session(
-            session,
-            folder / "results",
-            progress=progress,
-            frontend_factory=partial(default_frontend, cache_dir=cache_dir),
-        )
+        with ProgressPrinter(folder.name) as progress:
+            run_session(
+                session,
+                folder / "results",
+                progress=progress,
+                frontend_factory=partial(default_frontend, cache_dir=cache_dir),
+            )
         yield f"{folder.name}: done"
