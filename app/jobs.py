@@ -254,13 +254,7 @@ class JobRunner:
             if proc is None or job is None or not job.active:
                 raise Conflict(f"session {name!r} has no run in progress")
             self._ending[name] = "cancelled"
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=CANCEL_GRACE_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        _stop(proc)
         with self._lock:
             job = read_job(path) or job
             if job.active:  # the watcher has not written it yet; a run that finished first stays finished
@@ -284,13 +278,7 @@ class JobRunner:
             procs = dict(self._procs)
             self._ending.update({name: "interrupted" for name in procs})
         for name, proc in procs.items():
-            with contextlib.suppress(ProcessLookupError):
-                proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=CANCEL_GRACE_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _stop(proc)
             with contextlib.suppress(NotFound):
                 path = self.workspace.job_file(name)
                 job = read_job(path)
@@ -304,6 +292,18 @@ class JobRunner:
                             error=_INTERRUPTED,
                         ),
                     )
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Ask a worker to stop (SIGTERM: it stops at its next check and cleans up); kill it when it has not
+    after ``CANCEL_GRACE_S``. Returns once it has exited."""
+    with contextlib.suppress(ProcessLookupError):
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=CANCEL_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _last_line(path: Path) -> str | None:

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from app import jobs
 from app.jobs import Job, _worker_alive, read_job, write_job
 
 from .conftest import make_client, zip_folder
@@ -137,3 +138,16 @@ def test_real_pipeline_run_publishes_results_the_app_reads(sessions_dir, session
         assert all(len(v["joints"]) == 15 for p in frame["people"] for v in p["views"])
         r = client.get("/api/sessions/demo/exports/tracks.json")
         assert r.status_code == 200 and len(r.json()["frames"]) == 4
+
+
+@pytest.mark.parametrize("ignores_sigterm", [False, True])
+def test_stopping_a_worker_asks_first_and_kills_after_the_grace(monkeypatch, ignores_sigterm):
+    monkeypatch.setattr(jobs, "CANCEL_GRACE_S", 0.3)
+    handler = "signal.SIG_IGN" if ignores_sigterm else "signal.SIG_DFL"
+    code = f"import signal, time; signal.signal(signal.SIGTERM, {handler}); print('ready', flush=True); time.sleep(60)"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline() == b"ready\n"
+    start = time.monotonic()
+    jobs._stop(proc)
+    assert proc.returncode == (-9 if ignores_sigterm else -15)
+    assert (time.monotonic() - start >= 0.3) == ignores_sigterm
