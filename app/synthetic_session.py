@@ -1,10 +1,10 @@
 """Synthetic sessions for the app's tests and benchmark: a camera ring, people walking, their detections in
 the native format, and (optionally) a results store as a run would write it.
 
-The session folder is a real one (CONTRACT.md section 1: VoxelPose calibration.json,
-detections/<camera>.json),
-so it goes through upload, load_session and the pipeline like any other. The results store is written with
-the library's own ``ResultsWriter``: poses are the ground truth, track ids the people's indices, voxels a
+The session folder is a real one (CONTRACT.md section 1: VoxelPose calibration.json, detections/<camera>.json,
+written by the library's ``save_calibration`` and ``save_detections``), so it goes through upload,
+load_session and the pipeline like any other. The results store is written with the library's own
+``ResultsWriter``: poses are the ground truth, track ids the people's indices, voxels a
 cloud around each person's joints, occlusion from ``voxeltrack.occlusion``.
 """
 
@@ -18,6 +18,8 @@ import numpy as np
 import torch
 
 from voxeltrack.camera import Camera, look_at, project
+from voxeltrack.io.calibration import save_calibration
+from voxeltrack.io.detections import Detections, FrameDetections, save_detections
 from voxeltrack.occlusion import occlusion
 from voxeltrack.poses import Poses3D
 from voxeltrack.training.synthetic import sample_poses
@@ -64,25 +66,12 @@ def make_walking_scene(
 def write_session(folder: Path, scene: SyntheticScene) -> Path:
     """Write the scene as a session folder: calibration.json (VoxelPose) and detections/<camera>.json."""
     folder.mkdir(parents=True, exist_ok=True)
-    calibration = {}
-    for cam in scene.cameras:
-        calibration[cam.name] = {
-            "R": cam.R.tolist(),
-            "T": cam.center.reshape(3, 1).tolist(),
-            "fx": float(cam.K[0, 0]),
-            "fy": float(cam.K[1, 1]),
-            "cx": float(cam.K[0, 2]),
-            "cy": float(cam.K[1, 2]),
-            "k": [[0.0], [0.0], [0.0]],
-            "p": [[0.0], [0.0]],
-        }
-    (folder / "calibration.json").write_text(json.dumps(calibration))
+    save_calibration(folder / "calibration.json", scene.cameras, format="voxelpose")
     space = {"center": scene.space.center.tolist(), "size": scene.space.size.tolist()}
     (folder / "session.json").write_text(json.dumps({"name": folder.name, "frame_rate": 25.0, "space": space}))
-    (folder / "detections").mkdir(exist_ok=True)
     for cam in scene.cameras:
         w, h = cam.image_size
-        frames = []
+        frames = {}
         for t in range(scene.joints.shape[0]):
             pixels_t, depth_t = project(cam, torch.from_numpy(scene.joints[t]))
             pixels, depth = pixels_t.numpy(), depth_t.numpy()  # (P, 15, 2), (P, 15) px, mm
@@ -94,15 +83,9 @@ def write_session(folder: Path, scene: SyntheticScene) -> Path:
                     continue
                 kp = np.concatenate([pixels[p], np.where(inside, 0.9, 0.0)[:, None]], axis=1)
                 kp[~inside, :2] = 0
-                people.append({"keypoints": np.round(kp, 2).tolist()})
-            frames.append({"frame": t, "people": people})
-        doc = {
-            "format": "voxeltrack.detections/1",
-            "layout": "panoptic15",
-            "image_size": [w, h],
-            "frames": frames,
-        }
-        (folder / "detections" / f"{cam.name}.json").write_text(json.dumps(doc))
+                people.append(np.round(kp, 2))  # pixels to 0.01 px
+            frames[t] = FrameDetections(people=np.stack(people) if people else np.zeros((0, 15, 3)))
+        save_detections(folder / "detections" / f"{cam.name}.json", Detections(cam.name, (w, h), frames))
     return folder
 
 
