@@ -43,59 +43,27 @@ from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    root_voxel_mm: float = 200.0
+    """Settings of the 3D stage. Why each default is what it is, with its measurements and their commands:
+    docs/method.md ("The 3D stage, coarse to fine")."""
+
+    root_voxel_mm: float = 200.0  # voxel of the root volume over the capture space
     max_pool: int = 32  # largest per-view max-pool factor (see ``pool_factors``)
-    window_passes: int = 2  # ARN step 2, repeated from its own output
-    # ARN step 2: "learned" (the window network) or "heatmap" (a soft-argmax of ``window_beta`` times the joint's
-    # own fine heatmap in the window: the integral the window network starts from, without its learned part).
-    # Default "heatmap": on held-out validation scenes (seed 777) it beat the learned window step (AP50 46.0 vs
-    # 28.8, MPJPE 59.6 vs 69.5 mm with the shipped weights), which did not train past ~40 mm here.
-    window_mode: Literal["learned", "heatmap"] = "heatmap"
-    window_beta: float = 50.0
-    # "heatmap" mode: one pass per window size, of ``heatmap_window_voxels`` points a side (60, 20, 8 mm apart).
-    # On 45 held-out validation frames (seeds 777/4242/99) passes of 300 and 100 mm at 6^3 points beat three of
-    # 500/250/125 mm at 8^3: MPJPE 64.0 vs 68.3 mm, AP100 70.3 vs 67.7, AP25 16.0 vs 15.5, AP50 40.6 vs 41.2, at
-    # 35 vs 54 ms of ARN per frame. A 500 mm first window reaches other people's joints. The 40 mm pass is for
-    # cameras close to the people, whose blobs are narrow in millimetres: on synthetic scenes of the Panoptic
-    # demo's rig (HD cameras 2.6-3.3 m away; 20 frames, clean heatmaps) MPJPE 12.4 vs 17.3 mm, with the default
-    # corruption 49.9 vs 50.9 mm; the validation frames' AP and MPJPE did not move, and on the real Panoptic
-    # images the joints reproject closer to the 2D peaks (8.5 vs 8.8 px median).
-    heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0, 40.0)
-    heatmap_window_voxels: int = 6
-    # ARN step 1 at inference: the soft-argmax of this times the cube logits (training: 1). Where a joint's
-    # heatmap has two modes (an occluded wrist, a limb near someone else's) the plain expectation lands between
-    # them; sharper, it follows the stronger. On 75 held-out validation frames (random rigs, seeds 777/4242/99)
-    # 4 against 1 gave AP25 11.0 vs 9.1, AP50 51.0 vs 45.9, AP100 82.0 vs 80.3 (2: 9.9, 49.7, 81.8; 8: 10.9,
-    # 49.2, 82.2). On the real rigs' synthetic scenes it is a wash (AP50 over 20 frames each: Panoptic 34.8 vs
-    # 27.3, Shelf 16.4 vs 19.8, pizza 44.6 vs 52.0), and on the real Panoptic images the joints reproject closer
-    # to the 2D peaks (8.8 vs 9.5 px median).
-    cube_sharpness: float = 4.0
-    min_views: int = 2
-    # Root volume: a voxel is a candidate only if at least this many views have a blob (>= ``threshold``) at its
-    # projection. A mean over the views that see a voxel passes the threshold on one view's ray wherever only two
-    # views see it, which on a large court made most of the active set out of lone rays.
-    min_hits: int = 2
-    # ... and in at least this share of the views that see it. Ray crossings of a few views are what fill a large
-    # space with candidates: on the benchmark's 30 m court (8 views, 10 people) 86-92% of them lay more than
-    # 600 mm from anyone, most where only 2 or 3 views agreed. Half the views cut those by 38-42% and kept
-    # 99.8-100% of the voxels within 300 mm of a person; court AP and recall held (``bench 3d``), and rigs of up
-    # to 4 views are unchanged (2 of 3 or 4 is still enough). Fewer ghosts also mean fewer ghost tracks: the
-    # 5-view synthetic demo's MOTA rose from 78.8 to 87.6 (IDF1 90.1 to 94.0).
-    min_hit_fraction: float = 0.5
-    threshold: float = ACTIVE_THRESHOLD
-    jen_mode: Literal["sparse", "dense"] = "sparse"
-    peaks: PeakConfig = field(default_factory=PeakConfig)
-    # The root NMS window (``peaks.kernel``) is set from this width in mm, so one person gives one peak at any
-    # root voxel size: 3 voxels at 200 mm, 5 at 125, 7 at 83.3, 9 at 62.5.
-    peak_window_mm: float = 600.0
-    arn: ARNConfig = field(default_factory=ARNConfig)
-    # After ARN, when the frame's 2D detections are given: assignment, consensus triangulation, body prior,
-    # ghost and duplicate suppression (``refine.py``).
-    refine: RefineConfig = field(default_factory=RefineConfig)
-    # The networks' arithmetic (``precision.py``): "auto" is bfloat16 on CPUs with AMX, where the sparse JEN on
-    # a court's ~19 k voxels ran about 1.5x and one of ARN's 3D convolutions 3.4x faster than in float32, and
-    # float32 elsewhere.
-    precision: Precision = "auto"
+    window_passes: int = 2  # "learned" ARN step 2: passes, each from the last one's output
+    window_mode: Literal["learned", "heatmap"] = "heatmap"  # ARN step 2: the window network, or the integral
+    window_beta: float = 50.0  # "heatmap" step 2: soft-argmax of this times the joint's own heatmap
+    heatmap_windows_mm: tuple[float, ...] = (300.0, 100.0, 40.0)  # "heatmap" step 2: one pass per window size
+    heatmap_window_voxels: int = 6  # points a side of each window (60, 20, 8 mm apart)
+    cube_sharpness: float = 4.0  # ARN step 1 at inference: soft-argmax of this times the cube logits (training: 1)
+    min_views: int = 2  # a root voxel needs at least this many views that see it
+    min_hits: int = 2  # ... and a blob (>= ``threshold``) at its projection in at least this many views
+    min_hit_fraction: float = 0.5  # ... and in at least this share of the views that see it
+    threshold: float = ACTIVE_THRESHOLD  # a view's heatmap value that counts as a blob
+    jen_mode: Literal["sparse", "dense"] = "sparse"  # JEN on the active voxels, or on the scattered volume
+    peaks: PeakConfig = field(default_factory=PeakConfig)  # 3D NMS of JEN's root channel
+    peak_window_mm: float = 600.0  # width of the root NMS window (``peaks.kernel``), at any root voxel size
+    arn: ARNConfig = field(default_factory=ARNConfig)  # ARN's cube and networks (``arn.py``)
+    refine: RefineConfig = field(default_factory=RefineConfig)  # after ARN, with the frame's 2D detections
+    precision: Precision = "auto"  # the networks' arithmetic (``precision.py``): bfloat16 on CPUs with AMX
 
 
 def apply_root_rule(heatmaps: torch.Tensor) -> torch.Tensor:
