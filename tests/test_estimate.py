@@ -173,3 +173,18 @@ def test_two_people_under_one_root_peak_are_both_estimated(estimator, grouping):
     err = np.linalg.norm(found[0][:, None] - scene.poses[None], axis=-1).mean(-1)  # (P, G)
     assert sorted(err.argmin(1).tolist()) == [0, 1]  # one pose each
     assert err.min(1).max() < 40.0, err
+
+
+def test_learned_window_step_runs_the_reduced_precision_network():
+    from voxeltrack.estimate import EstimatorConfig
+
+    jen, arn, _ = load_weights()
+    scene = _scene(99, 2, Corruption.default())
+    heatmaps = apply_root_rule(scene.heatmaps.clone())
+    est = PoseEstimator(jen, arn, EstimatorConfig(precision="bfloat16", window_mode="learned"))
+    ran: dict[str, list[torch.dtype]] = {"as run": [], "as given": []}
+    for name, net in (("as run", est._arn), ("as given", est.arn)):
+        net.window.register_forward_hook(lambda _m, inputs, _o, name=name: ran[name].append(inputs[0].dtype))
+    out = est.estimate(est.rig(scene.cameras, scene.space, _size(scene)), heatmaps)
+    assert len(out.poses) > 0 and out.poses.joints.dtype == np.float64 and np.isfinite(out.poses.joints).all()
+    assert ran == {"as run": [torch.bfloat16] * est.config.window_passes, "as given": []}

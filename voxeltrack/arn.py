@@ -122,7 +122,8 @@ class ARN(nn.Module):
         """windows (P, J, 2, m, m, m) -> offsets (P, J, 3) mm from each window's centre."""
         c = self.config
         P, J = windows.shape[:2]
-        logits = self.window(windows.flatten(0, 1)).reshape(P, J, *windows.shape[-3:])
+        logits = self.window(windows.flatten(0, 1)).float()  # the expectation in float32, as in ``coarse``
+        logits = logits.reshape(P, J, *windows.shape[-3:])
         return index_to_offset(soft_argmax3d(logits), c.window_mm, c.window_voxels)
 
 

@@ -378,9 +378,9 @@ class PoseEstimator:
             # that step 1 left near a window's edge walk onto the blob (each pass moves at most half a window).
             for _ in range(cfg.window_passes):
                 windows = window_inputs(
-                    self.arn, rig.cameras, heatmaps, logits, centers, joints, rig.space, cfg.min_views
+                    self._arn, rig.cameras, heatmaps, logits, centers, joints, rig.space, cfg.min_views
                 )
-                joints = joints + self.arn.fine(windows) @ R.T
+                joints = joints + self._arn.fine(windows.to(self.dtype)) @ R.T
         # The root is the hips' midpoint (as in the Shelf/Campus protocol and our training skeletons); its input
         # channel is the hips' max, so ARN's own root estimate sits on a hip as often as between them.
         joints[:, ROOT] = 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
