@@ -40,9 +40,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from .baselines import triangulate_people
-from .camera import Camera
+from .camera import Camera, project_views
 from .io.detections import FrameDetections
-from .occlusion import project_views
 from .skeleton import BONES, NUM_JOINTS, ROOT, J
 
 # Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
