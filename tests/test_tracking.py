@@ -41,6 +41,19 @@ def test_gate_rejects_a_jump_and_starts_a_new_track():
     assert not links.gate[0, 0] and links.location_distance[0, 0] == pytest.approx(900.0)
 
 
+def test_a_few_wild_joints_do_not_push_a_staying_person_past_the_gate():
+    tracker = Tracker(TrackerConfig(gate_mm=500.0))
+    tracker.update(0, _poses((0.0, 0.0)))
+    wild = _poses((20.0, 0.0))
+    wild.joints[0, 10:] += np.array([1500.0, 0.0, 0.0])  # a faint person's leg on another blob, 1.5 m away
+    links = tracker.update(1, wild)
+    # Uncapped, the mean would be (10 x 20 + 5 x 1520) / 15 = 520 mm, past the gate; capped at 1 m it is 347.
+    assert links.ids.tolist() == [1] and not links.created
+    assert links.location_distance[0, 0] == pytest.approx((10 * 20.0 + 5 * 1000.0) / 15)
+    # A whole pose that far away is still a jump.
+    assert tracker.update(2, _poses((1520.0, 0.0))).created == (2,)
+
+
 def test_gate_grows_with_the_frames_a_track_went_unseen():
     tracker = Tracker(TrackerConfig(gate_mm=500.0, gate_growth_mm=100.0))
     tracker.update(0, _poses((0.0, 0.0)))

@@ -3,9 +3,9 @@
 The paper's tracker (section "Tracking Framework"), frame by frame:
 
 - Costs between the active tracks (rows) and this frame's poses (columns). Location: the euclidean distance of
-  the track's last pose to each pose, mean over the 15 joints, mm, normalised to [0, 1] (by default divided
-  by the one-frame gate; ``location_norm="max"``: per track by its largest distance to this frame's poses,
-  the paper's words taken literally; see ``LOCATION_NORMS``). Appearance: cosine distance ``1 - cos``
+  the track's last pose to each pose, mean over the 15 joints (each capped at twice ``gate_mm``), mm,
+  normalised to [0, 1] (by default divided by the one-frame gate; ``location_norm="max"``: per track by its
+  largest distance to this frame's poses, the paper's words taken literally; see ``LOCATION_NORMS``). Appearance: cosine distance ``1 - cos``
   between the track's Re-ID feature and the pose's fused feature. Final cost: the mean of the two (location
   alone where a feature is missing on either side).
 - Hungarian assignment (scipy's ``linear_sum_assignment``). Pairs beyond the gate get a large finite cost
@@ -225,7 +225,10 @@ class Tracker:
         track_ids = np.array([t.id for t in tracks], dtype=np.int64)
         if T and P:
             last = np.stack([t.pose for t in tracks])  # (T, J, 3)
-            distance = np.linalg.norm(last[:, None] - poses.joints[None], axis=-1).mean(axis=-1)  # (T, P) mm
+            # Each joint counts at most twice the gate: a faint person's few wild joints (a limb on another blob)
+            # must not push their own next pose past the gate while the rest stays put.
+            joint_distance = np.linalg.norm(last[:, None] - poses.joints[None], axis=-1)  # (T, P, J) mm
+            distance = np.minimum(joint_distance, 2 * cfg.gate_mm).mean(axis=-1)  # (T, P) mm
         else:
             distance = np.zeros((T, P))
         gap = np.array([frame - t.last_frame for t in tracks], dtype=np.float64)  # (T,) >= 1
