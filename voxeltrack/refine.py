@@ -159,7 +159,7 @@ def refine(
     rig = _Rig.of(cameras)
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # 3D joints from candidates, per joint type
     if P == 0:
-        seeds, seed_scores = _seeds(rig, views, joints, config, cache)
+        seeds, seed_scores = _seeds(rig, views, joints, None, config, cache)
         return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores)
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
@@ -177,7 +177,7 @@ def refine(
     # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
-    seeds, seed_scores = _seeds(rig, views, current[keep], config, cache)
+    seeds, seed_scores = _seeds(rig, views, current[keep], owner, config, cache)
     return Refined(keep=keep, joints=current[keep], views=used[keep], seeds=seeds, seed_scores=seed_scores)
 
 
@@ -185,6 +185,7 @@ def _seeds(
     rig: _Rig,
     views: Sequence[FrameDetections],
     kept: np.ndarray,
+    owner: list[np.ndarray] | None,
     cfg: RefineConfig,
     cache: dict[int, tuple[np.ndarray, np.ndarray]],
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -193,14 +194,22 @@ def _seeds(
     2D people are associated across views and triangulated (``baselines.triangulate_people``); the ungrouped
     candidates give their 3D hips (``_candidate_joints``). A seed's score is its mean keypoint score times the
     share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a kept root or
-    of a better seed, are dropped. The seeds' poses are ARN's and the refinement's, not these triangulations:
+    of a better seed, are dropped. ``owner``: per view the pose each 2D person went to (-1: none), if known;
+    the 2D people are triangulated only where two views hold a 2D person no pose took (the association costs
+    more than the rest of the refinement), all of them, since a pose straddling two people takes one of them
+    in some views and the other elsewhere. The seeds' poses are ARN's and the refinement's, not these triangulations:
     on corrupted detections a triangulated body often breaks several bones, the refinement mends them."""
     empty = np.zeros((0, 3)), np.zeros(0)
     if not cfg.recover_missed:
         return empty
     V = len(views)
     roots, scores = [], []
-    if sum(len(det.people) > 0 for det in views) >= 2:
+    if owner is None:
+        left = sum(len(det.people) > 0 for det in views)
+    else:
+        scored = [(det.people[:, :, 2] >= cfg.min_score).sum(-1) >= cfg.min_support_joints for det in views]
+        left = sum(bool(np.any(s & (o < 0))) for s, o in zip(scored, owner, strict=True))
+    if left >= 2:
         found = triangulate_people(rig.cameras, views)
         roots.append(found.joints[:, ROOT])
         scores.append(found.scores)
