@@ -226,9 +226,12 @@ def _seeds(
             for v, det in enumerate(views):
                 sel = members[v] >= 0
                 score[v, sel] = _usable(det.candidates[j], cfg.min_score)[members[v, sel], 2]
+            # Two rays always meet somewhere near their epipolar line: a hip only two views agree on may be a
+            # phantom of two people's hips, and the pose ARN builds there a ghost (the Pose2Sim demo's back
+            # corner, seen by two of its four views, had one in a quarter of the frames).
             seen = (members >= 0).sum(0)
-            roots.append(points)
-            scores.append(score.sum(0) / np.maximum(seen, 1) * seen / V)
+            roots.append(points[seen >= 3])
+            scores.append((score.sum(0) / np.maximum(seen, 1) * seen / V)[seen >= 3])
     if not roots:
         return empty
     root, score = np.concatenate(roots), np.concatenate(scores)

@@ -5,9 +5,9 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
 - Costs between the active tracks (rows) and this frame's poses (columns). Location: the euclidean distance of
   the track's last pose to each pose, mean over the 15 joints (each capped at twice ``gate_mm``), mm,
   normalised to [0, 1] (by default divided by the one-frame gate; ``location_norm="max"``: per track by its
-  largest distance to this frame's poses, the paper's words taken literally; see ``LOCATION_NORMS``). Appearance: cosine distance ``1 - cos``
-  between the track's Re-ID feature and the pose's fused feature. Final cost: the mean of the two (location
-  alone where a feature is missing on either side).
+  largest distance to this frame's poses, the paper's words taken literally; see ``LOCATION_NORMS``).
+  Appearance: cosine distance ``1 - cos`` between the track's Re-ID feature and the pose's fused feature.
+  Final cost: the mean of the two (location alone where a feature is missing on either side).
 - Hungarian assignment (scipy's ``linear_sum_assignment``). Pairs beyond the gate get a large finite cost
   (scipy raises on infeasible ``inf`` matrices) and are dropped afterwards: "rejected by the gate". The gate
   is a mean-joint distance that grows with the frames the track went unseen, since its person kept walking.
