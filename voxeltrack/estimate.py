@@ -327,7 +327,14 @@ class PoseEstimator:
                 joints = np.concatenate([joints, self.joints_at(rig, heatmaps, seeds).numpy().astype(np.float64)])
                 centers = torch.cat([centers, seeds])
                 scores = torch.cat([scores, torch.from_numpy(refined.seed_scores).to(scores.dtype)])
-                again = refine(rig.cameras, joints, scores.numpy(), views, replace(cfg.refine, recover_missed=False))
+                again = refine(
+                    rig.cameras,
+                    joints,
+                    scores.numpy(),
+                    views,
+                    replace(cfg.refine, recover_missed=False),
+                    joint_points=refined.joint_points,
+                )
                 keep = torch.from_numpy(again.keep)
                 joints, centers, scores = again.joints, centers[keep], scores[keep]
             mark("refine")

@@ -32,7 +32,7 @@ each camera's full image (camera.py's conventions).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 
 import cv2
@@ -114,6 +114,10 @@ class RefineConfig:
             raise ValueError(f"hidden_weight must be in [0, 1], got {self.hidden_weight}")
 
 
+# Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
+JointPoints = dict[int, tuple[np.ndarray, np.ndarray]]
+
+
 @dataclass(frozen=True)
 class Refined:
     """What refinement made of P input poses: ``keep`` (P,) bool, the poses it kept (ghosts and duplicates
@@ -125,6 +129,9 @@ class Refined:
     views: np.ndarray  # (P', J) int
     seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
     seed_scores: np.ndarray  # (S,)
+    # The 3D joints triangulated from the views' candidates, per joint type (``_candidate_joints``): they depend on
+    # the detections alone, so a second refinement of the same frame takes them instead of triangulating again.
+    joint_points: JointPoints = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -150,17 +157,19 @@ def refine(
     scores: np.ndarray,
     views: Sequence[FrameDetections],
     config: RefineConfig = RefineConfig(),  # noqa: B008 (frozen, so sharing the default is safe)
+    joint_points: JointPoints | None = None,
 ) -> Refined:
     """Refine poses ``joints`` (P, J, 3) world mm with root ``scores`` (P,) from one frame's detections,
-    one ``FrameDetections`` per camera (image pixels, paper joints). See the module doc for the steps."""
+    one ``FrameDetections`` per camera (image pixels, paper joints). See the module doc for the steps.
+    ``joint_points``: an earlier refinement's of the same views (``Refined.joint_points``)."""
     if len(views) != len(cameras):
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     P = joints.shape[0]
     rig = _Rig.of(cameras)
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # 3D joints from candidates, per joint type
+    cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
         seeds, seed_scores = _seeds(rig, views, joints, None, config, cache)
-        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores)
+        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores, cache)
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
     current = initial.copy()
@@ -178,7 +187,7 @@ def refine(
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
     seeds, seed_scores = _seeds(rig, views, current[keep], owner, config, cache)
-    return Refined(keep=keep, joints=current[keep], views=used[keep], seeds=seeds, seed_scores=seed_scores)
+    return Refined(keep, current[keep], used[keep], seeds, seed_scores, cache)
 
 
 def _seeds(
@@ -187,7 +196,7 @@ def _seeds(
     kept: np.ndarray,
     owner: list[np.ndarray] | None,
     cfg: RefineConfig,
-    cache: dict[int, tuple[np.ndarray, np.ndarray]],
+    cache: JointPoints,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roots (S, 3) world mm and scores (S,) of people no kept pose (K, J, 3) covers, for the estimator to run
     ARN at: in a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped
@@ -268,7 +277,7 @@ def _assign(
     joints: np.ndarray,
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
-    cache: dict[int, tuple[np.ndarray, np.ndarray]],
+    cache: JointPoints,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
@@ -366,7 +375,7 @@ def _assign_joint_points(
     joints: np.ndarray,
     ok: np.ndarray,
     cfg: RefineConfig,
-    cache: dict[int, tuple[np.ndarray, np.ndarray]],
+    cache: JointPoints,
 ) -> np.ndarray:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
     (``_joint_points``) and match them to the poses (Hungarian) by distance to the pose's joint (gated at
