@@ -18,7 +18,7 @@ from .io.detections import Detections, FrameDetections, save_detections
 from .progress import ProgressPrinter
 from .skeleton import NUM_JOINTS
 from .tracks import FrameTracks, Tracks, write_tracks
-from .training.sequences import SequenceConfig, make_sequence
+from .training.sequences import SequenceConfig, make_sequence, place_bodies
 from .training.synthetic import Corruption, corrupt, sample_poses
 from .training.synthetic.cameras import RigArrays
 
@@ -46,17 +46,7 @@ def write_synthetic_session(
     # Replace the sequence's rigid template by sampled bodies (one per person, kept for the whole clip) placed
     # at the sequence's roots and headings: poses vary between people, motion stays the sequence's.
     bodies = sample_poses(rng, num_people, activities="standing")
-    positions = seq.positions  # (T, N, J, 3)
-    root = positions[:, :, 2:3, :]  # mid_hip is joint 2
-    heading = positions[:, :, 9, :2] - positions[:, :, 3, :2]  # r_shoulder - l_shoulder
-    angle = np.arctan2(heading[..., 1], heading[..., 0])  # (T, N)
-    body_heading = np.arctan2(bodies[:, 9, 1] - bodies[:, 3, 1], bodies[:, 9, 0] - bodies[:, 3, 0])  # (N,)
-    rot = angle - body_heading[None]
-    c, s = np.cos(rot), np.sin(rot)
-    b = bodies[None]  # (1, N, J, 3), root-centred in x, y; feet near z = 0
-    x = c[..., None] * b[..., 0] - s[..., None] * b[..., 1]
-    y = s[..., None] * b[..., 0] + c[..., None] * b[..., 1]
-    world = np.stack([x + root[..., 0], y + root[..., 1], np.broadcast_to(b[..., 2], x.shape)], axis=-1)
+    world = place_bodies(bodies, seq.positions)  # (T, N, J, 3)
 
     cameras = seq.cameras
     rig = RigArrays.of(cameras)

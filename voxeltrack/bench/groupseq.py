@@ -29,7 +29,7 @@ from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
 from ..pipeline import PipelineConfig, detection_heatmaps, estimate_frame, load_estimator, track_frame
 from ..tracking import Tracker
-from ..training.sequences import SequenceConfig, make_sequence
+from ..training.sequences import SequenceConfig, make_sequence, place_bodies
 from ..training.synthetic import Corruption, corrupt, frame_detections, sample_poses
 from ..training.synthetic.cameras import RigArrays
 from ..volume import Space
@@ -65,7 +65,7 @@ def group_sequence(
     walks = make_sequence(config, seed=DEV_SEED + seed)
     rng = np.random.default_rng(DEV_SEED + seed)
     bodies = sample_poses(rng, num_people, activities=INTERACTION)  # one body per person, kept all along
-    truth = _place(bodies, walks.positions, space.center)
+    truth = place_bodies(bodies, walks.positions, space.center)
     rig = RigArrays.of(cameras)
     V = len(cameras)
     frames: list[dict[int, FrameDetections]] = [{} for _ in cameras]
@@ -88,20 +88,6 @@ def group_sequence(
     detections = tuple(Detections(c.name, c.image_size, frames[v]) for v, c in enumerate(cameras))
     name = f"shelf rig, {num_people} people meeting, seed {seed}"
     return GroupSequence(name, tuple(cameras), space, truth, detections)
-
-
-def _place(bodies: np.ndarray, walks: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """Root-centred bodies (N, J, 3) at the walks' roots and headings (T, N, J, 3 of template poses), the
-    walks' floor centred on ``center``."""
-    heading = walks[:, :, 9, :2] - walks[:, :, 3, :2]  # right shoulder - left shoulder
-    body_heading = np.arctan2(bodies[:, 9, 1] - bodies[:, 3, 1], bodies[:, 9, 0] - bodies[:, 3, 0])
-    rot = np.arctan2(heading[..., 1], heading[..., 0]) - body_heading[None]  # (T, N)
-    c, s = np.cos(rot)[..., None], np.sin(rot)[..., None]
-    b = bodies[None]
-    root = walks[:, :, 2:3, :2]  # mid-hip
-    x = c * b[..., 0] - s * b[..., 1] + root[..., 0] + center[0]
-    y = s * b[..., 0] + c * b[..., 1] + root[..., 1] + center[1]
-    return np.stack([x, y, np.broadcast_to(b[..., 2], x.shape)], axis=-1)
 
 
 @dataclass(frozen=True)
