@@ -224,9 +224,7 @@ def _seeds(
         scores.append(found.scores)
     hips = (J["l_hip"], J["r_hip"])
     if any(sum(len(_usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
-        if -1 not in cache:
-            cache.update(_candidate_joints(rig, views, cfg))
-            cache[-1] = (np.zeros((0, 3)), np.zeros((V, 0), int))
+        _fill_joint_points(rig, views, cfg, cache)
         for j in hips:
             if j not in cache or not len(cache[j][0]):
                 continue
@@ -240,11 +238,11 @@ def _seeds(
             # corner, seen by two of its four views, had one in a quarter of the frames).
             seen = (members >= 0).sum(0)
             roots.append(points[seen >= 3])
-            scores.append((score.sum(0) / np.maximum(seen, 1) * seen / V)[seen >= 3])
+            scores.append(score.sum(0)[seen >= 3] / V)  # mean over the views behind it x their share
     if not roots:
         return empty
     root, score = np.concatenate(roots), np.concatenate(scores)
-    taken = [r for r in kept[:, ROOT]]
+    taken = list(kept[:, ROOT])
     out = []
     for i in np.argsort(-score, kind="stable"):
         if score[i] < cfg.recover_min_score:
@@ -392,9 +390,7 @@ def _assign_joint_points(
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
         if sum(len(c) > 0 for c in cands) < 2 or not need.any():
             continue
-        if -1 not in cache:  # the 3D joints do not depend on the poses: once per frame, every type at once
-            cache.update(_candidate_joints(rig, views, cfg))
-            cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
+        _fill_joint_points(rig, views, cfg, cache)
         if j not in cache:
             continue
         points, members = cache[j]
@@ -427,6 +423,14 @@ def _assign_joint_points(
                     obs[v, p, j] = c[:2]
                     weight[v, p, j] = c[2]
     return found
+
+
+def _fill_joint_points(rig: _Rig, views: Sequence[FrameDetections], cfg: RefineConfig, cache: JointPoints) -> None:
+    """``cache`` with every joint type's ``_candidate_joints``, computed once per frame (they depend on the
+    detections alone, not on the poses); key -1 marks it done, also when no type had any."""
+    if -1 not in cache:
+        cache.update(_candidate_joints(rig, views, cfg))
+        cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
 
 
 def _usable(cand: np.ndarray, min_score: float) -> np.ndarray:
