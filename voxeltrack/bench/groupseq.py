@@ -23,6 +23,7 @@ import torch
 
 from ..camera import Camera
 from ..coverage import fit_space
+from ..estimate import PoseEstimator
 from ..failures import FailureScores, failure_scores, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
@@ -99,10 +100,13 @@ class GroupResult:
     ms: float  # mean per frame, estimation and tracking
 
 
-def evaluate(sequence: GroupSequence, config: PipelineConfig | None = None) -> GroupResult:
-    """The sequence through the method as ``voxeltrack run`` runs it, scored against the truth."""
+def evaluate(
+    sequence: GroupSequence, config: PipelineConfig | None = None, estimator: PoseEstimator | None = None
+) -> GroupResult:
+    """The sequence through the method as ``voxeltrack run`` runs it, scored against the truth. ``estimator``:
+    ``pipeline.load_estimator(config)`` when not given."""
     cfg = config or PipelineConfig()
-    estimator = load_estimator(cfg)
+    estimator = estimator or load_estimator(cfg)
     by_name = {d.camera: d for d in sequence.views}
     T = len(sequence.truth)
     tracker = Tracker(cfg.tracker)
@@ -163,9 +167,10 @@ def run(args: argparse.Namespace) -> str:
     if cameras is None:
         return "no Shelf calibration at hand"
     config = PipelineConfig(threads=args.threads)
+    estimator = load_estimator(config)  # the weights once for all sequences
     rows = []
     for seed in range(args.seeds):
         for grouping in ("grouped", "ungrouped"):
             seq = group_sequence(cameras, grouped=grouping == "grouped", seed=seed, num_frames=args.frames)
-            rows.append((seq.name, grouping, evaluate(seq, config)))
+            rows.append((seq.name, grouping, evaluate(seq, config, estimator)))
     return table(rows)
