@@ -26,7 +26,8 @@ were made from are still at hand, so per frame:
    ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
 
 Steps 2-5 run ``iterations`` times, each assignment from the last refinement. Distances in world mm; pixels in
-each camera's full image (camera.py's conventions).
+each camera's full image (camera.py's conventions). The triangulation itself (DLT, two-view solutions, the
+candidates' 3D joints) is triangulation.py's; this module decides what is triangulated with what.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import combinations
 
-import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -43,6 +43,17 @@ from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
 from .skeleton import BONES, NUM_JOINTS, ROOT, J
+from .triangulation import (
+    NEAR_MM,
+    Inliers,
+    ViewArrays,
+    candidate_joints,
+    dlt,
+    normalised,
+    reprojection_error,
+    two_view,
+    usable,
+)
 
 # Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
 # the adult 1st-99th percentiles, so only an estimate that took someone else's joint or a wild ray leaves them.
@@ -69,7 +80,6 @@ _BONE_A = np.array([a for a, _ in BONES])
 _BONE_B = np.array([b for _, b in BONES])
 
 _FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
-_NEAR_MM = 100.0  # a pose joint nearer the camera than this projects meaninglessly
 
 
 @dataclass(frozen=True)
@@ -113,6 +123,11 @@ class RefineConfig:
         if not 0.0 <= self.hidden_weight <= 1.0:
             raise ValueError(f"hidden_weight must be in [0, 1], got {self.hidden_weight}")
 
+    @property
+    def inliers(self) -> Inliers:
+        """``inlier_mm`` and ``inlier_px`` as the triangulation's inlier test."""
+        return Inliers(self.inlier_mm, self.inlier_px)
+
 
 # Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
 JointPoints = dict[int, tuple[np.ndarray, np.ndarray]]
@@ -129,26 +144,9 @@ class Refined:
     views: np.ndarray  # (P', J) int
     seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
     seed_scores: np.ndarray  # (S,)
-    # The 3D joints triangulated from the views' candidates, per joint type (``_candidate_joints``): they depend on
+    # The 3D joints triangulated from the views' candidates, per joint type (``candidate_joints``): they depend on
     # the detections alone, so a second refinement of the same frame takes them instead of triangulating again.
     joint_points: JointPoints = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class _Rig:
-    """Per-view arrays the solver reuses: K (V, 3, 3), R (V, 3, 3), t (V, 3), focal (V,), P (V, 3, 4) in
-    normalised camera coordinates."""
-
-    cameras: tuple[Camera, ...]
-    focal: np.ndarray
-    P: np.ndarray
-
-    @classmethod
-    def of(cls, cameras: Sequence[Camera]) -> _Rig:
-        cams = tuple(cameras)
-        focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in cams])
-        P = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])
-        return cls(cams, focal, P)
 
 
 def refine(
@@ -165,7 +163,7 @@ def refine(
     if len(views) != len(cameras):
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     P = joints.shape[0]
-    rig = _Rig.of(cameras)
+    rig = ViewArrays.of(cameras)
     cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
         seeds, seed_scores = _seeds(rig, views, joints, None, config, cache)
@@ -191,7 +189,7 @@ def refine(
 
 
 def _seeds(
-    rig: _Rig,
+    rig: ViewArrays,
     views: Sequence[FrameDetections],
     kept: np.ndarray,
     owner: list[np.ndarray] | None,
@@ -201,9 +199,9 @@ def _seeds(
     """Roots (S, 3) world mm and scores (S,) of people no kept pose (K, J, 3) covers, for the estimator to run
     ARN at: in a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped
     2D people are associated across views and triangulated (``baselines.triangulate_people``); the ungrouped
-    candidates give their 3D hips (``_candidate_joints``). A seed's score is its mean keypoint score times the
-    share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a kept root or
-    of a better seed, are dropped. ``owner``: per view the pose each 2D person went to (-1: none), if known;
+    candidates give their 3D hips (``triangulation.candidate_joints``). A seed's score is its mean keypoint score
+    times the share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a kept
+    root or of a better seed, are dropped. ``owner``: per view the pose each 2D person went to (-1: none), if known;
     the 2D people are triangulated only where two views hold a 2D person no pose took (the association costs
     more than the rest of the refinement), all of them, since a pose straddling two people takes one of them
     in some views and the other elsewhere. The seeds' poses are ARN's and the refinement's, not these triangulations:
@@ -223,7 +221,7 @@ def _seeds(
         roots.append(found.joints[:, ROOT])
         scores.append(found.scores)
     hips = (J["l_hip"], J["r_hip"])
-    if any(sum(len(_usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
+    if any(sum(len(usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
         _fill_joint_points(rig, views, cfg, cache)
         for j in hips:
             if j not in cache or not len(cache[j][0]):
@@ -232,7 +230,7 @@ def _seeds(
             score = np.zeros(members.shape)
             for v, det in enumerate(views):
                 sel = members[v] >= 0
-                score[v, sel] = _usable(det.candidates[j], cfg.min_score)[members[v, sel], 2]
+                score[v, sel] = usable(det.candidates[j], cfg.min_score)[members[v, sel], 2]
             # Two rays always meet somewhere near their epipolar line: a hip only two views agree on may be a
             # phantom of two people's hips, and the pose ARN builds there a ghost (the Pose2Sim demo's back
             # corner, seen by two of its four views, had one in a quarter of the frames).
@@ -271,7 +269,7 @@ def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray
 
 
 def _assign(
-    rig: _Rig,
+    rig: ViewArrays,
     joints: np.ndarray,
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
@@ -285,7 +283,7 @@ def _assign(
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
     pixels = pixels.reshape(V, P, Jn, 2)
     depth = depth.reshape(V, P, Jn)
-    ok = in_fov.reshape(V, P, Jn) & (depth > _NEAR_MM)
+    ok = in_fov.reshape(V, P, Jn) & (depth > NEAR_MM)
     mm_per_px = np.where(ok, depth, np.nan) / rig.focal[:, None, None]  # (V, P, J)
     hidden = _behind_nearer(pixels, depth, ok, cfg.occluder_margin_mm)
     obs = np.full((V, P, Jn, 2), np.nan)
@@ -365,7 +363,7 @@ _TREE_RANGE_MM = {**_BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip",
 
 
 def _assign_joint_points(
-    rig: _Rig,
+    rig: ViewArrays,
     views: Sequence[FrameDetections],
     obs: np.ndarray,
     weight: np.ndarray,
@@ -376,17 +374,16 @@ def _assign_joint_points(
     cache: JointPoints,
 ) -> np.ndarray:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
-    (``_joint_points``) and match them to the poses (Hungarian) by distance to the pose's joint (gated at
-    ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint; the
+    (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
+    (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint; the
     candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
-    the 3D joints of each type between passes. In place;
-    returns (P, J) whether each pose joint got a 3D joint."""
+    the 3D joints of each type between passes. In place; returns (P, J) whether each pose joint got a 3D joint."""
     V, P, Jn = weight.shape
     placed = joints.copy()
     found = np.zeros((P, Jn), bool)
     for name, parent in _TREE:
         j = J[name]
-        cands = [_usable(det.candidates[j], cfg.min_score) for det in views]
+        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
         if sum(len(c) > 0 for c in cands) < 2 or not need.any():
             continue
@@ -425,134 +422,14 @@ def _assign_joint_points(
     return found
 
 
-def _fill_joint_points(rig: _Rig, views: Sequence[FrameDetections], cfg: RefineConfig, cache: JointPoints) -> None:
-    """``cache`` with every joint type's ``_candidate_joints``, computed once per frame (they depend on the
+def _fill_joint_points(
+    rig: ViewArrays, views: Sequence[FrameDetections], cfg: RefineConfig, cache: JointPoints
+) -> None:
+    """``cache`` with every joint type's ``triangulation.candidate_joints``, computed once per frame (they depend on the
     detections alone, not on the poses); key -1 marks it done, also when no type had any."""
     if -1 not in cache:
-        cache.update(_candidate_joints(rig, views, cfg))
+        cache.update(candidate_joints(rig, views, cfg.inliers, min_score=cfg.min_score, nms_mm=cfg.joint_nms_mm))
         cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
-
-
-def _usable(cand: np.ndarray, min_score: float) -> np.ndarray:
-    return cand[cand[:, 2] >= min_score] if len(cand) else np.zeros((0, 3))
-
-
-def _candidate_joints(
-    rig: _Rig, views: Sequence[FrameDetections], cfg: RefineConfig
-) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """``_joint_points`` of every joint type from the views' ungrouped candidates, with the two-view
-    hypotheses of all joint types triangulated together, one batch per pair of views (a loop per joint type and
-    pair cost more in numpy's per-call overhead than the arithmetic)."""
-    V = len(views)
-    cands = [[_usable(det.candidates[j], cfg.min_score) for det in views] for j in range(NUM_JOINTS)]
-    xy = [[_normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
-    hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
-    for a, b in combinations(range(V), 2):
-        xa_parts, xb_parts, labels = [], [], []
-        for j in range(NUM_JOINTS):
-            na, nb = len(cands[j][a]), len(cands[j][b])
-            if na and nb:
-                xa_parts.append(np.repeat(xy[j][a], nb, axis=0))
-                xb_parts.append(np.tile(xy[j][b], (na, 1)))
-                labels.append(np.full(na * nb, j))
-        if not labels:
-            continue
-        xa, xb, label = np.concatenate(xa_parts), np.concatenate(xb_parts), np.concatenate(labels)
-        # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
-        # the gate of a point 1 m from the camera); the inlier test below decides.
-        near = _epipolar_distance(rig, a, b, xa, xb) < max(2 * cfg.inlier_px / rig.focal[b], 0.06)
-        xa, xb, label = xa[near], xb[near], label[near]
-        if not len(label):
-            continue
-        X = _two_view(rig.P[a], xa, rig.P[b], xb)
-        pts = np.zeros((V, len(X), 2))
-        pts[a], pts[b] = xa, xb
-        meet = (_reprojection(rig, X[None], pts, cfg)[[a, b], 0] < 1.0).all(0)
-        for j in np.unique(label[meet]):
-            hyps[j].append(X[meet & (label == j)])
-    return {j: _joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), cfg) for j in range(NUM_JOINTS) if hyps[j]}
-
-
-def _joint_points(
-    rig: _Rig, cands: Sequence[np.ndarray], xy: Sequence[np.ndarray], H: np.ndarray, cfg: RefineConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same
-    undistorted and normalised) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
-    nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
-    joints within ``joint_nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by
-    weighted DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
-    V = len(cands)
-    K = len(H)
-    members = np.full((V, K), -1)
-    gain = np.zeros((V, K))
-    for v in range(V):
-        if not len(cands[v]):
-            continue
-        cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
-        z = cam[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1)  # (K, N) normalised
-            d = d / _gate(rig.focal[v], z, cfg)[:, None]
-        d = np.where((z > _NEAR_MM)[:, None], d, np.inf)
-        near = d.argmin(1)
-        hit = d[np.arange(K), near] < 1.0
-        members[v, hit] = near[hit]
-        gain[v, hit] = cands[v][near[hit], 2]
-    # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
-    base = int(members.max()) + 2
-    if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
-        _, first = np.unique(((members + 1) * base ** np.arange(V)[:, None]).sum(0), return_index=True)
-    else:
-        _, first = np.unique(members, axis=1, return_index=True)
-    members = members[:, first]
-    H, gain = H[first], gain[:, first]
-    order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
-    taken = [np.zeros(len(c), bool) for c in cands]
-    kept: list[int] = []
-    kept_members: list[np.ndarray] = []
-    for k in order:
-        mine = members[:, k].copy()
-        for v in range(V):
-            if mine[v] >= 0 and taken[v][mine[v]]:
-                mine[v] = -1
-        if (mine >= 0).sum() < 2:
-            continue
-        if kept and np.min(np.linalg.norm(H[kept] - H[k], axis=-1)) < cfg.joint_nms_mm:
-            continue
-        for view in np.flatnonzero(mine >= 0):
-            taken[view][mine[view]] = True
-        kept.append(k)
-        kept_members.append(mine)
-    if not kept:
-        return np.zeros((0, 3)), np.zeros((V, 0), int)
-    members = np.stack(kept_members, axis=1)  # (V, M)
-    pts = np.zeros((V, len(kept), 2))
-    w = np.zeros((V, 1, len(kept)))
-    for v in range(V):
-        sel = members[v] >= 0
-        pts[v, sel] = xy[v][members[v, sel]]
-        w[v, 0, sel] = cands[v][members[v, sel], 2]
-    return _dlt(rig.P, pts, w)[0], members
-
-
-def _epipolar_distance(rig: _Rig, a: int, b: int, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
-    """Distance (n,) in view b's normalised image units of points xb (n, 2) from the epipolar lines of the
-    points xa (n, 2) of view a (undistorted normalised coordinates)."""
-    Ra, ta, Rb, tb = rig.P[a, :, :3], rig.P[a, :, 3], rig.P[b, :, :3], rig.P[b, :, 3]
-    R = Rb @ Ra.T
-    t = tb - R @ ta
-    E = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ R
-    lines = np.concatenate([xa, np.ones((len(xa), 1))], axis=1) @ E.T  # (n, 3) in view b
-    num = np.abs(np.einsum("ni,ni->n", np.concatenate([xb, np.ones((len(xb), 1))], axis=1), lines))
-    return num / np.maximum(np.linalg.norm(lines[:, :2], axis=1), 1e-12)
-
-
-def _normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
-    """Undistorted normalised image coordinates (N, 2) of pixels (N, 2)."""
-    if not len(pixels):
-        return np.zeros((0, 2))
-    pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
-    return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
 
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
@@ -606,7 +483,7 @@ def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin
 
 
 def _solve(
-    rig: _Rig, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, vouched: np.ndarray, cfg: RefineConfig
+    rig: ViewArrays, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, vouched: np.ndarray, cfg: RefineConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Consensus triangulation of every joint (module doc, step 4) from ``initial`` (P, J, 3) -> joints
     (P, J, 3), views used (P, J)."""
@@ -617,7 +494,7 @@ def _solve(
     xy = np.zeros((V, N, 2))
     flat = obs.reshape(V, N, 2)
     for v, cam in enumerate(rig.cameras):
-        xy[v, has[v]] = _normalised(cam, flat[v, has[v]])
+        xy[v, has[v]] = normalised(cam, flat[v, has[v]])
     w = weight.reshape(V, N)
     X0 = initial.reshape(N, 3)
     pairs = list(combinations(range(V), 2))
@@ -629,10 +506,10 @@ def _solve(
         X2 = np.full((len(pairs), N, 3), np.nan)
         k, n = np.nonzero(has[a] & has[b])
         if len(k):
-            X2[k, n] = _two_view(rig.P[a[k]], xy[a[k], n], rig.P[b[k]], xy[b[k], n])
+            X2[k, n] = two_view(rig.P[a[k]], xy[a[k], n], rig.P[b[k]], xy[b[k], n])
         hyps.extend(X2)
     H = np.stack(hyps)  # (1 + pairs, N, 3)
-    err = _reprojection(rig, H, xy, cfg)  # (V, 1 + pairs, N)
+    err = reprojection_error(rig, H, xy, cfg.inliers)  # (V, 1 + pairs, N)
     inlier = (err < 1.0) & has[:, None]
     score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
     limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
@@ -643,7 +520,7 @@ def _solve(
     best = np.argmax(score + 1e-3 * n_in, axis=0)  # (N,)
     chosen = inlier[:, best, np.arange(N)]  # (V, N)
     enough = chosen.sum(0) >= 2
-    X = _dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
+    X = dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
     moved = np.linalg.norm(X - X0, axis=-1)
     good = enough & np.isfinite(moved) & (moved <= limit)
     out = np.where(good[:, None], X, X0)
@@ -658,67 +535,11 @@ def _solve(
         ray = np.einsum("lji,lj->li", R, np.concatenate([xy[v, np.flatnonzero(lone)], np.ones((len(v), 1))], 1))
         ray /= np.linalg.norm(ray, axis=1, keepdims=True)
         depth = np.einsum("li,li->l", X0[lone] - centre, ray)
-        on_ray = centre + np.maximum(depth, _NEAR_MM)[:, None] * ray
+        on_ray = centre + np.maximum(depth, NEAR_MM)[:, None] * ray
         near = np.linalg.norm(on_ray - X0[lone], axis=1) <= limit[lone]
         out[np.flatnonzero(lone)[near]] = on_ray[near]
         used[np.flatnonzero(lone)[near]] = 1
     return out.reshape(P, Jn, 3), used.reshape(P, Jn)
-
-
-def _two_view(Pa: np.ndarray, xa: np.ndarray, Pb: np.ndarray, xb: np.ndarray) -> np.ndarray:
-    """DLT of n points from two views each: cameras Pa, Pb (n, 3, 4) or (3, 4) in normalised coordinates,
-    points xa, xb (n, 2) -> (n, 3) world points."""
-    Pa, Pb = np.broadcast_to(Pa, (len(xa), 3, 4)), np.broadcast_to(Pb, (len(xb), 3, 4))
-    A = np.stack(
-        [
-            xa[:, :1] * Pa[:, 2] - Pa[:, 0],
-            xa[:, 1:] * Pa[:, 2] - Pa[:, 1],
-            xb[:, :1] * Pb[:, 2] - Pb[:, 0],
-            xb[:, 1:] * Pb[:, 2] - Pb[:, 1],
-        ],
-        axis=1,
-    )  # (n, 4, 4)
-    X = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]  # the null vector: smallest eigenvalue
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return X[:, :3] / X[:, 3:]
-
-
-def _dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted DLT: cameras P (V, 3, 4) in normalised coordinates, points xy (V, N, 2), weights (V, H, N)
-    -> (H, N, 3) world points, NaN where fewer than two views have weight."""
-    V, Hn, N = w.shape
-    rows = np.empty((Hn, N, 2 * V, 4))
-    for v in range(V):
-        wv = w[v][..., None]  # (H, N, 1)
-        rows[:, :, 2 * v] = wv * (xy[v, :, 0, None] * P[v, 2] - P[v, 0])[None]
-        rows[:, :, 2 * v + 1] = wv * (xy[v, :, 1, None] * P[v, 2] - P[v, 1])[None]
-    # The null vector of A is the eigenvector of A^T A with the smallest eigenvalue: a 4x4 eigh per point is
-    # several times cheaper than an SVD of the (2V, 4) rows.
-    ata = np.einsum("hnri,hnrj->hnij", rows, rows)
-    _, vecs = np.linalg.eigh(ata)
-    X = vecs[..., 0]  # (H, N, 4)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        pts = X[..., :3] / X[..., 3:]
-    pts[(w > 0).sum(0) < 2] = np.nan
-    return pts
-
-
-def _reprojection(rig: _Rig, points: np.ndarray, xy: np.ndarray, cfg: RefineConfig) -> np.ndarray:
-    """Distance (V, H, N) between points (H, N, 3) and observations xy (V, N, 2) in undistorted normalised
-    coordinates, in units of the inlier gate (``_gate``); inf for a point behind a camera or NaN."""
-    cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
-    z = cam[..., 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        offset = np.linalg.norm(cam[..., :2] / z[..., None] - xy[:, None], axis=-1)  # normalised units
-        err = offset / _gate(rig.focal[:, None, None], z, cfg)
-    return np.where(z > _NEAR_MM, err, np.inf)
-
-
-def _gate(focal: np.ndarray, z: np.ndarray, cfg: RefineConfig) -> np.ndarray:
-    """The inlier gate in normalised image units at depth ``z`` mm for a camera of ``focal`` px: ``inlier_mm``
-    at the point or ``inlier_px`` in the image, whichever is wider (a far camera's pixel noise is centimetres)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.maximum(cfg.inlier_mm / z, cfg.inlier_px / focal)
 
 
 def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:

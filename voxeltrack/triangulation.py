@@ -1,0 +1,255 @@
+"""Multi-view triangulation: points from their observations in several calibrated views, and the 3D joints
+of the views' ungrouped candidates.
+
+The refinement (refine.py) builds on these; they know nothing of poses. Points are world mm. Detections come
+in pixels of each camera's full image and are solved in "normalised" coordinates: undistorted normalised
+camera coordinates (``normalised``), where a camera is its projection [R | t] (3, 4) and x = (X_cam / Z_cam,
+Y_cam / Z_cam). Whether an observation agrees with a point is decided in millimetres at the point or pixels
+in the image, whichever is wider (``Inliers``), so that one setting means the same near and far.
+
+- ``dlt``: weighted DLT of points from every view at once (many hypotheses per point in one batch);
+  ``two_view``: the same from two views, vectorised over pairs of views;
+- ``reprojection_error``: how far a point's projection lies from an observation, in units of the inlier gate;
+- ``epipolar_distance``: how far a point of one view lies from the epipolar line of a point of another;
+- ``candidate_joints``: the ungrouped candidates of every joint type triangulated into 3D joints, each
+  candidate serving at most one of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .io.detections import FrameDetections
+from .skeleton import NUM_JOINTS
+
+NEAR_MM = 100.0  # a point nearer the camera than this projects meaninglessly
+
+
+@dataclass(frozen=True)
+class Inliers:
+    """When an observation agrees with a 3D point: it reprojects within ``mm`` at the point's depth or within
+    ``px`` in the image, whichever is wider (a far camera's pixel noise is centimetres)."""
+
+    mm: float
+    px: float
+
+    def gate(self, focal: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The gate in normalised image units at depth ``z`` mm for a camera of ``focal`` px."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.maximum(self.mm / z, self.px / focal)
+
+
+def projections(cameras: Sequence[Camera]) -> np.ndarray:
+    """The cameras' projections [R | t] (V, 3, 4) in normalised coordinates: world mm -> normalised x, y, 1
+    up to the depth."""
+    return np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])
+
+
+@dataclass(frozen=True)
+class ViewArrays:
+    """Per-view arrays the solvers reuse: the cameras, focal (V,) px (the mean of fx and fy) and their
+    projections P (V, 3, 4) in normalised coordinates."""
+
+    cameras: tuple[Camera, ...]
+    focal: np.ndarray
+    P: np.ndarray
+
+    @classmethod
+    def of(cls, cameras: Sequence[Camera]) -> ViewArrays:
+        cams = tuple(cameras)
+        focal = np.array([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in cams])
+        return cls(cams, focal, projections(cams))
+
+
+def normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
+    """Undistorted normalised image coordinates (N, 2) of pixels (N, 2)."""
+    if not len(pixels):
+        return np.zeros((0, 2))
+    pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
+    return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
+
+
+def two_view(Pa: np.ndarray, xa: np.ndarray, Pb: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """DLT of n points from two views each: cameras Pa, Pb (n, 3, 4) or (3, 4) in normalised coordinates,
+    points xa, xb (n, 2) -> (n, 3) world points."""
+    Pa, Pb = np.broadcast_to(Pa, (len(xa), 3, 4)), np.broadcast_to(Pb, (len(xb), 3, 4))
+    A = np.stack(
+        [
+            xa[:, :1] * Pa[:, 2] - Pa[:, 0],
+            xa[:, 1:] * Pa[:, 2] - Pa[:, 1],
+            xb[:, :1] * Pb[:, 2] - Pb[:, 0],
+            xb[:, 1:] * Pb[:, 2] - Pb[:, 1],
+        ],
+        axis=1,
+    )  # (n, 4, 4)
+    X = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]  # the null vector: smallest eigenvalue
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return X[:, :3] / X[:, 3:]
+
+
+def dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted DLT: cameras P (V, 3, 4) in normalised coordinates, points xy (V, N, 2), weights (V, H, N)
+    -> (H, N, 3) world points, NaN where fewer than two views have weight."""
+    V, Hn, N = w.shape
+    rows = np.empty((Hn, N, 2 * V, 4))
+    for v in range(V):
+        wv = w[v][..., None]  # (H, N, 1)
+        rows[:, :, 2 * v] = wv * (xy[v, :, 0, None] * P[v, 2] - P[v, 0])[None]
+        rows[:, :, 2 * v + 1] = wv * (xy[v, :, 1, None] * P[v, 2] - P[v, 1])[None]
+    # The null vector of A is the eigenvector of A^T A with the smallest eigenvalue: a 4x4 eigh per point is
+    # several times cheaper than an SVD of the (2V, 4) rows.
+    ata = np.einsum("hnri,hnrj->hnij", rows, rows)
+    _, vecs = np.linalg.eigh(ata)
+    X = vecs[..., 0]  # (H, N, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pts = X[..., :3] / X[..., 3:]
+    pts[(w > 0).sum(0) < 2] = np.nan
+    return pts
+
+
+def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
+    """Distance (V, H, N) between points (H, N, 3) and observations xy (V, N, 2) in normalised coordinates, in
+    units of the inlier gate (``Inliers.gate``: under 1 agrees); inf for a point behind a camera or NaN."""
+    cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
+    z = cam[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        offset = np.linalg.norm(cam[..., :2] / z[..., None] - xy[:, None], axis=-1)  # normalised units
+        err = offset / inliers.gate(rig.focal[:, None, None], z)
+    return np.where(z > NEAR_MM, err, np.inf)
+
+
+def epipolar_distance(rig: ViewArrays, a: int, b: int, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Distance (n,) in view b's normalised image units of points xb (n, 2) from the epipolar lines of the
+    points xa (n, 2) of view a (both normalised coordinates)."""
+    Ra, ta, Rb, tb = rig.P[a, :, :3], rig.P[a, :, 3], rig.P[b, :, :3], rig.P[b, :, 3]
+    R = Rb @ Ra.T
+    t = tb - R @ ta
+    E = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ R
+    lines = np.concatenate([xa, np.ones((len(xa), 1))], axis=1) @ E.T  # (n, 3) in view b
+    num = np.abs(np.einsum("ni,ni->n", np.concatenate([xb, np.ones((len(xb), 1))], axis=1), lines))
+    return num / np.maximum(np.linalg.norm(lines[:, :2], axis=1), 1e-12)
+
+
+def usable(cand: np.ndarray, min_score: float) -> np.ndarray:
+    """The candidates (N, 3) px, score scored at least ``min_score``; (0, 3) when there are none."""
+    return cand[cand[:, 2] >= min_score] if len(cand) else np.zeros((0, 3))
+
+
+def candidate_joints(
+    rig: ViewArrays,
+    views: Sequence[FrameDetections],
+    inliers: Inliers,
+    *,
+    min_score: float,
+    nms_mm: float,
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``joint_points`` of every joint type from the views' ungrouped candidates scored at least ``min_score``,
+    with the two-view hypotheses of all joint types triangulated together, one batch per pair of views (a loop
+    per joint type and pair cost more in numpy's per-call overhead than the arithmetic). Joint types without
+    a hypothesis are left out."""
+    V = len(views)
+    cands = [[usable(det.candidates[j], min_score) for det in views] for j in range(NUM_JOINTS)]
+    xy = [[normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
+    hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
+    for a, b in combinations(range(V), 2):
+        xa_parts, xb_parts, labels = [], [], []
+        for j in range(NUM_JOINTS):
+            na, nb = len(cands[j][a]), len(cands[j][b])
+            if na and nb:
+                xa_parts.append(np.repeat(xy[j][a], nb, axis=0))
+                xb_parts.append(np.tile(xy[j][b], (na, 1)))
+                labels.append(np.full(na * nb, j))
+        if not labels:
+            continue
+        xa, xb, label = np.concatenate(xa_parts), np.concatenate(xb_parts), np.concatenate(labels)
+        # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
+        # the gate of a point 1 m from the camera); the inlier test below decides.
+        near = epipolar_distance(rig, a, b, xa, xb) < max(2 * inliers.px / rig.focal[b], 0.06)
+        xa, xb, label = xa[near], xb[near], label[near]
+        if not len(label):
+            continue
+        X = two_view(rig.P[a], xa, rig.P[b], xb)
+        pts = np.zeros((V, len(X), 2))
+        pts[a], pts[b] = xa, xb
+        meet = (reprojection_error(rig, X[None], pts, inliers)[[a, b], 0] < 1.0).all(0)
+        for j in np.unique(label[meet]):
+            hyps[j].append(X[meet & (label == j)])
+    return {
+        j: joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), inliers, nms_mm=nms_mm)
+        for j in range(NUM_JOINTS)
+        if hyps[j]
+    }
+
+
+def joint_points(
+    rig: ViewArrays,
+    cands: Sequence[np.ndarray],
+    xy: Sequence[np.ndarray],
+    H: np.ndarray,
+    inliers: Inliers,
+    *,
+    nms_mm: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same in
+    normalised coordinates) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
+    nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
+    joints within ``nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
+    DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
+    V = len(cands)
+    K = len(H)
+    members = np.full((V, K), -1)
+    gain = np.zeros((V, K))
+    for v in range(V):
+        if not len(cands[v]):
+            continue
+        cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
+        z = cam[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1)  # (K, N) normalised
+            d = d / inliers.gate(rig.focal[v], z)[:, None]
+        d = np.where((z > NEAR_MM)[:, None], d, np.inf)
+        near = d.argmin(1)
+        hit = d[np.arange(K), near] < 1.0
+        members[v, hit] = near[hit]
+        gain[v, hit] = cands[v][near[hit], 2]
+    # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
+    base = int(members.max()) + 2
+    if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
+        _, first = np.unique(((members + 1) * base ** np.arange(V)[:, None]).sum(0), return_index=True)
+    else:
+        _, first = np.unique(members, axis=1, return_index=True)
+    members = members[:, first]
+    H, gain = H[first], gain[:, first]
+    order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
+    taken = [np.zeros(len(c), bool) for c in cands]
+    kept: list[int] = []
+    kept_members: list[np.ndarray] = []
+    for k in order:
+        mine = members[:, k].copy()
+        for v in range(V):
+            if mine[v] >= 0 and taken[v][mine[v]]:
+                mine[v] = -1
+        if (mine >= 0).sum() < 2:
+            continue
+        if kept and np.min(np.linalg.norm(H[kept] - H[k], axis=-1)) < nms_mm:
+            continue
+        for view in np.flatnonzero(mine >= 0):
+            taken[view][mine[view]] = True
+        kept.append(k)
+        kept_members.append(mine)
+    if not kept:
+        return np.zeros((0, 3)), np.zeros((V, 0), int)
+    members = np.stack(kept_members, axis=1)  # (V, M)
+    pts = np.zeros((V, len(kept), 2))
+    w = np.zeros((V, 1, len(kept)))
+    for v in range(V):
+        sel = members[v] >= 0
+        pts[v, sel] = xy[v][members[v, sel]]
+        w[v, 0, sel] = cands[v][members[v, sel], 2]
+    return dlt(rig.P, pts, w)[0], members
