@@ -17,13 +17,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from .camera import Camera
 from .io.detections import FrameDetections
 from .poses import Poses3D
 from .skeleton import BONES, FLIP, NUM_JOINTS, J
+from .triangulation import normalised, projections
 
 # The joints of an arm and a leg, left then right.
 _SIDE_GROUPS = tuple(
@@ -54,7 +54,7 @@ def _people_2d(cameras: Sequence[Camera], views: Sequence[FrameDetections], cfg:
     out = []
     for v, (cam, fd) in enumerate(zip(cameras, views, strict=True)):
         for row in fd.people:
-            xy = cv2.undistortPoints(row[:, :2].reshape(-1, 1, 2).astype(np.float64), cam.K, cam.dist).reshape(-1, 2)
+            xy = normalised(cam, row[:, :2])
             d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ cam.R  # R^T [x, y, 1]: world directions
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             score = np.where(row[:, 2] >= cfg.min_score, row[:, 2], 0.0)
@@ -114,7 +114,9 @@ def _cluster(people: list[_Person2D], cfg: TriangulationConfig) -> list[list[int
 
 
 def _weighted_dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """P (V, 3, 4) normalised projections, xy (V, J, 2), weights w (V, J) -> (J, 3); NaN under two views."""
+    """P (V, 3, 4) normalised projections, xy (V, J, 2), weights w (V, J) -> (J, 3); NaN under two views.
+    The same rows as ``triangulation.dlt``, solved by SVD rather than by the eigenvectors of A^T A: the
+    reference keeps the more precise solve (the two differ by up to about 0.01 mm on the court)."""
     rows = np.concatenate(
         [
             w[..., None] * (xy[..., :1] * P[:, None, 2] - P[:, None, 0]),
@@ -141,7 +143,7 @@ def triangulate_people(
     for members in _cluster(people, cfg):
         group = [people[i] for i in members]
         cams = [cameras[p.view] for p in group]
-        P = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])  # (K, 3, 4)
+        P = projections(cams)  # (K, 3, 4)
         xy = np.stack([p.normalized for p in group])  # (K, 15, 2)
         w = np.stack([p.score for p in group])  # (K, 15)
         limit = np.array([cfg.outlier_px * c.image_size[0] / 1920.0 / c.K[0, 0] for c in cams])[:, None]  # (K, 1)
@@ -197,7 +199,9 @@ def _unswap(P: np.ndarray, joints: np.ndarray, xy: np.ndarray, w: np.ndarray) ->
 
 
 def _reprojection(P: np.ndarray, joints: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """(K, J) distance in normalised image units between ``joints`` (J, 3) projected by P and ``xy``."""
+    """(K, J) distance in normalised image units between ``joints`` (J, 3) projected by P and ``xy``; 0 for a
+    NaN joint. Not ``triangulation.reprojection_error``, which is in units of the refinement's inlier gate and
+    inf behind a camera: here plain normalised units, compared with ``outlier_px``."""
     X = np.concatenate([joints, np.ones((len(joints), 1))], axis=1)  # (J, 4)
     cam = np.einsum("kij,nj->kni", P, np.nan_to_num(X))  # (K, J, 3)
     with np.errstate(invalid="ignore", divide="ignore"):
