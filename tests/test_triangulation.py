@@ -1,0 +1,94 @@
+"""Multi-view triangulation: DLT and two-view solutions, the inlier gate, epipolar distances, candidates' 3D joints."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from voxeltrack.camera import project_views
+from voxeltrack.io.detections import FrameDetections
+from voxeltrack.skeleton import NUM_JOINTS, J
+from voxeltrack.triangulation import (
+    Inliers,
+    ViewArrays,
+    candidate_joints,
+    dlt,
+    epipolar_distance,
+    normalised,
+    reprojection_error,
+    two_view,
+)
+
+from .test_refine import _ring as refine_ring
+
+_INLIERS = Inliers(mm=60.0, px=8.0)
+
+
+def _ring(num: int = 4):
+    """test_refine's ring of cameras (5 m out, 2.5 m up, looking at (0, 0, 1 m)) with some lens distortion."""
+    return [replace(cam, dist=np.array([-0.1, 0.02, 0.0, 0.0, 0.0])) for cam in refine_ring(num)]
+
+
+def _observed(cameras, points):
+    """Normalised coordinates (V, N, 2) of world points (N, 3) as the views' pixels give them."""
+    pixels = project_views(cameras, points)[0]  # (V, N, 2)
+    return np.stack([normalised(cam, px) for cam, px in zip(cameras, pixels, strict=True)])
+
+
+def test_dlt_and_two_view_recover_exact_points_and_need_two_weighted_views():
+    cameras = _ring()
+    rig = ViewArrays.of(cameras)
+    points = np.array([[0.0, 0.0, 1000.0], [400.0, -300.0, 200.0], [-800.0, 500.0, 1700.0]])
+    xy = _observed(cameras, points)
+    w = np.ones((len(cameras), 2, len(points)))
+    w[1:, 1, 0] = 0.0  # the second hypothesis of the first point: one view only
+    X = dlt(rig.P, xy, w)
+    np.testing.assert_allclose(X[0], points, atol=1e-3)
+    np.testing.assert_allclose(X[1, 1:], points[1:], atol=1e-3)
+    assert np.isnan(X[1, 0]).all()
+    np.testing.assert_allclose(two_view(rig.P[0], xy[0], rig.P[2], xy[2]), points, atol=1e-3)
+
+
+def test_reprojection_error_is_in_gate_units_and_refuses_points_behind_a_camera():
+    cameras = _ring()
+    rig = ViewArrays.of(cameras)
+    point = np.array([[0.0, 0.0, 1000.0]])
+    xy = _observed(cameras, point)
+    at = reprojection_error(rig, point[None], xy, _INLIERS)  # (V, 1, 1)
+    assert np.all(at < 1e-6)
+    # 30 mm up, nearly across every view's line of sight (1.5 m below the cameras, 5 m away): at 5 m the 60 mm
+    # gate is wider than 8 px, so about half of it.
+    off = reprojection_error(rig, (point + np.array([0.0, 0.0, 30.0]))[None], xy, _INLIERS)
+    np.testing.assert_allclose(off, 0.48, atol=0.01)
+    behind = 2 * cameras[0].center - point  # mirrored through camera 0's centre
+    assert np.isinf(reprojection_error(rig, behind[None], xy, _INLIERS)[0]).all()
+
+
+def test_epipolar_distance_is_zero_for_one_point_and_not_for_another():
+    cameras = _ring()
+    rig = ViewArrays.of(cameras)
+    xy = _observed(cameras, np.array([[0.0, 0.0, 1000.0], [600.0, 600.0, 300.0]]))
+    same = epipolar_distance(rig, 0, 1, xy[0], xy[1])
+    crossed = epipolar_distance(rig, 0, 1, xy[0], xy[1, ::-1])
+    assert np.all(same < 1e-9)
+    assert np.all(crossed > 0.01)
+
+
+def test_candidate_joints_give_each_person_one_joint_from_every_view():
+    cameras = _ring()
+    rig = ViewArrays.of(cameras)
+    necks = np.array([[-300.0, 0.0, 1500.0], [300.0, 0.0, 1500.0]])  # two people 0.6 m apart
+    pixels = project_views(cameras, necks)[0]  # (V, 2, 2)
+    views = []
+    for v in range(len(cameras)):
+        cands = [np.zeros((0, 3)) for _ in range(NUM_JOINTS)]
+        cands[J["neck"]] = np.concatenate([pixels[v], np.full((2, 1), 0.9)], axis=1)
+        views.append(FrameDetections(candidates=cands))
+    found = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
+    assert set(found) == {J["neck"]}
+    points, members = found[J["neck"]]
+    assert points.shape == (2, 3) and members.shape == (len(cameras), 2)
+    order = np.argsort(points[:, 0])
+    np.testing.assert_allclose(points[order], necks, atol=1e-3)
+    assert np.all(members >= 0)
+    for v in range(len(cameras)):  # each candidate serves one 3D joint
+        assert sorted(members[v]) == [0, 1]
