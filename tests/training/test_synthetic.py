@@ -20,6 +20,7 @@ from voxeltrack.training.synthetic import (
     panoptic_to_z_up,
     random_rig,
     real_rigs,
+    sample_motions,
     sample_poses,
     self_hidden_joints,
 )
@@ -117,6 +118,21 @@ def test_sample_poses_is_deterministic_with_a_seed():
     a = sample_poses(np.random.default_rng(7), 50)
     b = sample_poses(np.random.default_rng(7), 50)
     np.testing.assert_array_equal(a, b)
+
+
+def test_moving_people_keep_their_bodies_and_change_posture_smoothly():
+    motions = sample_motions(np.random.default_rng(4), 3, 120, activities=["reaching", "sitting", "walking"])
+    assert motions.shape == (120, 3, len(JOINTS), 3)
+    lengths = bone_lengths(motions.reshape(-1, len(JOINTS), 3)).reshape(120, 3, -1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(lengths[:1], lengths.shape), atol=1e-6)  # one body each
+    relative = motions - motions[:, :, ROOT : ROOT + 1]
+    step = np.linalg.norm(np.diff(relative, axis=0), axis=-1)  # mm per frame, against the root
+    assert step.max() < 120.0  # eased: no joint faster than a quick limb (3 m/s at 25 fps)
+    travel = np.linalg.norm(relative[-1] - relative[0], axis=-1).max(axis=-1)  # (3,)
+    assert (travel > 100.0).all()  # ... yet every person's posture changed over the sequence
+    np.testing.assert_array_equal(
+        motions, sample_motions(np.random.default_rng(4), 3, 120, activities=["reaching", "sitting", "walking"])
+    )
 
 
 def test_unknown_activity_is_refused_with_the_choices():

@@ -325,14 +325,15 @@ def make_sequence(config: SequenceConfig | None = None, *, seed: int = 0) -> Tra
 
 
 def place_bodies(bodies: np.ndarray, positions: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
-    """Root-centred bodies (N, J, 3) mm, feet near z = 0 (``synthetic.sample_poses``), one per person, moved
-    along a sequence's walks: each at its person's root and heading in ``positions`` (T, N, J, 3, the template
-    poses of ``make_sequence``), the floor shifted by ``offset`` (x, y) mm. Returns (T, N, J, 3) world mm."""
+    """Root-centred bodies mm, feet near z = 0, one per person, (N, J, 3) held all along
+    (``synthetic.sample_poses``) or (T, N, J, 3) moving (``synthetic.sample_motions``), moved along a sequence's
+    walks: each at its person's root and heading in ``positions`` (T, N, J, 3, the template poses of
+    ``make_sequence``), the floor shifted by ``offset`` (x, y) mm. Returns (T, N, J, 3) world mm."""
+    b = np.broadcast_to(bodies, positions.shape)  # (T, N, J, 3)
     heading = positions[:, :, J["r_shoulder"], :2] - positions[:, :, J["l_shoulder"], :2]  # (T, N, 2)
-    own = bodies[:, J["r_shoulder"], :2] - bodies[:, J["l_shoulder"], :2]  # (N, 2)
-    turn = np.arctan2(heading[..., 1], heading[..., 0]) - np.arctan2(own[:, 1], own[:, 0])[None]  # (T, N)
+    own = b[:, :, J["r_shoulder"], :2] - b[:, :, J["l_shoulder"], :2]  # (T, N, 2)
+    turn = np.arctan2(heading[..., 1], heading[..., 0]) - np.arctan2(own[..., 1], own[..., 0])  # (T, N)
     c, s = np.cos(turn)[..., None], np.sin(turn)[..., None]
-    b = bodies[None]
     root = positions[:, :, J["mid_hip"], :2] + (np.zeros(2) if offset is None else np.asarray(offset)[:2])
     x = c * b[..., 0] - s * b[..., 1] + root[..., None, 0]
     y = s * b[..., 0] + c * b[..., 1] + root[..., None, 1]

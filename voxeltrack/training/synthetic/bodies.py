@@ -278,11 +278,53 @@ def sample_poses(
     if n == 0:
         return np.zeros((0, NUM_JOINTS, 3))
     angles = _draw(rng, labels)
+    _clip_to_limits(angles)
+    L = _bone_lengths(rng, n)
+    return _forward_kinematics(angles, L, heading=rng.uniform(0, 360, n), foot_mm=rng.uniform(40, 80, n))
+
+
+def _clip_to_limits(angles: dict[str, np.ndarray]) -> None:
+    """Each angle clipped to its joint's ``LIMITS``, in place (left and right share one limit)."""
     for k, v in angles.items():
         lo, hi = LIMITS[k.split("_", 1)[1] if k[:2] in ("l_", "r_") else k]
         np.clip(v, lo, hi, out=v)
-    L = _bone_lengths(rng, n)
-    return _forward_kinematics(angles, L, heading=rng.uniform(0, 360, n), foot_mm=rng.uniform(40, 80, n))
+
+
+def sample_motions(
+    rng: np.random.Generator,
+    n: int,
+    num_frames: int,
+    *,
+    activities: str | Sequence[str] | Mapping[str, float] | None = None,
+    key_frames: tuple[int, int] = (25, 75),
+) -> np.ndarray:
+    """``n`` people moving over ``num_frames`` frames (T, n, 15, 3), mm, in the frame of ``sample_poses``: each
+    person goes from one sampled posture to the next (a new one every ``key_frames`` frames, drawn per person),
+    their joint angles eased between the two, with one body (bone lengths) and heading all along. A still body
+    would hold every limb where the last frame had it, which no real person does for long."""
+    if n == 0:
+        return np.zeros((num_frames, 0, NUM_JOINTS, 3))
+    lo, hi = key_frames
+    K = num_frames // lo + 2  # postures per person: enough to span the frames at the shortest spacing
+    keys = _draw(rng, _resolve_labels(rng, K * n, activities))  # (K * n,) per angle, key-major
+    _clip_to_limits(keys)
+    # Key times per person, a random phase first so that people do not all change posture together.
+    gaps = rng.integers(lo, hi + 1, size=(K, n))
+    times = np.cumsum(gaps, axis=0) - rng.integers(0, lo, size=n)[None]  # (K, n), increasing
+    t = np.arange(num_frames)[:, None]  # (T, 1)
+    seg = np.clip((times[None] <= t[..., None]).sum(1) - 1, 0, K - 2)  # (T, n): the key before each frame
+    people = np.arange(n)[None]
+    start, end = times[seg, people], times[seg + 1, people]
+    u = np.clip((t - start) / np.maximum(end - start, 1), 0.0, 1.0)
+    ease = u * u * (3.0 - 2.0 * u)  # smoothstep: no jerk at the keys
+    angles = {}
+    for k, v in keys.items():
+        v = v.reshape(K, n)
+        angles[k] = ((1.0 - ease) * v[seg, people] + ease * v[seg + 1, people]).reshape(-1)
+    L = {k: np.tile(v, num_frames) for k, v in _bone_lengths(rng, n).items()}
+    heading = np.tile(rng.uniform(0, 360, n), num_frames)
+    foot = np.tile(rng.uniform(40, 80, n), num_frames)
+    return _forward_kinematics(angles, L, heading=heading, foot_mm=foot).reshape(num_frames, n, NUM_JOINTS, 3)
 
 
 def _forward_kinematics(
