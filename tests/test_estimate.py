@@ -175,6 +175,29 @@ def test_two_people_under_one_root_peak_are_both_estimated(estimator, grouping):
     assert err.min(1).max() < 40.0, err
 
 
+def test_the_estimate_reports_the_evidence_behind_each_joint(estimator):
+    from voxeltrack.io.detections import ungrouped
+
+    rng = np.random.default_rng(12)
+    scene = make_scene(
+        rng, random_rig(rng, num_cameras=5), floor_space(), num_people=2, corruption=Corruption.clean(),
+        render="detections",
+    )  # fmt: skip
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
+    hm = apply_root_rule(scene.heatmaps.clone())
+    est = estimator.estimate(rig, hm, views=tuple(ungrouped(v) for v in scene.detections))
+    assert est.support.shape == est.poses.joints.shape[:2]
+    assert np.median(est.support) >= 3  # clean detections in five views: most joints solved from three or more
+    # Every true joint seen by two views or more has a 3D joint triangulated from its candidates near it.
+    for j, points in est.joint_points.items():
+        seen = scene.visible[:, :, j].sum(0) >= 2
+        near = np.linalg.norm(scene.poses[seen, j][:, None] - points[None], axis=-1).min(1)
+        assert (near < 30.0).all(), (j, near)
+    assert len(est.joint_points) >= 12
+    bare = estimator.estimate(rig, hm)  # no detections: nothing refined, no evidence
+    assert not bare.support.any() and bare.support.shape == bare.poses.joints.shape[:2] and not bare.joint_points
+
+
 def test_learned_window_step_runs_the_reduced_precision_network():
     from voxeltrack.estimate import EstimatorConfig
 

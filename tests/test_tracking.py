@@ -54,6 +54,15 @@ def test_a_few_wild_joints_do_not_push_a_staying_person_past_the_gate():
     assert tracker.update(2, _poses((1520.0, 0.0))).created == (2,)
 
 
+def test_a_revised_pose_is_what_the_next_frame_is_compared_with():
+    tracker = Tracker(TrackerConfig(gate_mm=500.0))
+    tracker.update(0, _poses((0.0, 0.0), (3000.0, 0.0)))
+    tracker.revise(np.array([2]), _poses((3200.0, 0.0)).joints)  # a later stage moved track 2's pose
+    links = tracker.update(1, _poses((0.0, 0.0), (3200.0, 0.0)))
+    assert links.ids.tolist() == [1, 2]
+    np.testing.assert_allclose(links.location_distance.diagonal(), [0.0, 0.0], atol=1e-9)
+
+
 def test_gate_grows_with_the_frames_a_track_went_unseen():
     tracker = Tracker(TrackerConfig(gate_mm=500.0, gate_growth_mm=100.0))
     tracker.update(0, _poses((0.0, 0.0)))

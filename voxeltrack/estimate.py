@@ -172,6 +172,11 @@ class Estimate:
     voxel_joint: np.ndarray  # (A,) argmax joint
     root_space: Space
     timings_ms: dict[str, float]
+    # The refinement's evidence (``refine.py``): views behind each joint's final solve (0: ARN's joint as it
+    # was, also everywhere when the refinement is off), and per joint type the 3D joints triangulated from the
+    # frame's candidates (M, 3), for the continuity stage (``continuity.py``).
+    support: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_JOINTS), np.int64))  # (P, J)
+    joint_points: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
@@ -316,10 +321,12 @@ class PoseEstimator:
         mark("peaks")
         joints = self.joints_at(rig, heatmaps, centers).numpy().astype(np.float64)
         mark("arn")
+        support = np.zeros(joints.shape[:2], np.int64)
+        joint_points: dict[int, np.ndarray] = {}
         if views is not None and cfg.refine.enabled:
             refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
             keep = torch.from_numpy(refined.keep)
-            joints, centers, scores = refined.joints, centers[keep], scores[keep]
+            joints, centers, scores, support = refined.joints, centers[keep], scores[keep], refined.views
             if len(refined.seeds):
                 # People JEN gave no root (two people under one peak): ARN at roots seeded from the detections,
                 # then one refinement of everyone, so the new poses and the old share the detections fairly.
@@ -336,7 +343,8 @@ class PoseEstimator:
                     joint_points=refined.joint_points,
                 )
                 keep = torch.from_numpy(again.keep)
-                joints, centers, scores = again.joints, centers[keep], scores[keep]
+                joints, centers, scores, support = again.joints, centers[keep], scores[keep], again.views
+            joint_points = {j: pts for j, (pts, _) in refined.joint_points.items() if j >= 0 and len(pts)}
             mark("refine")
 
         names = list(t)
@@ -351,6 +359,8 @@ class PoseEstimator:
             voxel_joint=joint.numpy(),
             root_space=rig.root_space,
             timings_ms=timings,
+            support=support,
+            joint_points=joint_points,
         )
 
     def heatmap_windows(self, rig: Rig, heatmaps: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:

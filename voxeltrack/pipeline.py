@@ -3,12 +3,13 @@
 Data flows one way: ``run_session`` pulls per-frame heatmaps (rendered from detections, or computed by the 2D
 front end from images/videos), hands them to ``estimate.PoseEstimator``, reasons about occlusion per view,
 samples and fuses appearance where the front end gives feature maps, links poses with ``tracking.Tracker``,
-and streams one ``FrameRecord`` per frame into a ``ResultsWriter`` that publishes DIR/tracks.json and the
-store atomically at the end (a killed or cancelled run leaves the previous results as they were).
+keeps each track's weakly seen joints continuous (``continuity.Continuity``), and streams one ``FrameRecord``
+per frame into a ``ResultsWriter`` that publishes DIR/tracks.json and the store atomically at the end (a
+killed or cancelled run leaves the previous results as they were).
 
 Two parts: ``estimate_frame`` (heatmaps -> ``FrameEstimate``: poses, peaks, voxels, occlusion, appearance)
 depends on its frame alone and runs wherever ``executor.py`` puts it, in chunks of frames (``chunks.py``);
-``track_frame`` links the estimates in frame order, here, once over the run.
+``track_frame`` links the estimates in frame order, here, once over the run (``Serial`` is what it keeps).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import torch
 from .appearance import sample_features
 from .camera import Camera
 from .checkpoint import load_weights
+from .continuity import Continuity, ContinuityConfig
 from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule, root_space
 from .executor import Cancelled, ExecutorConfig, open_executor
 from .frontend2d.frontend import FrontEnd, find_peaks_2d, heatmap_size
@@ -61,6 +63,7 @@ class PipelineConfig:
 
     estimator: EstimatorConfig = field(default_factory=_estimator_config)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
     weights: Path | None = None  # default: the shipped models
     min_score: float = 0.3
     continue_score: float = CONTINUE_SCORE
@@ -186,6 +189,7 @@ def run_session(
             "source": source,
             "estimator": asdict(cfg.estimator),
             "tracker": asdict(cfg.tracker),
+            "continuity": asdict(cfg.continuity),
             "min_score": cfg.min_score,
             "continue_score": cfg.continue_score,
             "capture_space": {
@@ -198,7 +202,7 @@ def run_session(
         },
     )
     total = session.num_frames
-    tracker = Tracker(cfg.tracker)
+    serial = Serial.start(cfg, session.frame_rate)
     with open_executor(exe) as executor, ResultsWriter(out_dir, meta) as writer:
         batches: Generator[Iterable[FrameEstimate], None, None]
         if executor.in_process:
@@ -214,7 +218,7 @@ def run_session(
                 for est in batch:
                     if should_stop is not None and should_stop():
                         raise Cancelled(f"run of {session.name} cancelled at frame {est.frame}")
-                    writer.write(track_frame(tracker, est, cfg))
+                    writer.write(track_frame(serial, est, cfg))
                     if progress is not None:
                         progress("frames", est.frame + 1, total)
         return writer.finish()
@@ -236,6 +240,8 @@ class FrameEstimate:
     occlusion: Occlusion  # of the P poses
     view_features: np.ndarray | None  # (P, V, d) appearance sampled at each root, or None
     timings_ms: dict[str, float]
+    support: np.ndarray  # (P, J) views behind each joint (``estimate.Estimate.support``)
+    joint_points: dict[int, np.ndarray]  # per joint type (M, 3) world mm (``estimate.Estimate.joint_points``)
 
 
 def estimate_frame(estimator: PoseEstimator, rig: Rig, item: FrameInput, cfg: PipelineConfig) -> FrameEstimate:
@@ -257,20 +263,40 @@ def estimate_frame(estimator: PoseEstimator, rig: Rig, item: FrameInput, cfg: Pi
         occlusion=occlusion(poses, rig.cameras),
         view_features=sample_features(item.features, rig.cameras, poses.joints[:, ROOT]),
         timings_ms=est.timings_ms,
+        support=est.support[keep],
+        joint_points=est.joint_points,
     )
 
 
-def track_frame(tracker: Tracker, est: FrameEstimate, cfg: PipelineConfig) -> FrameRecord:
-    """The serial part: link one frame's poses to the tracks (frames in order) and make its record."""
+@dataclass
+class Serial:
+    """What the serial part keeps from frame to frame: the tracker and the continuity stage's memory."""
+
+    tracker: Tracker
+    continuity: Continuity
+
+    @classmethod
+    def start(cls, cfg: PipelineConfig, frame_rate: float) -> Serial:
+        return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate))
+
+
+def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> FrameRecord:
+    """The serial part: link one frame's poses to the tracks (frames in order), keep the tracks' weakly seen
+    joints continuous, and make the frame's record."""
     poses, occ = est.poses, est.occlusion
-    links = tracker.update(
+    links = serial.tracker.update(
         est.frame, poses, view_features=est.view_features, occlusion=occ, may_start=poses.scores >= cfg.min_score
     )
     tracked = links.ids != NO_TRACK
+    support = est.support
     if not tracked.all():
         poses = type(poses)(joints=poses.joints[tracked], scores=poses.scores[tracked])
         occ = occ.select(tracked)
         links = links.select(tracked)
+        support = support[tracked]
+    continued = serial.continuity.update(est.frame, links.ids, poses.joints, support, est.joint_points)
+    serial.tracker.revise(links.ids, continued.joints)  # the next frame is compared with this reading
+    poses = type(poses)(joints=continued.joints, scores=poses.scores)
     return FrameRecord(
         frame=est.frame,
         poses=poses,
@@ -283,12 +309,17 @@ def track_frame(tracker: Tracker, est: FrameEstimate, cfg: PipelineConfig) -> Fr
         occlusion_weights=occ.weights,
         occlusion_boxes=occ.boxes,
         occlusion_depth=occ.depth,
-        linking={**links.to_json(), "timings_ms": {k: round(v, 2) for k, v in est.timings_ms.items()}},
+        linking={
+            **links.to_json(),
+            "held": [np.flatnonzero(h).tolist() for h in continued.held],
+            "snapped": [np.flatnonzero(s).tolist() for s in continued.snapped],
+            "timings_ms": {k: round(v, 2) for k, v in est.timings_ms.items()},
+        },
     )
 
 
 def process_frame(
-    estimator: PoseEstimator, rig: Rig, tracker: Tracker, item: FrameInput, cfg: PipelineConfig
+    estimator: PoseEstimator, rig: Rig, serial: Serial, item: FrameInput, cfg: PipelineConfig
 ) -> FrameRecord:
     """One frame through both parts, in this process."""
-    return track_frame(tracker, estimate_frame(estimator, rig, item, cfg), cfg)
+    return track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)

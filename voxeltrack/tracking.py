@@ -326,6 +326,14 @@ class Tracker:
             has_feature=has_feature,
         )
 
+    def revise(self, ids: np.ndarray, joints: np.ndarray) -> None:
+        """The last poses of the tracks ``ids`` (P,) are ``joints`` (P, J, 3) world mm after all: a later stage's
+        reading of this frame (``continuity.py``) is what the next frame's poses are compared with."""
+        by_id = {t.id: t for t in self.active}
+        for tid, pose in zip(ids.tolist(), joints, strict=True):
+            if tid in by_id:
+                by_id[tid].pose = np.array(pose, dtype=np.float64)
+
     def _features(
         self,
         P: int,

@@ -28,3 +28,19 @@ def test_a_short_sequence_is_tracked_and_the_table_prints_its_scores():
     assert result.num_ids >= 3 and result.tracking.num_objects > 0
     line = table([(seq.name, "grouped", result)]).splitlines()[2]
     assert f"{100 * result.tracking.mota:.1f}" in line.split() and f"{100 * result.pcp:.1f}" in line.split()
+
+
+def test_the_continuity_stage_cuts_the_tails_and_switches_of_ungrouped_close_groups():
+    from voxeltrack.continuity import ContinuityConfig
+    from voxeltrack.pipeline import PipelineConfig, load_estimator
+
+    seq = group_sequence(shelf_cameras(None), grouped=False, seed=0, num_frames=40)
+    estimator = load_estimator(PipelineConfig())
+    on, off = (
+        evaluate(seq, PipelineConfig(continuity=ContinuityConfig(enabled=enabled)), estimator)
+        for enabled in (True, False)
+    )
+    # Measured: joints over 100 mm 11.5% -> 7.6%, ID switches summed over joints 101 -> 29.
+    assert on.failures.over_100 < 0.8 * off.failures.over_100
+    assert on.tracking.id_switches < 0.6 * off.tracking.id_switches
+    assert on.failures.confusion < off.failures.confusion

@@ -34,8 +34,7 @@ from ..estimate import root_space
 from ..executor import DaskExecutor, local_cluster
 from ..io.results import ResultsWriter, RunMeta
 from ..io.session import Session, load_session
-from ..pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator, track_frame
-from ..tracking import Tracker
+from ..pipeline import PipelineConfig, Serial, default_frontend, estimate_frame, load_estimator, track_frame
 
 
 @dataclass(frozen=True)
@@ -59,7 +58,7 @@ def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
 
     assert session.detections is not None
     torch.set_num_threads(cfg.threads)
-    estimator, tracker = load_estimator(cfg), Tracker(cfg.tracker)
+    estimator, serial = load_estimator(cfg), Serial.start(cfg, session.frame_rate)
     stages = dict.fromkeys(("heatmaps", "3D estimate + occlusion", "tracking", "writing"), 0.0)
     start = time.perf_counter()
     with ResultsWriter(out, _meta(session, cfg)) as writer:
@@ -76,7 +75,7 @@ def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
             rig = rig or estimator.rig(session.cameras, session.space, size)
             est = estimate_frame(estimator, rig, item, cfg)
             t2 = time.perf_counter()
-            record = track_frame(tracker, est, cfg)
+            record = track_frame(serial, est, cfg)
             t3 = time.perf_counter()
             writer.write(record)
             stages["3D estimate + occlusion"] += t2 - t1
@@ -94,7 +93,7 @@ def on_cluster(client, session: Session, out: Path, cfg: PipelineConfig, chunk_f
     tasks = chunk_tasks(job, session, chunk_frames)
     warm = time.perf_counter() - t0
     workers = len(client.nthreads())
-    tracker = Tracker(cfg.tracker)
+    serial = Serial.start(cfg, session.frame_rate)
     compute = client_s = 0.0
     start = time.perf_counter()
     with ResultsWriter(out, _meta(session, cfg)) as writer:
@@ -102,7 +101,7 @@ def on_cluster(client, session: Session, out: Path, cfg: PipelineConfig, chunk_f
             compute += result.compute_s
             t = time.perf_counter()
             for est in result:
-                writer.write(track_frame(tracker, est, cfg))
+                writer.write(track_frame(serial, est, cfg))
             client_s += time.perf_counter() - t
         writer.finish()
     wall = time.perf_counter() - start

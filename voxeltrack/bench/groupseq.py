@@ -4,9 +4,10 @@
 The single-frame development sets (``devsets.py``) score the 3D stage; a Shelf capture is judged on tracks as
 well (per-joint MOTA, IDF1, ID switches), and its failures are stretches where people stand within a metre of
 each other. Each sequence here: the Shelf rig and the space the pipeline fits to it, four people walking and
-meeting (``training.sequences``: at a waypoint most go and stand next to someone, 0.4-0.7 m apart), bodies
-weighted towards interaction, realistic detector failures in image pixels (``Corruption.realistic``), the
-detections grouped into people or ungrouped (the paper's bottom-up input). Every frame goes through what
+meeting (``training.sequences``: at a waypoint most go and stand next to someone, 0.4-0.7 m apart), each body
+going from one posture to the next every 1-3 s (``synthetic.sample_motions``; postures weighted towards
+interaction), realistic detector failures in image pixels (``Corruption.realistic``), the detections grouped
+into people or ungrouped (the paper's bottom-up input). Every frame goes through what
 ``voxeltrack run`` does with a detections session (``pipeline.detection_heatmaps``, ``estimate_frame``,
 ``track_frame``, default settings). Everyone is in the space for the whole sequence.
 """
@@ -22,19 +23,21 @@ import numpy as np
 import torch
 
 from ..camera import Camera
+from ..continuity import ContinuityConfig
 from ..coverage import fit_space
 from ..estimate import PoseEstimator
 from ..failures import FailureScores, failure_scores, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
-from ..pipeline import PipelineConfig, detection_heatmaps, estimate_frame, load_estimator, track_frame
-from ..tracking import Tracker
+from ..pipeline import PipelineConfig, Serial, detection_heatmaps, estimate_frame, load_estimator, track_frame
 from ..training.sequences import SequenceConfig, make_sequence, place_bodies
-from ..training.synthetic import Corruption, corrupt, frame_detections, sample_poses
+from ..training.synthetic import Corruption, corrupt, frame_detections, sample_motions
 from ..training.synthetic.cameras import RigArrays
 from ..volume import Space
 from .devsets import DEV_SEED, INTERACTION, shelf_cameras
+
+FRAME_RATE = 25.0  # the sequences' (``group_sequence``), as Shelf's
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,7 @@ def group_sequence(
     )
     walks = make_sequence(config, seed=DEV_SEED + seed)
     rng = np.random.default_rng(DEV_SEED + seed)
-    bodies = sample_poses(rng, num_people, activities=INTERACTION)  # one body per person, kept all along
+    bodies = sample_motions(rng, num_people, num_frames, activities=INTERACTION)  # (T, N, J, 3), limbs moving
     truth = place_bodies(bodies, walks.positions, space.center)
     rig = RigArrays.of(cameras)
     V = len(cameras)
@@ -109,14 +112,14 @@ def evaluate(
     estimator = estimator or load_estimator(cfg)
     by_name = {d.camera: d for d in sequence.views}
     T = len(sequence.truth)
-    tracker = Tracker(cfg.tracker)
+    serial = Serial.start(cfg, FRAME_RATE)
     predicted, ids, elapsed = [], [], 0.0
     rig = None
     for item in detection_heatmaps(sequence.cameras, by_name, range(T)):
         if rig is None:
             rig = estimator.rig(sequence.cameras, sequence.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
         start = time.perf_counter()
-        record = track_frame(tracker, estimate_frame(estimator, rig, item, cfg), cfg)
+        record = track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)
         elapsed += time.perf_counter() - start
         predicted.append(record.poses.joints)
         ids.append(record.track_ids)
@@ -158,6 +161,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--shared", type=Path, default=None, help="the shared folder (default: ../shared)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--no-continuity", action="store_true", help="without the continuity stage (continuity.py)")
 
 
 def run(args: argparse.Namespace) -> str:
@@ -166,7 +170,7 @@ def run(args: argparse.Namespace) -> str:
     cameras = shelf_cameras(shared if shared.is_dir() else None)
     if cameras is None:
         return "no Shelf calibration at hand"
-    config = PipelineConfig(threads=args.threads)
+    config = PipelineConfig(threads=args.threads, continuity=ContinuityConfig(enabled=not args.no_continuity))
     estimator = load_estimator(config)  # the weights once for all sequences
     rows = []
     for seed in range(args.seeds):
