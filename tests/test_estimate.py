@@ -198,6 +198,18 @@ def test_the_estimate_reports_the_evidence_behind_each_joint(estimator):
     assert not bare.support.any() and bare.support.shape == bare.poses.joints.shape[:2] and not bare.joint_points
 
 
+def test_one_person_alone_gets_the_joints_a_batch_would_give(estimator):
+    scene = _scene(5150, 2, Corruption.default())
+    rig = estimator.rig(scene.cameras, scene.space, _size(scene))
+    hm = apply_root_rule(scene.heatmaps.clone())
+    centers = torch.as_tensor(scene.poses[:, ROOT], dtype=torch.float32)
+    with torch.inference_mode():
+        both = estimator.joints_at(rig, hm, centers)
+        alone = estimator.joints_at(rig, hm, centers[:1])  # a lone cube runs as a batch of two (speed), same answer
+    assert alone.shape == (1, *both.shape[1:])
+    np.testing.assert_allclose(alone[0].numpy(), both[0].numpy(), atol=0.05)
+
+
 def test_learned_window_step_runs_the_reduced_precision_network():
     from voxeltrack.estimate import EstimatorConfig
 

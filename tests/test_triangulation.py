@@ -92,3 +92,15 @@ def test_candidate_joints_give_each_person_one_joint_from_every_view():
     assert np.all(members >= 0)
     for v in range(len(cameras)):  # each candidate serves one 3D joint
         assert sorted(members[v]) == [0, 1]
+
+
+def test_the_masked_median_is_numpys_median_of_the_kept_entries():
+    from voxeltrack.triangulation import masked_median
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(200, 15))
+    mask = rng.random((200, 15)) < 0.6
+    mask[0] = False  # a row with nothing kept
+    got = masked_median(x, mask)
+    assert np.isnan(got[0])
+    np.testing.assert_allclose(got[1:], [np.median(row[m]) for row, m in zip(x[1:], mask[1:], strict=True)])

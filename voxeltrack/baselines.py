@@ -23,7 +23,7 @@ from .camera import Camera
 from .io.detections import FrameDetections
 from .poses import Poses3D
 from .skeleton import BONES, FLIP, NUM_JOINTS, J
-from .triangulation import normalised, projections
+from .triangulation import masked_median, normalised, projections
 
 # The joints of an arm and a leg, left then right.
 _SIDE_GROUPS = tuple(
@@ -62,39 +62,44 @@ def _people_2d(cameras: Sequence[Camera], views: Sequence[FrameDetections], cfg:
     return out
 
 
-def _ray_distance(a: _Person2D, b: _Person2D, min_common: int) -> float:
-    """Median over the joints both people have of the closest distance between their rays, as pixels of a
-    1920-wide image at the joint's depth in each view (mean of the two): an epipolar distance that means the
-    same near and far from the cameras. inf when they share too few joints or the points lie behind a camera."""
-    common = (a.score > 0) & (b.score > 0)
-    if common.sum() < min_common:
-        return float("inf")
-    da, db = a.rays[common], b.rays[common]  # (K, 3) unit
-    w0 = a.origin - b.origin
-    c = np.einsum("kd,kd->k", da, db)
+def _ray_distances(people: list[_Person2D], min_common: int) -> np.ndarray:
+    """(n, n) epipolar distances between 2D people, inf within a view: for each pair the median over the joints
+    both have of the closest distance between their rays, as pixels of a 1920-wide image at the joint's depth in
+    each view (mean of the two), so that it means the same near and far from the cameras. inf when they share
+    too few joints or the points lie behind a camera. All pairs at once: a loop over pairs cost 75 ms a frame
+    of four people in five views, more than the rest of the refinement that asks for it."""
+    n = len(people)
+    dist = np.full((n, n), np.inf)
+    view = np.array([p.view for p in people])
+    i, k = np.triu_indices(n, 1)
+    i, k = i[view[i] != view[k]], k[view[i] != view[k]]
+    if not len(i):
+        return dist
+    rays = np.stack([p.rays for p in people])  # (n, J, 3) unit
+    origin = np.stack([p.origin for p in people])  # (n, 3)
+    focal = np.array([p.focal for p in people])
+    used = np.stack([p.score > 0 for p in people])  # (n, J)
+    da, db = rays[i], rays[k]  # (M, J, 3)
+    w0 = (origin[i] - origin[k])[:, None]  # (M, 1, 3)
+    c = np.einsum("mjd,mjd->mj", da, db)
     denom = 1.0 - c * c
-    ok = denom > 1e-9  # parallel rays say nothing about depth
-    if ok.sum() < min_common:
-        return float("inf")
-    da, db, c, denom = da[ok], db[ok], c[ok], denom[ok]
-    d, e = da @ w0, db @ w0
-    s = (c * e - d) / denom  # depth along a's ray, mm
-    t = (e - c * d) / denom  # ... along b's
-    if np.median(s) <= 0 or np.median(t) <= 0:
-        return float("inf")
-    gap = np.linalg.norm((a.origin + s[:, None] * da) - (b.origin + t[:, None] * db), axis=1)  # mm
+    common = used[i] & used[k]
+    ok = common & (denom > 1e-9)  # parallel rays say nothing about depth
     with np.errstate(divide="ignore", invalid="ignore"):
-        px = 0.5 * gap * (a.focal / np.abs(s) + b.focal / np.abs(t))
-    return float(np.median(px))
+        d, e = np.einsum("mjd,mjd->mj", da, w0), np.einsum("mjd,mjd->mj", db, w0)
+        s = (c * e - d) / denom  # depth along a's ray, mm
+        t = (e - c * d) / denom  # ... along b's
+        gap = np.linalg.norm((origin[i, None] + s[..., None] * da) - (origin[k, None] + t[..., None] * db), axis=-1)
+        px = 0.5 * gap * (focal[i, None] / np.abs(s) + focal[k, None] / np.abs(t))
+    enough = (common.sum(1) >= min_common) & (ok.sum(1) >= min_common)
+    good = enough & (masked_median(s, ok) > 0) & (masked_median(t, ok) > 0)
+    dist[i, k] = dist[k, i] = np.where(good, masked_median(px, ok), np.inf)
+    return dist
 
 
 def _cluster(people: list[_Person2D], cfg: TriangulationConfig) -> list[list[int]]:
     n = len(people)
-    dist = np.full((n, n), np.inf)
-    for i in range(n):
-        for k in range(i + 1, n):
-            if people[i].view != people[k].view:
-                dist[i, k] = dist[k, i] = _ray_distance(people[i], people[k], cfg.min_common)
+    dist = _ray_distances(people, cfg.min_common)
     cluster_of = list(range(n))
     members: dict[int, list[int]] = {i: [i] for i in range(n)}
     order = np.dstack(np.unravel_index(np.argsort(dist, axis=None), dist.shape))[0]

@@ -385,7 +385,14 @@ class PoseEstimator:
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
         cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
-        logits, offsets = self._arn.coarse(cubes.to(self.dtype), sharpness=cfg.cube_sharpness)
+        # One cube alone runs about three times slower than two on CPU (24 against 7 ms a call on 2 cores: the
+        # convolutions take another path for a batch of one), so a lone cube goes with a copy of itself.
+        lone = cubes.shape[0] == 1
+        logits, offsets = self._arn.coarse(
+            (cubes.expand(2, *cubes.shape[1:]) if lone else cubes).to(self.dtype), sharpness=cfg.cube_sharpness
+        )
+        if lone:
+            logits, offsets = logits[:1], offsets[:1]
         coarse = centers[:, None, :] + offsets @ R.T  # (P, J, 3)
         joints = coarse
         if cfg.window_mode == "heatmap":

@@ -49,6 +49,7 @@ from .triangulation import (
     ViewArrays,
     candidate_joints,
     dlt,
+    masked_median,
     normalised,
     reprojection_error,
     two_view,
@@ -299,8 +300,8 @@ def _assign(
             both = valid[None] & ok[v][:, None]
             dist = np.where(both, dist, np.nan)
             enough = both.sum(-1) >= cfg.person_min_joints
-            with np.errstate(all="ignore"):
-                cost = np.where(enough, np.nanmedian(np.where(enough[..., None], dist, 0.0), axis=-1), np.inf)
+            median = masked_median(dist.reshape(-1, dist.shape[-1]), both.reshape(-1, both.shape[-1]))
+            cost = np.where(enough, median.reshape(enough.shape), np.inf)
             for p, d in _gated_match(cost, cfg.person_gate_mm):
                 owner[v][d] = p
                 person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)

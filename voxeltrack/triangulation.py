@@ -227,29 +227,38 @@ def joint_points(
     members = members[:, first]
     H, gain = H[first], gain[:, first]
     order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
-    taken = [np.zeros(len(c), bool) for c in cands]
-    kept: list[int] = []
-    kept_members: list[np.ndarray] = []
-    for k in order:
-        mine = members[:, k].copy()
-        for v in range(V):
-            if mine[v] >= 0 and taken[v][mine[v]]:
-                mine[v] = -1
-        if (mine >= 0).sum() < 2:
+    # The greedy pass in plain Python on lists: hundreds of hypotheses a frame, and numpy's per-call overhead on
+    # a handful of numbers cost more than the arithmetic. A kept joint suppresses every hypothesis near it once.
+    columns = members.T.tolist()  # (K, V)
+    taken: list[set[int]] = [set() for _ in range(V)]
+    suppressed = np.zeros(len(H), bool)
+    kept_members: list[list[int]] = []
+    for k in order.tolist():
+        mine = [m if m >= 0 and m not in taken[v] else -1 for v, m in enumerate(columns[k])]
+        if sum(m >= 0 for m in mine) < 2 or suppressed[k]:
             continue
-        if kept and np.min(np.linalg.norm(H[kept] - H[k], axis=-1)) < nms_mm:
-            continue
-        for view in np.flatnonzero(mine >= 0):
-            taken[view][mine[view]] = True
-        kept.append(k)
+        for v, m in enumerate(mine):
+            if m >= 0:
+                taken[v].add(m)
+        suppressed |= np.linalg.norm(H - H[k], axis=-1) < nms_mm
         kept_members.append(mine)
-    if not kept:
+    if not kept_members:
         return np.zeros((0, 3)), np.zeros((V, 0), int)
-    members = np.stack(kept_members, axis=1)  # (V, M)
-    pts = np.zeros((V, len(kept), 2))
-    w = np.zeros((V, 1, len(kept)))
+    members = np.array(kept_members).T  # (V, M)
+    pts = np.zeros((V, members.shape[1], 2))
+    w = np.zeros((V, 1, members.shape[1]))
     for v in range(V):
         sel = members[v] >= 0
         pts[v, sel] = xy[v][members[v, sel]]
         w[v, 0, sel] = cands[v][members[v, sel], 2]
     return dlt(rig.P, pts, w)[0], members
+
+
+def masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per row of ``x`` (M, K) the median of the entries ``mask`` keeps (NaN for a row it keeps none of)."""
+    count = mask.sum(1)
+    ordered = np.sort(np.where(mask, x, np.inf), axis=1)  # kept entries first
+    lo, hi = np.maximum(count - 1, 0) // 2, count // 2
+    rows = np.arange(len(x))
+    with np.errstate(invalid="ignore"):
+        return np.where(count > 0, 0.5 * (ordered[rows, lo] + ordered[rows, np.minimum(hi, x.shape[1] - 1)]), np.nan)
