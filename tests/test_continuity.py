@@ -44,24 +44,28 @@ def test_a_strongly_seen_joint_moves_freely_however_fast():
     np.testing.assert_array_equal(out.joints[0], swung)
 
 
-def test_a_jumped_joint_snaps_to_the_candidate_joint_near_its_prediction_unless_another_pose_holds_it():
+def test_a_weak_jumped_joint_snaps_to_the_candidate_joint_near_its_prediction_unless_another_pose_holds_it():
     first = np.stack([_body(), _body(1500.0)])
     seen = first.copy()
     seen[0, WRIST] = first[1, WRIST] + 20.0  # pose 0's wrist went to pose 1's
-    candidates = {WRIST: np.stack([first[0, WRIST] + 15.0, first[1, WRIST]])}
-    support = np.full((2, NUM_JOINTS), 4)
-    out = None
-    for claimed in (False, True):
+    own, theirs = first[0, WRIST] + 15.0, first[1, WRIST]
+    strong = np.full((2, NUM_JOINTS), 4)
+    weak = strong.copy()
+    weak[0, WRIST] = 2
+
+    def second_frame(points, support):
         stage = Continuity(ContinuityConfig(), frame_rate=25.0)
-        stage.update(0, np.array([1, 2]), first, support)
-        points = {WRIST: candidates[WRIST][[1]]} if claimed else candidates  # only the neighbour's is left
-        out = stage.update(1, np.array([1, 2]), seen, support, points)
-        if claimed:
-            assert not out.snapped.any()  # and strong, so not held either
-            np.testing.assert_array_equal(out.joints, seen)
-        else:
-            assert out.snapped[0, WRIST] and out.snapped.sum() == 1
-            np.testing.assert_allclose(out.joints[0, WRIST], candidates[WRIST][0])
+        stage.update(0, np.array([1, 2]), first, strong)
+        return stage.update(1, np.array([1, 2]), seen, support, {WRIST: points})
+
+    out = second_frame(np.stack([own, theirs]), weak)
+    assert out.snapped[0, WRIST] and out.snapped.sum() == 1 and not out.held.any()
+    np.testing.assert_allclose(out.joints[0, WRIST], own)
+    out = second_frame(theirs[None], weak)  # only the neighbour's is left: held, not snapped
+    assert not out.snapped.any() and out.held[0, WRIST]
+    out = second_frame(np.stack([own, theirs]), strong)  # seen by four views: it moved
+    assert not out.snapped.any() and not out.held.any()
+    np.testing.assert_array_equal(out.joints, seen)
 
 
 def test_a_joint_is_held_at_most_max_hold_frames_in_a_row():
@@ -105,3 +109,20 @@ def test_the_speed_limit_follows_the_frame_rate_and_bad_settings_are_refused():
         ContinuityConfig(max_hold=-1)
     with pytest.raises(ValueError, match="frame_rate"):
         Continuity(frame_rate=0.0)
+
+
+def test_a_prediction_that_would_break_a_bone_the_reading_keeps_whole_is_not_taken():
+    stage = Continuity(ContinuityConfig(), frame_rate=25.0)
+    body = _body()
+    stage.update(0, np.array([1]), body[None], _support(4))
+    turned = body.copy()
+    # The forearm swung up fast, seen weakly: its wrist jumped, but the elbow (strong) moved with it, so the
+    # wrist's prediction would stretch the forearm past any human one.
+    lift = np.array([0.0, 0.0, 600.0])
+    turned[J["l_elbow"]] += lift
+    turned[WRIST] += lift
+    support = _support(4)
+    support[0, WRIST] = 2
+    out = stage.update(1, np.array([1]), turned[None], support)
+    assert not out.held.any() and not out.snapped.any()
+    np.testing.assert_array_equal(out.joints[0], turned)

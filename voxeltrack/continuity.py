@@ -10,13 +10,14 @@ better. After linking, per tracked pose seen within ``max_gap`` frames:
 
 1. The prediction: the track's last pose moved by the median displacement of all its joints since (the body's
    motion; a few wild joints do not move a median).
-2. A joint further than a joint can move (``max_speed_mm_s``) from its prediction has jumped. It takes the 3D
-   joint of its type triangulated from this frame's candidates (``Refined.joint_points``) nearest the
-   prediction, if one lies within ``snap_mm`` and no other pose holds it (``claimed_mm``): the detections
-   support the continuous reading too, they just lost the vote.
-3. Otherwise a jumped joint that this frame settles weakly (at most ``weak_views`` views) while the track had
-   it settled strongly (at least ``strong_views``) is held at its prediction, for at most ``max_hold`` frames
-   in a row: a real fast motion is never held for long.
+2. A joint further than a joint can move (``max_speed_mm_s``) from its prediction has jumped. A jumped joint
+   that this frame settles weakly (at most ``weak_views`` views) takes the 3D joint of its type triangulated
+   from this frame's candidates (``Estimate.joint_points``) nearest the prediction, if one lies within
+   ``snap_mm`` and no other pose holds it (``claimed_mm``): the detections support the continuous reading
+   too, it just lost the vote.
+3. Otherwise, if the track had it settled strongly (at least ``strong_views``), it is held at its prediction.
+   Either way at most ``max_hold`` frames in a row: a real fast motion is never held for long, and a joint
+   this frame settles strongly always passes as it is.
 
 The mid-hip is put back between the hips after (the root convention of ``skeleton.py``). Distances in world
 mm. The raw joints stay in what the estimator returned; the record says which joints were held or snapped.
@@ -29,7 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import ROOT, J
+from .skeleton import BONES, ROOT, J, plausible_bones
+
+_BONE_A = np.array([a for a, _ in BONES])
+_BONE_B = np.array([b for _, b in BONES])
 
 
 @dataclass(frozen=True)
@@ -107,24 +111,40 @@ class Continuity:
                 predicted = last.joints + np.median(joints[p] - last.joints, axis=0)
                 jumped = np.linalg.norm(joints[p] - predicted, axis=-1) > limit
                 others = np.delete(joints, p, axis=0)  # (P - 1, J, 3), as estimated
-                for j in np.flatnonzero(jumped).tolist():
+                # Only weak readings give way, and none for more than ``max_hold`` frames in a row: a strong one,
+                # or a long run of weak ones, is the person moving (the Pose2Sim demo's acrobat at 60 fps).
+                weak = jumped & (sup[p] <= cfg.weak_views) & (last.holds < cfg.max_hold)
+                for j in np.flatnonzero(weak).tolist():
                     near = _unclaimed_nearest(points.get(j), predicted[j], others[:, j], cfg)
                     if near is not None:
                         out[p, j], snapped[p, j] = near, True
-                        sup[p, j] = max(sup[p, j], 2)
-                    elif (
-                        sup[p, j] <= cfg.weak_views
-                        and last.support[j] >= cfg.strong_views
-                        and last.holds[j] < cfg.max_hold
-                    ):
+                        sup[p, j], holds[j] = max(sup[p, j], 2), last.holds[j] + 1
+                    elif last.support[j] >= cfg.strong_views:
                         out[p, j], held[p, j] = predicted[j], True
                         sup[p, j], holds[j] = last.support[j], last.holds[j] + 1
+                back = _breaks_bones(out[p], joints[p], held[p] | snapped[p])
+                out[p, back], sup[p, back], holds[back] = joints[p, back], support[p, back], 0
+                held[p, back] = snapped[p, back] = False
                 if (held[p] | snapped[p])[[J["l_hip"], J["r_hip"]]].any():
                     out[p, ROOT] = 0.5 * (out[p, J["l_hip"]] + out[p, J["r_hip"]])
             self._tracks[tid] = _State(frame, out[p].copy(), sup[p].copy(), holds)
         # Tracks unseen for longer than the gap are forgotten (their next pose starts afresh).
         self._tracks = {t: s for t, s in self._tracks.items() if frame - s.frame <= cfg.max_gap}
         return Continued(out, sup, held, snapped)
+
+
+def _breaks_bones(out: np.ndarray, raw: np.ndarray, changed: np.ndarray) -> np.ndarray:
+    """(J,) the changed joints of one pose (``out`` (J, 3), ``raw`` as estimated) to put back: those that break
+    a bone the raw pose had plausible (``skeleton.BONE_RANGE_MM``). The prediction is a guess, and a limb that
+    turns fast (the Pose2Sim demo's acrobat) leaves it behind while the weak reading was right."""
+    trial = out.copy()
+    back = np.zeros(len(out), bool)
+    ok_raw = plausible_bones(raw)
+    for j in np.flatnonzero(changed).tolist():
+        mine = (j == _BONE_A) | (j == _BONE_B)
+        if (ok_raw & ~plausible_bones(trial) & mine).any():
+            trial[j], back[j] = raw[j], True
+    return back
 
 
 def _unclaimed_nearest(

@@ -42,7 +42,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
-from .skeleton import BONES, NUM_JOINTS, ROOT, J
+from .skeleton import BONE_LIMITS_MM, BONE_RANGE_MM, BONES, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
     Inliers,
@@ -56,27 +56,7 @@ from .triangulation import (
     usable,
 )
 
-# Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
-# the adult 1st-99th percentiles, so only an estimate that took someone else's joint or a wild ray leaves them.
-_BONE_RANGE_MM = {
-    ("neck", "nose"): (60.0, 350.0),
-    ("neck", "mid_hip"): (300.0, 800.0),
-    ("neck", "l_shoulder"): (80.0, 300.0),
-    ("l_shoulder", "l_elbow"): (170.0, 420.0),
-    ("l_elbow", "l_wrist"): (150.0, 380.0),
-    ("neck", "r_shoulder"): (80.0, 300.0),
-    ("r_shoulder", "r_elbow"): (170.0, 420.0),
-    ("r_elbow", "r_wrist"): (150.0, 380.0),
-    ("mid_hip", "l_hip"): (50.0, 220.0),
-    ("l_hip", "l_knee"): (280.0, 600.0),
-    ("l_knee", "l_ankle"): (270.0, 580.0),
-    ("mid_hip", "r_hip"): (50.0, 220.0),
-    ("r_hip", "r_knee"): (280.0, 600.0),
-    ("r_knee", "r_ankle"): (270.0, 580.0),
-}
-_BONE_LO = np.array([_BONE_RANGE_MM[(n1, n2)][0] for n1, n2 in _BONE_RANGE_MM])
-_BONE_HI = np.array([_BONE_RANGE_MM[(n1, n2)][1] for n1, n2 in _BONE_RANGE_MM])
-assert [(J[a], J[b]) for a, b in _BONE_RANGE_MM] == list(BONES), "bone ranges must follow skeleton.BONES"
+_BONE_LO, _BONE_HI = BONE_LIMITS_MM
 _BONE_A = np.array([a for a, _ in BONES])
 _BONE_B = np.array([b for _, b in BONES])
 
@@ -360,7 +340,7 @@ _TREE: tuple[tuple[str, str | None], ...] = (
 )
 # The tree's hip bones (the mid-hip is derived): neck to left hip, the torso's range widened by a hip; left to
 # right hip, twice the mid-hip's range to a hip.
-_TREE_RANGE_MM = {**_BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", "r_hip"): (100.0, 440.0)}
+_TREE_RANGE_MM = {**BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", "r_hip"): (100.0, 440.0)}
 
 
 def _assign_joint_points(

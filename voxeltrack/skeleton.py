@@ -182,6 +182,38 @@ def convert_candidates(candidates: list[list[list[float]]], layout: str) -> list
     return [np.concatenate([per_joint[s] for s in src], axis=0) for src in sources]
 
 
+# Plausible bone lengths (mm) of adults, generous at both ends: wider than the synthetic bodies' ranges and
+# the adult 1st-99th percentiles, so only an estimate that took someone else's joint or a wild ray leaves them.
+BONE_RANGE_MM = {
+    ("neck", "nose"): (60.0, 350.0),
+    ("neck", "mid_hip"): (300.0, 800.0),
+    ("neck", "l_shoulder"): (80.0, 300.0),
+    ("l_shoulder", "l_elbow"): (170.0, 420.0),
+    ("l_elbow", "l_wrist"): (150.0, 380.0),
+    ("neck", "r_shoulder"): (80.0, 300.0),
+    ("r_shoulder", "r_elbow"): (170.0, 420.0),
+    ("r_elbow", "r_wrist"): (150.0, 380.0),
+    ("mid_hip", "l_hip"): (50.0, 220.0),
+    ("l_hip", "l_knee"): (280.0, 600.0),
+    ("l_knee", "l_ankle"): (270.0, 580.0),
+    ("mid_hip", "r_hip"): (50.0, 220.0),
+    ("r_hip", "r_knee"): (280.0, 600.0),
+    ("r_knee", "r_ankle"): (270.0, 580.0),
+}
+assert [(J[a], J[b]) for a, b in BONE_RANGE_MM] == list(BONES), "bone ranges must follow BONES"
+# (low, high) per bone of ``BONES``, in its order.
+BONE_LIMITS_MM = (
+    np.array([BONE_RANGE_MM[(a, b)][0] for a, b in BONE_RANGE_MM]),
+    np.array([BONE_RANGE_MM[(a, b)][1] for a, b in BONE_RANGE_MM]),
+)
+
+
+def plausible_bones(poses: np.ndarray) -> np.ndarray:
+    """(..., len(BONES)) whether each bone of poses (..., 15, 3) mm lies within ``BONE_RANGE_MM``."""
+    lengths = bone_lengths(poses)
+    return (lengths >= BONE_LIMITS_MM[0]) & (lengths <= BONE_LIMITS_MM[1])
+
+
 def bone_lengths(poses: np.ndarray) -> np.ndarray:
     """Bone lengths (..., len(BONES)) of poses (..., 15, 3)."""
     a = np.array([b[0] for b in BONES])
