@@ -175,9 +175,9 @@ def candidate_joints(
         if not len(label):
             continue
         X = two_view(rig.P[a], xa, rig.P[b], xb)
-        pts = np.zeros((V, len(X), 2))
-        pts[a], pts[b] = xa, xb
-        meet = (reprojection_error(rig, X[None], pts, inliers)[[a, b], 0] < 1.0).all(0)
+        # Only the pair's own views: the other V - 2 would be computed for nothing (28 pairs of 8 court views).
+        pair = ViewArrays((rig.cameras[a], rig.cameras[b]), rig.focal[[a, b]], rig.P[[a, b]])
+        meet = (reprojection_error(pair, X[None], np.stack([xa, xb]), inliers)[:, 0] < 1.0).all(0)
         for j in np.unique(label[meet]):
             hyps[j].append(X[meet & (label == j)])
     return {
