@@ -98,6 +98,21 @@ def test_ghost_without_detections_is_dropped(grouping):
     ghost = world[:1] + np.array([600.0, 900.0, 0.0])  # where rays of the two people's blobs might cross
     out = refine(cameras, np.concatenate([world, ghost]), np.array([0.9, 0.8, 0.7]), views)
     assert out.keep.tolist() == [True, True, False]
+    # ... and handed back apart, as an unsupported pose (a tracker may let it continue a track, not start one).
+    assert out.weak.tolist() == [False, False, True] and out.weak_joints.shape == (1, *world.shape[1:])
+
+
+def test_unsupported_poses_are_handed_back_only_apart_from_the_kept_and_from_each_other():
+    from voxeltrack.refine import unsupported_apart
+
+    body = _people([(0.0, 0.0)])[0]
+    world = np.stack([body + np.array([x, y, 0.0]) for x, y in ((0, 0), (0, 100), (3000, 0), (3000, 80), (6000, 0))])
+    kept = np.array([True, False, False, False, False])
+    unsupported = ~kept
+    rank = np.array([0.1, 0.9, 0.5, 0.6, 0.4])  # a kept pose outranks any unsupported one, whatever its score
+    apart = unsupported_apart(world, rank, kept, unsupported, 150.0)
+    # on the kept person: no; of two twins the higher-ranked; alone: yes
+    assert apart.tolist() == [False, False, False, True, True]
 
 
 def test_no_detections_keeps_arn_joints_when_support_is_not_required():

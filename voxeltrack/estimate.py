@@ -36,7 +36,7 @@ from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
 from .precision import Precision, compute_dtype
-from .refine import RefineConfig, refine
+from .refine import RefineConfig, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -63,6 +63,7 @@ class EstimatorConfig:
     peak_window_mm: float = 600.0  # width of the root NMS window (``peaks.kernel``), at any root voxel size
     arn: ARNConfig = field(default_factory=ARNConfig)  # ARN's cube and networks (``arn.py``)
     refine: RefineConfig = field(default_factory=RefineConfig)  # after ARN, with the frame's 2D detections
+    keep_unsupported: bool = False  # return the poses the refinement found no support for, as ``supported`` False
     precision: Precision = "auto"  # the networks' arithmetic (``precision.py``): bfloat16 on CPUs with AMX
 
 
@@ -177,6 +178,9 @@ class Estimate:
     # frame's candidates (M, 3), for the continuity stage (``continuity.py``).
     support: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_JOINTS), np.int64))  # (P, J)
     joint_points: dict[int, np.ndarray] = field(default_factory=dict)
+    # (P,) False for a pose the refinement found no support for (returned with ``keep_unsupported`` only, after
+    # the supported ones): a tracker may let it continue a track, not start one.
+    supported: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
 
 def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
@@ -267,6 +271,32 @@ def window_inputs(
     return torch.stack([fine, torch.sigmoid(prior)], dim=2).reshape(P, Jn, 2, m, m, m)
 
 
+def _with_unsupported(
+    joints: np.ndarray,
+    centers: torch.Tensor,
+    scores: torch.Tensor,
+    support: np.ndarray,
+    weak: list[tuple[np.ndarray, torch.Tensor, torch.Tensor]],
+    duplicate_mm: float,
+) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, np.ndarray, np.ndarray]:
+    """The supported poses followed by the unsupported ones of both refinements that duplicate none of them nor
+    each other (``refine.unsupported_apart``); their joints count as seen by no view."""
+    w_joints = np.concatenate([w[0] for w in weak])
+    w_scores = torch.cat([w[2] for w in weak])
+    K = len(joints)
+    all_joints = np.concatenate([joints, w_joints])
+    kept = np.arange(len(all_joints)) < K
+    apart = unsupported_apart(all_joints, np.concatenate([scores.numpy(), w_scores.numpy()]), kept, ~kept, duplicate_mm)
+    take = apart[K:]
+    return (
+        np.concatenate([joints, w_joints[take]]),
+        torch.cat([centers, torch.cat([w[1] for w in weak])[torch.from_numpy(take)]]),
+        torch.cat([scores, w_scores[torch.from_numpy(take)]]),
+        np.concatenate([support, np.zeros((int(take.sum()), NUM_JOINTS), support.dtype)]),
+        np.arange(K + int(take.sum())) < K,
+    )
+
+
 class PoseEstimator:
     """Runs the 3D stage with a JEN and an ARN on a rig; keeps no per-frame state."""
 
@@ -323,8 +353,10 @@ class PoseEstimator:
         mark("arn")
         support = np.zeros(joints.shape[:2], np.int64)
         joint_points: dict[int, np.ndarray] = {}
+        weak: list[tuple[np.ndarray, torch.Tensor, torch.Tensor]] = []  # unsupported poses: joints, roots, scores
         if views is not None and cfg.refine.enabled:
             refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
+            weak.append((refined.weak_joints, centers[refined.weak], scores[refined.weak]))
             keep = torch.from_numpy(refined.keep)
             joints, centers, scores, support = refined.joints, centers[keep], scores[keep], refined.views
             if len(refined.seeds):
@@ -342,10 +374,16 @@ class PoseEstimator:
                     replace(cfg.refine, recover_missed=False),
                     joint_points=refined.joint_points,
                 )
+                weak.append((again.weak_joints, centers[again.weak], scores[again.weak]))
                 keep = torch.from_numpy(again.keep)
                 joints, centers, scores, support = again.joints, centers[keep], scores[keep], again.views
             joint_points = {j: pts for j, (pts, _) in refined.joint_points.items() if j >= 0 and len(pts)}
             mark("refine")
+        supported = np.ones(len(joints), bool)
+        if cfg.keep_unsupported and any(len(w[0]) for w in weak):
+            joints, centers, scores, support, supported = _with_unsupported(
+                joints, centers, scores, support, weak, cfg.refine.duplicate_mm
+            )
 
         names = list(t)
         timings = {n: (t[n] - t[p]) * 1000 for p, n in zip(names, names[1:], strict=False)}
@@ -361,6 +399,7 @@ class PoseEstimator:
             timings_ms=timings,
             support=support,
             joint_points=joint_points,
+            supported=supported,
         )
 
     def heatmap_windows(self, rig: Rig, heatmaps: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:

@@ -50,8 +50,9 @@ CONTINUE_SCORE = 0.15  # ``PipelineConfig.continue_score``'s default
 
 
 def _estimator_config() -> EstimatorConfig:
-    # Root peaks down to ``continue_score``, so that weak poses reach the tracker.
-    return EstimatorConfig(peaks=PeakConfig(threshold=CONTINUE_SCORE))
+    # Root peaks down to ``continue_score``, and the poses the refinement found no support for, so that weak
+    # poses reach the tracker (which lets them continue a track, never start one).
+    return EstimatorConfig(peaks=PeakConfig(threshold=CONTINUE_SCORE), keep_unsupported=True)
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,8 @@ class PipelineConfig:
     """``min_score``: poses from this root score on start tracks (the estimator's own threshold, 0.3).
     ``continue_score``: poses from this score up to ``min_score`` only continue a track (``tracking.py``: the
     second assignment) and are dropped otherwise; the estimator must report peaks this low. Set it to
-    ``min_score`` to track only strong poses."""
+    ``min_score`` to track only strong poses. Poses the refinement found no support for (``estimate.Estimate.
+    supported``) only continue a track too, whatever their score."""
 
     estimator: EstimatorConfig = field(default_factory=_estimator_config)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -241,6 +243,7 @@ class FrameEstimate:
     view_features: np.ndarray | None  # (P, V, d) appearance sampled at each root, or None
     timings_ms: dict[str, float]
     support: np.ndarray  # (P, J) views behind each joint (``estimate.Estimate.support``)
+    supported: np.ndarray  # (P,) bool, False: the refinement found no support (``estimate.Estimate.supported``)
     joint_points: dict[int, np.ndarray]  # per joint type (M, 3) world mm (``estimate.Estimate.joint_points``)
 
 
@@ -264,6 +267,7 @@ def estimate_frame(estimator: PoseEstimator, rig: Rig, item: FrameInput, cfg: Pi
         view_features=sample_features(item.features, rig.cameras, poses.joints[:, ROOT]),
         timings_ms=est.timings_ms,
         support=est.support[keep],
+        supported=est.supported[keep],
         joint_points=est.joint_points,
     )
 
@@ -284,9 +288,8 @@ def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> Fram
     """The serial part: link one frame's poses to the tracks (frames in order), keep the tracks' weakly seen
     joints continuous, and make the frame's record."""
     poses, occ = est.poses, est.occlusion
-    links = serial.tracker.update(
-        est.frame, poses, view_features=est.view_features, occlusion=occ, may_start=poses.scores >= cfg.min_score
-    )
+    strong = (poses.scores >= cfg.min_score) & est.supported
+    links = serial.tracker.update(est.frame, poses, view_features=est.view_features, occlusion=occ, may_start=strong)
     tracked = links.ids != NO_TRACK
     support = est.support
     if not tracked.all():

@@ -125,6 +125,12 @@ class Refined:
     views: np.ndarray  # (P', J) int
     seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
     seed_scores: np.ndarray  # (S,)
+    # Poses dropped as ghosts (no support, ``min_support_views`` / ``min_tree_joints``) that duplicate no kept
+    # pose nor each other: ``weak`` (P,) bool, disjoint from ``keep``, and their joints (W, J, 3) as refined up to
+    # the pass that dropped them. A tracker may let them continue a track (a faint person seen at the edge of
+    # two views), never start one (``EstimatorConfig.keep_unsupported``).
+    weak: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    weak_joints: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_JOINTS, 3)))
     # The 3D joints triangulated from the views' candidates, per joint type (``candidate_joints``): they depend on
     # the detections alone, so a second refinement of the same frame takes them instead of triangulating again.
     joint_points: JointPoints = field(default_factory=dict)
@@ -148,11 +154,13 @@ def refine(
     cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
         seeds, seed_scores = _seeds(rig, views, joints, None, config, cache)
-        return Refined(np.zeros(0, bool), joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores, cache)
+        none = np.zeros(0, bool)
+        return Refined(none, joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores, joint_points=cache)
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
     current = initial.copy()
     used = np.zeros(current.shape[:2], int)
+    unsupported = np.zeros(P, bool)
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
@@ -162,11 +170,24 @@ def refine(
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False
+        unsupported[idx[~real]] = True
     # A second duplicate pass on the refined joints: two ARN peaks on one person converge onto the same
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
+    weak = unsupported_apart(current, scores, keep, unsupported, config.duplicate_mm)
     seeds, seed_scores = _seeds(rig, views, current[keep], owner, config, cache)
-    return Refined(keep, current[keep], used[keep], seeds, seed_scores, cache)
+    return Refined(
+        keep, current[keep], used[keep], seeds, seed_scores, weak=weak, weak_joints=current[weak], joint_points=cache
+    )
+
+
+def unsupported_apart(
+    joints: np.ndarray, rank: np.ndarray, kept: np.ndarray, unsupported: np.ndarray, limit_mm: float
+) -> np.ndarray:
+    """(P,) the ``unsupported`` poses of ``joints`` (P, J, 3) whose median joint distance to every ``kept`` pose and
+    to every higher-ranked unsupported one left is at least ``limit_mm``."""
+    ranked = np.where(kept, np.inf, rank)  # the kept poses outrank every unsupported one
+    return _suppress_duplicates(joints, ranked, kept | unsupported, limit_mm) & unsupported
 
 
 def _seeds(
