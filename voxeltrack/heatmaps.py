@@ -91,6 +91,10 @@ def render_blobs(
     ys = centre[:, 1:2] + offsets  # (M, K)
     gx = torch.exp(-0.5 * ((xs - pixels_h[:, 0:1]) / sig[:, 0:1]) ** 2) * ((xs >= 0) & (xs < w))  # (M, K)
     gy = torch.exp(-0.5 * ((ys - pixels_h[:, 1:2]) / sig[:, 1:2]) ** 2) * ((ys >= 0) & (ys < h))  # (M, K)
+    own = torch.ceil(WINDOW_SIGMAS * sig.amax(dim=1, keepdim=True))  # (M, 1): each blob's own window
+    if bool((own < radius).any()):  # blobs of several widths: none reaches past its own window
+        inside = offsets.abs() <= own  # (M, K)
+        gx, gy = gx * inside, gy * inside
     values = scores[:, None, None] * gy[:, :, None] * gx[:, None, :]  # (M, K, K)
     # Window cells outside the image have value 0 and land on an edge pixel, where amax(0, x) changes nothing.
     xi = xs.clamp(0, w - 1).to(torch.int64)
@@ -178,15 +182,32 @@ def frame_heatmaps(
     if len(views) != len(cameras):
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     w, h = heatmap_size
-    maps = []
-    for cam, fd in zip(cameras, views, strict=True):
+    Jn = len(JOINTS)
+    # Every view's candidates and keypoints as one set of blobs into one (V J, h, w) stack: rendering each view,
+    # and its people apart from its candidates, cost a zeroed stack, a maximum and a copy each.
+    pixels, scores, channels, sigmas = [], [], [], []
+    for v, (cam, fd) in enumerate(zip(cameras, views, strict=True)):
         if fd is None:
-            maps.append(torch.zeros(len(JOINTS), h, w))
             continue
-        sigma = DETECTION_SIGMA * w / max(1, round(cam.image_size[0] / 4))
-        m = render_candidates(fd.candidates, image_size=cam.image_size, heatmap_size=heatmap_size, sigma=sigma)
+        per_joint = [np.asarray(c, dtype=np.float32).reshape(-1, 3) for c in fd.candidates]
+        points = [np.concatenate(per_joint, axis=0)]
+        joint = [np.repeat(np.arange(Jn), [len(c) for c in per_joint])]
         if len(fd.people):
-            people = render_keypoints(fd.people, image_size=cam.image_size, heatmap_size=heatmap_size, sigma=sigma)
-            m = torch.maximum(m, people)
-        maps.append(m.clamp_(0, 1))
-    return torch.stack(maps)
+            points.append(np.asarray(fd.people, dtype=np.float32).reshape(-1, 3))
+            joint.append(np.tile(np.arange(Jn), len(fd.people)))
+        pts = torch.from_numpy(np.concatenate(points, axis=0))
+        pixels.append(to_heatmap_pixels(pts[:, :2], cam.image_size, heatmap_size))
+        scores.append(pts[:, 2])
+        channels.append(torch.from_numpy(np.concatenate(joint) + v * Jn))
+        sigmas.append(torch.full((len(pts),), DETECTION_SIGMA * w / max(1, round(cam.image_size[0] / 4))))
+    if not pixels:
+        return torch.zeros(len(cameras), Jn, h, w)
+    maps = render_blobs(
+        torch.cat(pixels),
+        torch.cat(scores),
+        torch.cat(channels),
+        num_channels=len(cameras) * Jn,
+        heatmap_size=heatmap_size,
+        sigma=torch.cat(sigmas),
+    )
+    return maps.clamp_(0, 1).view(len(cameras), Jn, h, w)
