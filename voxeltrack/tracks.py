@@ -367,7 +367,7 @@ def _people_fast(people: list[Any], J: int) -> tuple[np.ndarray, np.ndarray, np.
         joints = np.array([p["joints"] for p in people], dtype=np.float64)
     except (TypeError, KeyError, ValueError):
         return None
-    if not all(type(i) is int for i in ids) or not all(_is_number(s) for s in scores):
+    if not all(type(i) is int and i >= 0 for i in ids) or not all(_is_number(s) for s in scores):
         return None
     joints = joints.reshape(-1, J, 3) if joints.size == 0 else joints
     if joints.shape != (len(people), J, 3) or not np.all(np.isfinite(joints)):
@@ -385,8 +385,9 @@ def _people_problem(f: int, people: Any, J: int) -> str:
         where = f"frame {f}, person {p}"
         if not isinstance(person, dict):
             return f"{where}: must be an object with id, score and joints"
-        if not _is_int(person.get("id")):
-            return f"{where}: 'id' must be an integer, got {person.get('id')!r}"
+        if not _is_int(person.get("id")) or person["id"] < 0:
+            # Negative ids are not track identities (-1 is the library's "no track", ``NO_TRACK``).
+            return f"{where}: 'id' must be a non-negative integer, got {person.get('id')!r}"
         if not _is_number(person.get("score")):
             return f"{where}: 'score' must be a number, got {person.get('score')!r}"
         try:
