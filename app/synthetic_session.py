@@ -10,7 +10,6 @@ cloud around each person's joints, occlusion from ``voxeltrack.occlusion``.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import torch
 from voxeltrack.camera import Camera, look_at, project
 from voxeltrack.io.calibration import save_calibration
 from voxeltrack.io.detections import Detections, FrameDetections, save_detections
+from voxeltrack.io.session import write_session_json
 from voxeltrack.occlusion import occlusion
 from voxeltrack.poses import Poses3D
 from voxeltrack.training.synthetic import sample_poses
@@ -67,8 +67,7 @@ def write_session(folder: Path, scene: SyntheticScene) -> Path:
     """Write the scene as a session folder: calibration.json (VoxelPose) and detections/<camera>.json."""
     folder.mkdir(parents=True, exist_ok=True)
     save_calibration(folder / "calibration.json", scene.cameras, format="voxelpose")
-    space = {"center": scene.space.center.tolist(), "size": scene.space.size.tolist()}
-    (folder / "session.json").write_text(json.dumps({"name": folder.name, "frame_rate": 25.0, "space": space}))
+    write_session_json(folder, name=folder.name, frame_rate=25.0, space=(scene.space.center, scene.space.size))
     for cam in scene.cameras:
         w, h = cam.image_size
         frames = {}

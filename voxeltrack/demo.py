@@ -6,7 +6,6 @@ It needs no download, so it is the demo that always works, and the end-to-end te
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +14,7 @@ import torch
 from .camera import project
 from .io.calibration import save_calibration
 from .io.detections import Detections, FrameDetections, save_detections
+from .io.session import write_session_json
 from .progress import ProgressPrinter
 from .skeleton import NUM_JOINTS
 from .tracks import FrameTracks, Tracks, write_tracks
@@ -81,14 +81,9 @@ def write_synthetic_session(
     (folder / "detections").mkdir(exist_ok=True)
     for v, cam in enumerate(cameras):
         save_detections(folder / "detections" / f"{cam.name}.json", Detections(cam.name, cam.image_size, per_cam[v]))
-    half = config.space_mm / 2
-    session = {
-        "name": folder.name,
-        "frame_rate": config.fps,
-        "first_frame": 0,
-        "space": {"center": [0.0, 0.0, 1000.0], "size": [2 * half + 1000.0, 2 * half + 1000.0, 2000.0]},
-    }
-    (folder / "session.json").write_text(json.dumps(session, indent=1) + "\n")
+    side = config.space_mm + 1000.0
+    space = ([0.0, 0.0, 1000.0], [side, side, 2000.0])
+    write_session_json(folder, name=folder.name, frame_rate=config.fps, first_frame=0, space=space)
     write_tracks(folder / "ground_truth.json", Tracks(tuple(gt_frames)))
     return folder
 
@@ -111,8 +106,7 @@ def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: in
     calib = demo_dir / "calibration" / "Calib.qca.txt"
     if not (folder / calib.name).exists():
         shutil.copyfile(calib, folder / calib.name)
-    meta = {"name": "pose2sim-demo", "frame_rate": 60.0, "first_frame": 0}
-    (folder / "session.json").write_text(json.dumps(meta, indent=1) + "\n")
+    write_session_json(folder, name="pose2sim-demo", frame_rate=60.0, first_frame=0)
     return folder
 
 

@@ -12,7 +12,7 @@ import pytest
 from tests.io.rig_fixtures import SHARED, ring_rig, write_detections
 from voxeltrack.errors import VoxelTrackError
 from voxeltrack.io.calibration import save_calibration
-from voxeltrack.io.session import load_session
+from voxeltrack.io.session import load_session, write_session_json
 
 
 def _session(root: Path, cameras=("0", "1", "2", "3")) -> Path:
@@ -62,6 +62,18 @@ def test_session_json_sets_name_rate_and_space(tmp_path):
     assert session.space_source == "session.json"
     np.testing.assert_allclose(session.space.size, [4000, 5000, 2000])
     assert session.space.shape == (64, 80, 32)  # 62.5 mm voxels
+
+
+def test_the_session_json_writer_writes_what_the_reader_reads(tmp_path):
+    root = _session(tmp_path)
+    write_session_json(root, name="demo", frame_rate=50, first_frame=7, space=([0, 0, 1000], [4000, 5000, 2000]))
+    session = load_session(root)
+    assert (session.name, session.frame_rate, session.first_frame) == ("demo", 50.0, 7)
+    assert session.space_source == "session.json" and session.space.shape == (64, 80, 32)
+    write_session_json(root, frame_rate=30)  # only what is given: the space is fitted again
+    session = load_session(root)
+    assert session.frame_rate == 30.0 and session.space_source == "fitted" and session.name == root.name
+    assert sorted(p.name for p in root.iterdir()) == ["calibration.json", "detections", "session.json"]
 
 
 def test_only_cameras_with_a_source_are_kept_in_calibration_order(tmp_path):

@@ -69,6 +69,34 @@ class Session:
         return tuple(c.name for c in self.cameras)
 
 
+def write_session_json(
+    folder: str | Path,
+    *,
+    name: str | None = None,
+    frame_rate: float | None = None,
+    first_frame: int | None = None,
+    space: tuple[Any, Any] | None = None,
+) -> Path:
+    """Write FOLDER/session.json (the contract's optional fields; the ones given), atomically; returns its path.
+    ``space``: (centre (3,), size (3,)) in mm, world axes."""
+    from .atomic import atomic_file
+
+    meta: dict[str, Any] = {}
+    if name is not None:
+        meta["name"] = name
+    if frame_rate is not None:
+        meta["frame_rate"] = float(frame_rate)
+    if first_frame is not None:
+        meta["first_frame"] = int(first_frame)
+    if space is not None:
+        center, size = (np.asarray(a, dtype=np.float64).reshape(3).tolist() for a in space)
+        meta["space"] = {"center": center, "size": size}
+    path = Path(folder) / "session.json"
+    with atomic_file(path, "w") as f:
+        f.write(json.dumps(meta, indent=1) + "\n")
+    return path
+
+
 def load_session(path: str | Path, *, voxel_mm: float = VOXEL_MM) -> Session:
     """Read and check a session folder; raises ``VoxelTrackError`` naming the file at fault."""
     root = Path(path)
