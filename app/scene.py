@@ -21,6 +21,9 @@ import time
 import rich
 import viser
 
+from voxeltrack.edits import Edit
+from voxeltrack.tracks import Tracks
+
 from .errors import AppError
 from .scene_client import ClientScene
 from .scene_guard import guarded_viser_server
@@ -84,6 +87,14 @@ class SceneServer:
                 pass
             except Exception:
                 log.exception("refreshing client %d", view.client.client_id)
+
+    def edited(self, name: str, edit: Edit, tracks: Tracks) -> None:
+        """An identity edit made ``tracks`` of session ``name``: the clients showing it move their selection
+        with it (``edits.followed_selection``), before ``session_changed`` redraws them."""
+        with self._lock:
+            views = [v for v in self.clients.values() if v.session == name]
+        for view in views:
+            view.follow(edit, tracks)
 
     def focus(self, name: str, tab: str, frame: int, tracks: tuple[int, ...]) -> None:
         """Move the clients of tab ``tab`` (every client when empty) that show ``name`` to ``frame``, with

@@ -13,7 +13,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import viser
 
+from voxeltrack.edits import Edit, followed_selection
 from voxeltrack.io.results import RunMeta
+from voxeltrack.tracks import Tracks
 
 from .errors import AppError
 from .frame_view import FrameView
@@ -150,6 +152,12 @@ class ClientScene:
             self.open(name)
         else:
             self.request(self.frame)
+
+    def follow(self, edit: Edit, tracks: Tracks) -> None:
+        """Keep the selection on its track through an identity edit (a relabel moves it to the new id)."""
+        followed = followed_selection(edit, self.selected, tracks)
+        if followed != self.selected:
+            self._select(followed)
 
     def focus(self, frame: int, tracks: tuple[int, ...]) -> None:
         """Show ``frame`` with ``tracks`` highlighted (the review panel's flag), the first one selected."""

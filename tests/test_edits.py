@@ -16,6 +16,7 @@ from voxeltrack.edits import (
     delete,
     edit_from_json,
     edit_to_json,
+    followed_selection,
     merge,
     relabel,
     resolve,
@@ -43,6 +44,21 @@ def ids_by_frame(tracks: Tracks) -> dict[int, list[int]]:
 
 
 BASE = {0: [1, 2], 1: [1, 2], 2: [1, 2], 3: [1, 2, 3], 4: [2, 3], 5: []}
+
+
+def test_a_selection_follows_its_track_through_an_edit():
+    tracks, apart = scene(BASE), scene({0: [1], 1: [1], 2: [4], 3: [4]})
+    cases = [
+        (tracks, Relabel(1, 7), 1, 7),  # relabelled: the new id
+        (tracks, Relabel(1, 7, from_frame=2), 1, 7),  # as the page does, also for a part of the track
+        (tracks, Relabel(1, 7), 2, 2),  # another track: untouched
+        (apart, Merge(4, 1), 1, 4),  # merged into another: the one kept
+        (tracks, Delete(3), 3, None),  # gone: nothing selected
+        (tracks, Swap(1, 2), 1, 1),
+        (tracks, Split(1, 2), None, None),
+    ]
+    for before_tracks, edit, before, after in cases:
+        assert followed_selection(edit, before, edit.apply(before_tracks)) == after, (edit, before)
 
 
 def test_relabel_changes_the_track_from_a_frame_on():

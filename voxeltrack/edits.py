@@ -219,6 +219,18 @@ Edit = Relabel | Swap | Merge | Split | Delete
 EDIT_TYPES: dict[str, type[Edit]] = {cls.op: cls for cls in (Relabel, Swap, Merge, Split, Delete)}
 
 
+def followed_selection(edit: Edit, selected: int | None, tracks: Tracks) -> int | None:
+    """The track a view that had ``selected`` selected shows after ``edit`` made ``tracks``: the relabelled
+    track's new id, the track a merge kept, none for a track no frame holds any more; otherwise the same."""
+    if selected is None:
+        return None
+    if isinstance(edit, Relabel) and edit.track_id == selected:
+        selected = edit.new_id
+    elif isinstance(edit, Merge) and edit.other_id == selected:
+        selected = edit.keep_id
+    return selected if len(tracks.frames_of(selected)) else None
+
+
 def resolve(edit: Edit, tracks: Tracks) -> Edit:
     """``edit`` with every choice it leaves to apply time made against ``tracks`` (a split's new id), so that
     a journal that records it replays to the same result whatever ids appear later."""

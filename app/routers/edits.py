@@ -23,7 +23,10 @@ def list_edits(name: str, state: AppState) -> HistoryOut:
 @router.post("", response_model=HistoryOut, responses=_REFUSALS)
 def post_edit(name: str, edit: EditIn, state: AppState) -> HistoryOut:
     """Apply an edit to the corrected tracks and journal it; 409 with the reason when it does not apply."""
-    state.corrections.edit(name, edit_of(edit))
+    applied = edit_of(edit)
+    tracks = state.corrections.edit(name, applied)
+    if state.scene is not None:  # its clients' selection follows the track, as the page's does
+        state.scene.edited(name, applied, tracks)
     state.notify_changed(name)
     return history(state, name)
 

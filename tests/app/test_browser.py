@@ -115,6 +115,7 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         page.click("#edit-form button[data-op='relabel']")
         page.wait_for_selector(f"#tracks tbody tr[data-id='{new_id}']")
         wait_until(lambda: new_id in view._drawn_ids.tolist(), what="the scene redrawn with the new id")
+        assert view.selected == new_id  # the scene's selection followed the relabelled track, as the page's did
 
         # Export tracks.json from the page: the file carries the edit.
         with page.expect_download() as download:
