@@ -139,6 +139,7 @@ def frame_json(view: FrameView, meta, *, max_voxels: int) -> FrameOut:
                 color=track_hex(int(view.ids[p])),
                 score=round(float(view.scores[p]), 4),
                 joints=np.round(view.joints[p], 2).tolist(),
+                continued=continued_joints(record.linking, row),
                 views=views,
             )
         )
@@ -166,3 +167,16 @@ def frame_json(view: FrameView, meta, *, max_voxels: int) -> FrameOut:
         voxels=voxels,
         linking=dict(record.linking),
     )
+
+
+def continued_joints(linking, row: int) -> list[int]:
+    """The joints of record row ``row`` the continuity stage held or snapped (``pipeline.track_frame`` records
+    them per row; runs from before the stage have neither list)."""
+    if row < 0:
+        return []
+    joints: set[int] = set()
+    for key in ("held", "snapped"):
+        rows = linking.get(key) or []
+        if row < len(rows):
+            joints.update(int(j) for j in rows[row])
+    return sorted(joints)

@@ -134,6 +134,11 @@ class PersonOut(BaseModel):
     color: str = Field(description="the track's colour, #rrggbb (voxeltrack.overlay.track_rgb)")
     score: float
     joints: list[list[float]] = Field(description="(J, 3) world mm")
+    continued: list[int] = Field(
+        default_factory=list,
+        description="joints this frame's evidence settled weakly that the track kept continuous (held at its "
+        "prediction or snapped to a candidate joint: voxeltrack/continuity.py)",
+    )
     views: list[PersonView] = Field(description="one per camera, in the session's camera order")
 
 

@@ -525,6 +525,15 @@ function drawPerson(g, person, view, scale) {
     g.lineTo(...px(qb));
     g.stroke();
   }
+  // Joints the track kept continuous this frame (held or snapped, voxeltrack/continuity.py): hollow rings.
+  g.lineWidth = 1.5;
+  for (const j of person.continued || []) {
+    const q = view.joints[j];
+    if (!q) continue;
+    g.beginPath();
+    g.arc(...px(q), 4, 0, 2 * Math.PI);
+    g.stroke();
+  }
   if (view.box) {
     const [x0, y0] = px(view.box.slice(0, 2));
     const [x1, y1] = px(view.box.slice(2, 4));
