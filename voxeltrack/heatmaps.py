@@ -157,14 +157,19 @@ def render_candidates(
     sigma: float = 2.0,
 ) -> torch.Tensor:
     """Heatmaps (J, h, w) of ungrouped peaks: per joint one (N_j, 3) array of (x, y, score), image pixels."""
-    per_joint = [np.asarray(c, dtype=np.float32).reshape(-1, 3) for c in candidates]
-    J = len(per_joint)
+    J = len(candidates)
     if J == 0:
         raise ValueError("candidates need one (N, 3) array per joint; got none")
-    points = torch.from_numpy(np.concatenate(per_joint, axis=0))  # (N, 3)
-    channels = torch.repeat_interleave(torch.arange(J), torch.tensor([len(c) for c in per_joint]))  # (N,)
+    found, joint = _candidate_blobs(candidates)
+    points, channels = torch.from_numpy(found), torch.from_numpy(joint)
     pixels_h = to_heatmap_pixels(points[:, :2], image_size, heatmap_size)  # (N, 2)
     return render_blobs(pixels_h, points[:, 2], channels, num_channels=J, heatmap_size=heatmap_size, sigma=sigma)
+
+
+def _candidate_blobs(candidates: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Ungrouped peaks, per joint one (N_j, 3) array, as one list: points (N, 3) float32, their joints (N,)."""
+    per_joint = [np.asarray(c, dtype=np.float32).reshape(-1, 3) for c in candidates]
+    return np.concatenate(per_joint, axis=0), np.repeat(np.arange(len(per_joint)), [len(c) for c in per_joint])
 
 
 # Blob width of rendered detections, in pixels of each view's own 1/4-resolution heatmap: what the 3D networks
@@ -189,9 +194,8 @@ def frame_heatmaps(
     for v, (cam, fd) in enumerate(zip(cameras, views, strict=True)):
         if fd is None:
             continue
-        per_joint = [np.asarray(c, dtype=np.float32).reshape(-1, 3) for c in fd.candidates]
-        points = [np.concatenate(per_joint, axis=0)]
-        joint = [np.repeat(np.arange(Jn), [len(c) for c in per_joint])]
+        found, found_joint = _candidate_blobs(fd.candidates)
+        points, joint = [found], [found_joint]
         if len(fd.people):
             points.append(np.asarray(fd.people, dtype=np.float32).reshape(-1, 3))
             joint.append(np.tile(np.arange(Jn), len(fd.people)))
