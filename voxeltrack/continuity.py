@@ -30,10 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import BONES, ROOT, J, plausible_bones
+from .skeleton import BONE_ENDS, ROOT, J, plausible_bones
 
-_BONE_A = np.array([a for a, _ in BONES])
-_BONE_B = np.array([b for _, b in BONES])
+_BONE_A, _BONE_B = BONE_ENDS
 
 
 @dataclass(frozen=True)
@@ -74,7 +73,7 @@ class _State:
     frame: int
     joints: np.ndarray  # (J, 3)
     support: np.ndarray  # (J,)
-    holds: np.ndarray  # (J,) consecutive frames each joint has been held
+    holds: np.ndarray  # (J,) consecutive frames each joint has been held or snapped
 
 
 class Continuity:

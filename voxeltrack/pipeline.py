@@ -319,10 +319,3 @@ def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> Fram
             "timings_ms": {k: round(v, 2) for k, v in est.timings_ms.items()},
         },
     )
-
-
-def process_frame(
-    estimator: PoseEstimator, rig: Rig, serial: Serial, item: FrameInput, cfg: PipelineConfig
-) -> FrameRecord:
-    """One frame through both parts, in this process."""
-    return track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)

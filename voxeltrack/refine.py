@@ -42,7 +42,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
-from .skeleton import BONE_LIMITS_MM, BONE_RANGE_MM, BONES, NUM_JOINTS, ROOT, J
+from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
     Inliers,
@@ -57,8 +57,7 @@ from .triangulation import (
 )
 
 _BONE_LO, _BONE_HI = BONE_LIMITS_MM
-_BONE_A = np.array([a for a, _ in BONES])
-_BONE_B = np.array([b for _, b in BONES])
+_BONE_A, _BONE_B = BONE_ENDS
 
 _FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
 

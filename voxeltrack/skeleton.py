@@ -49,6 +49,8 @@ BONES: tuple[tuple[int, int], ...] = tuple(
         ("r_knee", "r_ankle"),
     )
 )
+# The two ends of every bone of ``BONES``, as index arrays: (B,) parents, (B,) children.
+BONE_ENDS = (np.array([a for a, _ in BONES]), np.array([b for _, b in BONES]))
 
 # Index permutation that mirrors a pose left <-> right (used for flips and for simulated left/right swaps).
 FLIP: tuple[int, ...] = tuple(
@@ -216,6 +218,5 @@ def plausible_bones(poses: np.ndarray) -> np.ndarray:
 
 def bone_lengths(poses: np.ndarray) -> np.ndarray:
     """Bone lengths (..., len(BONES)) of poses (..., 15, 3)."""
-    a = np.array([b[0] for b in BONES])
-    b = np.array([b[1] for b in BONES])
+    a, b = BONE_ENDS
     return np.linalg.norm(poses[..., a, :] - poses[..., b, :], axis=-1)

@@ -25,7 +25,7 @@ import torch
 from ..camera import Camera, look_at, project_views
 from ..occlusion import occlusion
 from ..poses import Poses3D
-from ..skeleton import BONES, JOINTS, NUM_JOINTS, J
+from ..skeleton import BONE_ENDS, BONES, JOINTS, NUM_JOINTS, J
 
 _sample_poses: Callable[..., np.ndarray] | None
 try:  # the body model of the training data, when present; a rigid template otherwise
@@ -407,8 +407,7 @@ def _background(sequence: TrackingSequence, shape: tuple[int, int, int, int]) ->
     return _BACKGROUNDS[key]
 
 
-_BONE_A = np.array([a for a, _ in BONES])
-_BONE_B = np.array([b for _, b in BONES])
+_BONE_A, _BONE_B = BONE_ENDS
 
 
 def _silhouette(cells: np.ndarray, depth: np.ndarray, focal: float, size: tuple[int, int]):
