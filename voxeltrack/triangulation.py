@@ -77,7 +77,12 @@ def normalised(camera: Camera, pixels: np.ndarray) -> np.ndarray:
 
 def two_view(Pa: np.ndarray, xa: np.ndarray, Pb: np.ndarray, xb: np.ndarray) -> np.ndarray:
     """DLT of n points from two views each: cameras Pa, Pb (n, 3, 4) or (3, 4) in normalised coordinates,
-    points xa, xb (n, 2) -> (n, 3) world points."""
+    points xa, xb (n, 2) -> (n, 3) world points.
+
+    Solved inhomogeneously (the point's fourth coordinate 1): the 3x3 normal equations by their adjugate, in
+    whole-array operations. The null vector of the 4x4 system by a batched eigh took about a third of a court
+    frame's candidate joints (thousands of pairs); the two differ only for nearly parallel rays, whose points
+    no inlier test accepts."""
     Pa, Pb = np.broadcast_to(Pa, (len(xa), 3, 4)), np.broadcast_to(Pb, (len(xb), 3, 4))
     A = np.stack(
         [
@@ -88,9 +93,24 @@ def two_view(Pa: np.ndarray, xa: np.ndarray, Pb: np.ndarray, xb: np.ndarray) -> 
         ],
         axis=1,
     )  # (n, 4, 4)
-    X = np.linalg.eigh(np.einsum("nri,nrj->nij", A, A))[1][..., 0]  # the null vector: smallest eigenvalue
+    m = np.einsum("nri,nrj->nij", A[..., :3], A[..., :3])  # (n, 3, 3), symmetric
+    b = -np.einsum("nri,nr->ni", A[..., :3], A[..., 3])  # (n, 3)
+    m00, m01, m02, m11, m12, m22 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2], m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+    c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11  # the adjugate's
+    c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01  # upper triangle
+    det = m00 * c00 + m01 * c01 + m02 * c02
     with np.errstate(invalid="ignore", divide="ignore"):
-        return X[:, :3] / X[:, 3:]
+        return (
+            np.stack(
+                [
+                    c00 * b[:, 0] + c01 * b[:, 1] + c02 * b[:, 2],
+                    c01 * b[:, 0] + c11 * b[:, 1] + c12 * b[:, 2],
+                    c02 * b[:, 0] + c12 * b[:, 1] + c22 * b[:, 2],
+                ],
+                axis=1,
+            )
+            / det[:, None]
+        )
 
 
 def dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -205,6 +225,7 @@ def joint_points(
     K = len(H)
     members = np.full((V, K), -1)
     gain = np.zeros((V, K))
+    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units
     for v in range(V):
         if not len(cands[v]):
             continue
@@ -218,6 +239,7 @@ def joint_points(
         hit = d[np.arange(K), near] < 1.0
         members[v, hit] = near[hit]
         gain[v, hit] = cands[v][near[hit], 2]
+        residual[hit] += d[np.arange(K), near][hit]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
@@ -225,8 +247,10 @@ def joint_points(
     else:
         _, first = np.unique(members, axis=1, return_index=True)
     members = members[:, first]
-    H, gain = H[first], gain[:, first]
-    order = np.lexsort((-gain.sum(0), -(members >= 0).sum(0)))  # most views first, then most weight
+    H, gain, residual = H[first], gain[:, first], residual[first]
+    # Most views first, then most weight; among equals (detectors that give every joint one score) the point
+    # its candidates agree on best, not a crossing of two people's rays near one of them.
+    order = np.lexsort((residual, -gain.sum(0), -(members >= 0).sum(0)))
     # The greedy pass in plain Python on lists: hundreds of hypotheses a frame, and numpy's per-call overhead on
     # a handful of numbers cost more than the arithmetic. A kept joint suppresses every hypothesis near it once.
     columns = members.T.tolist()  # (K, V)
@@ -234,8 +258,10 @@ def joint_points(
     suppressed = np.zeros(len(H), bool)
     kept_members: list[list[int]] = []
     for k in order.tolist():
+        if suppressed[k]:  # most are: every pair of a kept joint's candidates made one
+            continue
         mine = [m if m >= 0 and m not in taken[v] else -1 for v, m in enumerate(columns[k])]
-        if sum(m >= 0 for m in mine) < 2 or suppressed[k]:
+        if sum(m >= 0 for m in mine) < 2:
             continue
         for v, m in enumerate(mine):
             if m >= 0:
