@@ -17,7 +17,15 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
   and gate; a weak pose nothing takes gets id 0 and is dropped.
   ByteTrack's second association, in 3D: a person who fades for a few frames (seen by two views at the edge
   of the space) keeps their track, while a faint ghost never starts one.
-- Unmatched strong poses start new tracks (ids 1, 2, ... never reused). A track unmatched for more than
+- The assignment may leave a track and a pose unmatched (each at half the dearest cost in the gate, so every
+  pair in the gate is worth taking on its own): a square assignment must pair all it can, and in a close group
+  it took a track onto a neighbour and the neighbour's track onto a pose straddling both, over one good pair.
+- Unmatched strong poses start new tracks (ids 1, 2, ... never reused). One inside the one-frame gate of a pose
+  a confirmed track took this frame may be that person's duplicate (a pose straddling two people in a close
+  group): its track is tentative, its poses get no id until it is matched in ``confirm_frames`` consecutive
+  frames, and it goes at its first miss. A real person who walks up beside someone is recorded a few frames
+  late; a duplicate that lives a frame or two is never recorded, nor does it take a real person's pose from a
+  confirmed track (tentative tracks are offered the poses the confirmed ones left). A track unmatched for more than
   ``max_missed`` frames is retired for good. A matched track's feature becomes ``momentum * old + (1 -
   momentum) * new``, renormalised (FairMOT's linear blending).
 
@@ -64,6 +72,9 @@ class TrackerConfig:
     ``use_occlusion``: fuse per-view features with the occlusion weights; otherwise with equal weights over
     the views that see the root (the paper's "just adding them"). ``location_norm``: see ``LOCATION_NORMS``.
     ``weak_streak``: a track takes a weak pose only after this many consecutive matched frames (module doc).
+    ``confirm_frames``: a track started inside the one-frame gate of a pose a confirmed track took this frame
+    (a possible duplicate) is tentative until matched in this many consecutive frames: its poses get no id
+    until then, and it goes as soon as it misses a frame (module doc). 1: every track is confirmed at once.
     """
 
     gate_mm: float = 500.0
@@ -75,6 +86,7 @@ class TrackerConfig:
     use_location: bool = True
     location_norm: str = "gate"
     weak_streak: int = 5
+    confirm_frames: int = 3
 
     def __post_init__(self) -> None:
         if self.location_norm not in LOCATION_NORMS:
@@ -85,6 +97,8 @@ class TrackerConfig:
             raise ValueError(f"gate_mm must be > 0 and gate_growth_mm >= 0, got {self.gate_mm}, {self.gate_growth_mm}")
         if self.max_missed < 0:
             raise ValueError(f"max_missed must be >= 0, got {self.max_missed}")
+        if self.confirm_frames < 1:
+            raise ValueError(f"confirm_frames must be >= 1, got {self.confirm_frames}")
         if self.weak_streak < 0:
             raise ValueError(f"weak_streak must be >= 0, got {self.weak_streak}")
         if not 0.0 <= self.momentum <= 1.0:
@@ -96,7 +110,8 @@ class Links:
     """How one frame's poses were linked. Rows: the tracks that were candidates (``track_ids``, T); columns:
     the frame's poses (P). Distances in mm, costs unitless.
 
-    ``ids`` (P,): the track id each pose got, ``NO_TRACK`` for a weak pose that continued no track.
+    ``ids`` (P,): the track id each pose got, ``NO_TRACK`` for a weak pose that continued no track and for a
+    pose of a tentative track (``tentative``; ``matched`` and ``created`` name those tracks too).
     ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the normalised distance, ``appearance_cost``
     (T, P) cosine distance (NaN where a feature is missing;
     None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
@@ -121,6 +136,7 @@ class Links:
     retired: tuple[int, ...]
     view_weights: np.ndarray | None  # (P, V)
     has_feature: np.ndarray  # (P,) bool
+    tentative: tuple[int, ...] = ()  # track ids started this frame as possible duplicates (their poses: no id)
 
     def select(self, keep: np.ndarray) -> Links:
         """The same decisions restricted to the poses ``keep`` (P,) bool, pose indices renumbered."""
@@ -168,6 +184,7 @@ class Links:
             "created": list(self.created),
             "rejected": [list(r) for r in self.rejected],
             "retired": list(self.retired),
+            "tentative": list(self.tentative),
             "view_weights": arr(self.view_weights),
             "has_feature": arr(self.has_feature),
         }
@@ -183,6 +200,7 @@ class Track:
     feature: np.ndarray | None = None  # (d,) unit
     history: list[int] = field(default_factory=list)  # frames it was matched in
     streak: int = 1  # consecutive frames matched, up to the last one
+    confirmed: bool = True  # False: started as a possible duplicate, its poses not yet recorded (``confirm_frames``)
 
 
 class Tracker:
@@ -225,10 +243,7 @@ class Tracker:
         track_ids = np.array([t.id for t in tracks], dtype=np.int64)
         if T and P:
             last = np.stack([t.pose for t in tracks])  # (T, J, 3)
-            # Each joint counts at most twice the gate: a faint person's few wild joints (a limb on another blob)
-            # must not push their own next pose past the gate while the rest stays put.
-            joint_distance = np.linalg.norm(last[:, None] - poses.joints[None], axis=-1)  # (T, P, J) mm
-            distance = np.minimum(joint_distance, 2 * cfg.gate_mm).mean(axis=-1)  # (T, P) mm
+            distance = _capped_distance(last[:, None], poses.joints[None], cfg.gate_mm)  # (T, P) mm
         else:
             distance = np.zeros((T, P))
         gap = np.array([frame - t.last_frame for t in tracks], dtype=np.float64)  # (T,) >= 1
@@ -263,26 +278,32 @@ class Tracker:
         strong = np.ones(P, dtype=bool) if may_start is None else np.asarray(may_start, dtype=bool)
         if strong.shape != (P,):
             raise ValueError(f"may_start must be (P,) with P = {P}, got {strong.shape}")
-        # Round 1: every track against the strong poses. Round 2: the tracks left that were matched in each of
-        # the last ``weak_streak`` frames against the weak poses: a stale track's grown gate would reach faint
-        # ghosts, and a ghost's own track (a few sporadic frames) would live on through them.
-        continuous = (gap == 1) & np.array([t.streak >= cfg.weak_streak for t in tracks], dtype=bool)
+        # Round 1: the confirmed tracks against the strong poses, then the tentative ones against the strong poses
+        # left (a track that may be a duplicate's never takes a pose from one that is not). Round 2: the tracks
+        # left that were matched in each of the last ``weak_streak`` frames against the weak poses: a stale
+        # track's grown gate would reach faint ghosts, and a ghost's own track (a few sporadic frames) would live
+        # on through them.
+        confirmed = np.array([t.confirmed for t in tracks], dtype=bool)
+        continuous = (gap == 1) & np.array([t.streak >= cfg.weak_streak for t in tracks], dtype=bool) & confirmed
         allowed = np.where(gate, cost, _FORBIDDEN)
-        for columns, eligible in ((np.flatnonzero(strong), None), (np.flatnonzero(~strong), continuous)):
-            rows_left = np.flatnonzero(~matched_rows if eligible is None else ~matched_rows & eligible)
+        taken = np.zeros(P, dtype=bool)
+        rounds = ((strong, confirmed), (strong, ~confirmed), (~strong, continuous))
+        for wanted, eligible in rounds:
+            columns = np.flatnonzero(wanted & ~taken)
+            rows_left = np.flatnonzero(~matched_rows & eligible)
             if not (len(rows_left) and len(columns)):
                 continue
-            sub = allowed[np.ix_(rows_left, columns)]
-            rows, cols = linear_sum_assignment(sub)
+            rows, cols, beyond = _assign(allowed[np.ix_(rows_left, columns)], gate[np.ix_(rows_left, columns)])
+            rejected.extend(
+                (tracks[r].id, int(c)) for r, c in zip(rows_left[beyond[0]], columns[beyond[1]], strict=True)
+            )
             for r, c in zip(rows_left[rows].tolist(), columns[cols].tolist(), strict=True):
                 track = tracks[r]
-                if not gate[r, c]:
-                    rejected.append((track.id, c))
-                    continue
                 matched.append((track.id, c))
-                matched_rows[r] = True
-                ids[c] = track.id
+                matched_rows[r] = taken[c] = True
                 track.streak = track.streak + 1 if track.last_frame == frame - 1 else 1
+                track.confirmed = track.confirmed or track.streak >= cfg.confirm_frames
+                ids[c] = track.id if track.confirmed else NO_TRACK
                 track.pose = poses.joints[c].copy()
                 track.last_frame = frame
                 track.history.append(frame)
@@ -292,20 +313,38 @@ class Tracker:
         retired: list[int] = []
         still_active: list[Track] = []
         for r, track in enumerate(tracks):
-            if not matched_rows[r] and frame - track.last_frame > cfg.max_missed:
+            # A tentative track that misses a frame was a duplicate's or a ghost's: it goes at once.
+            if not matched_rows[r] and (frame - track.last_frame > cfg.max_missed or not track.confirmed):
                 retired.append(track.id)
                 self.retired.append(track)
             else:
                 still_active.append(track)
         created: list[int] = []
-        for c in np.flatnonzero((ids == NO_TRACK) & strong).tolist():
+        tentative: list[int] = []
+        # A pose the tracks left that lies inside the one-frame gate of a pose a confirmed track took may be that
+        # person's duplicate (in a close group, a pose straddling two people): its track is tentative.
+        held_by_confirmed = np.flatnonzero(ids != NO_TRACK)
+        for c in np.flatnonzero(~taken & strong).tolist():
             feature = fused[c].copy() if fused is not None and has_feature[c] else None
-            track = Track(id=self._next_id, pose=poses.joints[c].copy(), last_frame=frame, feature=feature)
+            near = len(held_by_confirmed) > 0 and bool(
+                _capped_distance(poses.joints[held_by_confirmed][:, None], poses.joints[c][None], cfg.gate_mm).min()
+                <= cfg.gate_mm
+            )
+            track = Track(
+                id=self._next_id,
+                pose=poses.joints[c].copy(),
+                last_frame=frame,
+                feature=feature,
+                confirmed=not near or cfg.confirm_frames <= 1,
+            )
             track.history.append(frame)
             self._next_id += 1
             still_active.append(track)
             created.append(track.id)
-            ids[c] = track.id
+            if track.confirmed:
+                ids[c] = track.id
+            else:
+                tentative.append(track.id)
         self.active = still_active
 
         return Links(
@@ -322,6 +361,7 @@ class Tracker:
             created=tuple(created),
             rejected=tuple(rejected),
             retired=tuple(retired),
+            tentative=tuple(tentative),
             view_weights=view_weights,
             has_feature=has_feature,
         )
@@ -365,6 +405,42 @@ class Tracker:
         if features.ndim != 2 or features.shape[0] != P:
             raise ValueError(f"features must be (P, d) with P = {P}, got {features.shape}")
         return features, None
+
+
+def _capped_distance(a: np.ndarray, b: np.ndarray, gate_mm: float) -> np.ndarray:
+    """Mean joint distance (mm) of poses ``a`` (..., J, 3) and ``b`` (..., J, 3), broadcast, each joint counting
+    at most twice the gate: a faint person's few wild joints (a limb on another blob) must not push their own
+    next pose past the gate while the rest stays put."""
+    return np.minimum(np.linalg.norm(a - b, axis=-1), 2 * gate_mm).mean(axis=-1)
+
+
+def _assign(cost: np.ndarray, gate: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Min-cost matching of tracks (rows) to poses (columns) in which either may stay unmatched: the matrix is
+    padded with a "no match" for every track and every pose, each costing half of the dearest pair in the gate
+    (half of 1, the location cost at the one-frame gate, at least), so a pair in the gate is always worth
+    taking on its own. A plain square assignment must pair as many rows as it can: in a close group, where a
+    neighbour stands inside the gate, it took two poor pairs (a track onto the neighbour, the neighbour's track
+    onto a pose straddling both) over one good pair and a track left for a frame, and the two swapped ids
+    (``voxeltrack bench groups``, seed 0 grouped: 68 per-joint switches from one such frame).
+
+    Returns the matched rows and columns, and the (rows, columns) of the pairs a plain assignment would have
+    proposed beyond the gate (what ``Links.rejected`` reports)."""
+    R, C = cost.shape
+    inside = np.where(gate, cost, -np.inf)
+    # A hair over half, so that a pair at the dearest cost in the gate still beats leaving both unmatched.
+    unmatched = 0.5 * max(1.0, float(inside.max()) if gate.any() else 1.0) + 1e-3
+    padded = np.full((R + C, C + R), _FORBIDDEN)
+    padded[:R, :C] = cost
+    padded[np.arange(R), C + np.arange(R)] = unmatched  # track r left unmatched
+    padded[R + np.arange(C), np.arange(C)] = unmatched  # pose c left unmatched
+    padded[R:, C:] = 0.0
+    rows, cols = linear_sum_assignment(padded)
+    real = (rows < R) & (cols < C)
+    rows, cols = rows[real], cols[real]
+    ok = gate[rows, cols]
+    plain_rows, plain_cols = linear_sum_assignment(cost)
+    far = ~gate[plain_rows, plain_cols]
+    return rows[ok], cols[ok], (plain_rows[far], plain_cols[far])
 
 
 def _blend(old: np.ndarray | None, new: np.ndarray, momentum: float) -> np.ndarray:
