@@ -33,7 +33,7 @@ def test_separated_walkers_keep_their_ids():
 
 
 def test_gate_rejects_a_jump_and_starts_a_new_track():
-    tracker = Tracker(TrackerConfig(gate_mm=500.0))
+    tracker = Tracker(TrackerConfig(gate_mm=500.0, confirm_frames=1))
     tracker.update(0, _poses((0.0, 0.0)))
     links = tracker.update(1, _poses((900.0, 0.0)))
     assert links.rejected == ((1, 0),) and links.created == (2,)
@@ -72,7 +72,7 @@ def test_gate_grows_with_the_frames_a_track_went_unseen():
 
 
 def test_track_retired_after_max_missed_and_ids_never_reused():
-    tracker = Tracker(TrackerConfig(max_missed=3))
+    tracker = Tracker(TrackerConfig(max_missed=3, confirm_frames=1))
     tracker.update(0, _poses((0.0, 0.0)))
     for frame in (1, 2, 3):
         assert tracker.update(frame, Poses3D.empty()).retired == ()
@@ -153,7 +153,7 @@ def test_links_to_json_is_strict_json():
     tracker.update(0, _poses((0.0, 0.0)), np.array([[1.0, 0.0]]))
     links = tracker.update(1, _poses((30.0, 0.0), (4000.0, 0.0)), np.array([[1.0, 0.0], [0.0, 0.0]]))
     doc = json.loads(json.dumps(links.to_json(), allow_nan=False))
-    assert doc["ids"] == [1, 2] and doc["matched"] == [[1, 0]] and doc["created"] == [2]
+    assert doc["ids"] == [1, -1] and doc["matched"] == [[1, 0]] and doc["created"] == doc["tentative"] == [2]
     assert doc["appearance_cost"][0][1] is None and doc["has_feature"] == [True, False]
 
 
@@ -201,3 +201,42 @@ def test_a_pose_no_track_holds_gets_the_results_stores_no_track_id():
     assert links.ids.tolist() == [1, NO_TRACK]
     record = FrameRecord(0, _poses((0.0, 0.0), (3000.0, 0.0)), track_ids=links.ids)
     assert record.frame_tracks().ids.tolist() == [1]
+
+
+def test_a_close_group_keeps_its_ids_through_a_straddling_pose_and_a_missed_neighbour():
+    # Two people 420 mm apart (the closest of ``bench groups``). In frame 5 B is missed and a pose beside A
+    # straddles the two, 270 mm from A and 580 mm from B (past B's gate). A square assignment paired B's track
+    # with A's pose and A's track with the straddler (costs 0.84 + 0.54 against 0 and a forbidden pair).
+    a, b = (0.0, 0.0), (420.0, 0.0)
+    tracker = Tracker()
+    for t in range(5):
+        tracker.update(t, _poses(a, b))
+    links = tracker.update(5, _poses(a, (-100.0, 250.0)))
+    assert links.ids.tolist() == [1, -1]  # A keeps its id; the straddler is only a tentative track
+    assert links.tentative == links.created == (3,) and links.matched == ((1, 0),)
+    # B comes back: its own track takes it; the straddler's tentative track, unmatched, goes at once.
+    links = tracker.update(6, _poses(a, b))
+    assert links.ids.tolist() == [1, 2] and links.retired == (3,)
+    assert [t.id for t in tracker.active] == [1, 2]
+
+
+def test_a_track_started_after_the_first_frame_gets_no_id_unless_it_lasts():
+    tracker = Tracker(TrackerConfig(confirm_frames=3))
+    # Everyone in the first frame is recorded at once, however close.
+    assert tracker.update(0, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0))).ids.tolist() == [1, 2, 3]
+    # A duplicate 300 mm beside person 1 for two frames: never recorded, never an id of its own.
+    for t in (1, 2):
+        links = tracker.update(t, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0), (300.0, 0.0)))
+        assert links.ids.tolist() == [1, 2, 3, -1] and links.tentative == links.created
+    assert tracker.update(3, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0))).ids.tolist() == [1, 2, 3]
+    # Someone who walks in and stays is recorded from their third frame on, with one id.
+    got = [
+        tracker.update(t, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0), (-3000.0, 0.0))).ids[3] for t in (4, 5, 6, 7)
+    ]
+    assert got[:2] == [-1, -1] and got[2] == got[3] > 3
+    # confirm_frames=1: every new track is recorded at once.
+    at_once = Tracker(TrackerConfig(confirm_frames=1))
+    at_once.update(0, _poses((0.0, 0.0)))
+    assert at_once.update(1, _poses((0.0, 0.0), (300.0, 0.0))).ids.tolist() == [1, 2]
+    with pytest.raises(ValueError, match="confirm_frames"):
+        TrackerConfig(confirm_frames=0)

@@ -20,12 +20,12 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
 - The assignment may leave a track and a pose unmatched (each at half the dearest cost in the gate, so every
   pair in the gate is worth taking on its own): a square assignment must pair all it can, and in a close group
   it took a track onto a neighbour and the neighbour's track onto a pose straddling both, over one good pair.
-- Unmatched strong poses start new tracks (ids 1, 2, ... never reused). One inside the one-frame gate of a pose
-  a confirmed track took this frame may be that person's duplicate (a pose straddling two people in a close
-  group): its track is tentative, its poses get no id until it is matched in ``confirm_frames`` consecutive
-  frames, and it goes at its first miss. A real person who walks up beside someone is recorded a few frames
-  late; a duplicate that lives a frame or two is never recorded, nor does it take a real person's pose from a
-  confirmed track (tentative tracks are offered the poses the confirmed ones left). A track unmatched for more than
+- Unmatched strong poses start new tracks (ids 1, 2, ... never reused). After the tracker's first frame a new
+  track is tentative (SORT's ``min_hits``): its poses get no id until it is matched in ``confirm_frames``
+  consecutive frames, and it goes at its first miss. In a close group a pose straddling two people, or a
+  duplicate beside someone tracked, lives a frame or two: it is never recorded, nor does it take a real
+  person's pose from a confirmed track (tentative tracks are offered the poses the confirmed ones left). A
+  person who walks in is recorded ``confirm_frames - 1`` frames late. A track unmatched for more than
   ``max_missed`` frames is retired for good. A matched track's feature becomes ``momentum * old + (1 -
   momentum) * new``, renormalised (FairMOT's linear blending).
 
@@ -72,9 +72,9 @@ class TrackerConfig:
     ``use_occlusion``: fuse per-view features with the occlusion weights; otherwise with equal weights over
     the views that see the root (the paper's "just adding them"). ``location_norm``: see ``LOCATION_NORMS``.
     ``weak_streak``: a track takes a weak pose only after this many consecutive matched frames (module doc).
-    ``confirm_frames``: a track started inside the one-frame gate of a pose a confirmed track took this frame
-    (a possible duplicate) is tentative until matched in this many consecutive frames: its poses get no id
-    until then, and it goes as soon as it misses a frame (module doc). 1: every track is confirmed at once.
+    ``confirm_frames``: a track started after the tracker's first frame is tentative until matched in this many
+    consecutive frames: its poses get no id until then, and it goes as soon as it misses a frame (module doc).
+    1: every track is confirmed at once.
     """
 
     gate_mm: float = 500.0
@@ -136,7 +136,7 @@ class Links:
     retired: tuple[int, ...]
     view_weights: np.ndarray | None  # (P, V)
     has_feature: np.ndarray  # (P,) bool
-    tentative: tuple[int, ...] = ()  # track ids started this frame as possible duplicates (their poses: no id)
+    tentative: tuple[int, ...] = ()  # track ids started this frame as tentative (their poses: no id)
 
     def select(self, keep: np.ndarray) -> Links:
         """The same decisions restricted to the poses ``keep`` (P,) bool, pose indices renumbered."""
@@ -200,7 +200,7 @@ class Track:
     feature: np.ndarray | None = None  # (d,) unit
     history: list[int] = field(default_factory=list)  # frames it was matched in
     streak: int = 1  # consecutive frames matched, up to the last one
-    confirmed: bool = True  # False: started as a possible duplicate, its poses not yet recorded (``confirm_frames``)
+    confirmed: bool = True  # False: tentative, its poses not yet recorded (``confirm_frames``)
 
 
 class Tracker:
@@ -233,6 +233,7 @@ class Tracker:
         cfg = self.config
         if self._last_frame is not None and frame <= self._last_frame:
             raise ValueError(f"frames must increase: got frame {frame} after {self._last_frame}")
+        first = self._last_frame is None
         self._last_frame = frame
         P = len(poses)
         fused, view_weights = self._features(P, features, view_features, occlusion)
@@ -285,7 +286,9 @@ class Tracker:
         # on through them.
         confirmed = np.array([t.confirmed for t in tracks], dtype=bool)
         continuous = (gap == 1) & np.array([t.streak >= cfg.weak_streak for t in tracks], dtype=bool) & confirmed
-        allowed = np.where(gate, cost, _FORBIDDEN)
+        # Past the one-frame gate every location costs 1, so two stale tracks whose grown gates both reach a pose
+        # tie: the nearer takes it (a tie-break far below any real difference in cost).
+        allowed = np.where(gate, cost + 1e-6 * distance / cfg.gate_mm, _FORBIDDEN)
         taken = np.zeros(P, dtype=bool)
         rounds = ((strong, confirmed), (strong, ~confirmed), (~strong, continuous))
         for wanted, eligible in rounds:
@@ -321,21 +324,16 @@ class Tracker:
                 still_active.append(track)
         created: list[int] = []
         tentative: list[int] = []
-        # A pose the tracks left that lies inside the one-frame gate of a pose a confirmed track took may be that
-        # person's duplicate (in a close group, a pose straddling two people): its track is tentative.
-        held_by_confirmed = np.flatnonzero(ids != NO_TRACK)
+        # After the first frame a pose no track took may be a duplicate of someone tracked (in a close group, a
+        # pose straddling two people) or a ghost: its track is tentative.
         for c in np.flatnonzero(~taken & strong).tolist():
             feature = fused[c].copy() if fused is not None and has_feature[c] else None
-            near = len(held_by_confirmed) > 0 and bool(
-                _capped_distance(poses.joints[held_by_confirmed][:, None], poses.joints[c][None], cfg.gate_mm).min()
-                <= cfg.gate_mm
-            )
             track = Track(
                 id=self._next_id,
                 pose=poses.joints[c].copy(),
                 last_frame=frame,
                 feature=feature,
-                confirmed=not near or cfg.confirm_frames <= 1,
+                confirmed=first or cfg.confirm_frames <= 1,
             )
             track.history.append(frame)
             self._next_id += 1

@@ -1,6 +1,7 @@
 """Close groups over time: the sequences meet as they should, and the table prints what the run scored."""
 
 import numpy as np
+import pytest
 
 from voxeltrack.bench.devsets import shelf_cameras
 from voxeltrack.bench.groupseq import evaluate, group_sequence, table
@@ -44,3 +45,23 @@ def test_the_continuity_stage_cuts_the_tails_and_switches_of_ungrouped_close_gro
     assert on.failures.over_100 < 0.9 * off.failures.over_100
     assert on.failures.p90 < 0.75 * off.failures.p90
     assert on.tracking.id_switches < 0.7 * off.tracking.id_switches
+
+
+def test_the_loss_breakdown_names_missed_extra_and_far_joints_and_id_changes():
+    from voxeltrack.bench.groupseq import loss_breakdown
+    from voxeltrack.training.sequences import template_pose
+
+    a, b = template_pose(), template_pose() + np.array([2000.0, 0.0, 0.0])
+    truth = [np.stack([a, b])] * 3
+    far = a.copy()
+    far[:3] += 400.0  # three joints of A's pose 690 mm off
+    predicted = [
+        np.stack([a, b]),  # frame 0: both right, ids 1 and 2
+        np.stack([far, a + 300.0]),  # frame 1: B missed, a duplicate beside A, A's pose with three far joints
+        np.stack([a, b]),  # frame 2: A's pose now carries id 3 (a new id took A up)
+    ]
+    ids = [np.array([1, 2]), np.array([1, 5]), np.array([3, 2])]
+    loss = loss_breakdown(truth, predicted, ids)
+    joints = 3 * 2 * 15
+    assert (loss.missed, loss.extra, loss.far) == pytest.approx((15 / joints, 15 / joints, 3 / joints))
+    assert loss.id_changes == 1

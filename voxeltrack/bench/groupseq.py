@@ -26,7 +26,7 @@ from ..camera import Camera
 from ..continuity import ContinuityConfig
 from ..coverage import fit_space
 from ..estimate import PoseEstimator
-from ..failures import FailureScores, failure_scores, pcp_all
+from ..failures import FailureScores, failure_scores, match_poses, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
@@ -95,12 +95,49 @@ def group_sequence(
 
 
 @dataclass(frozen=True)
+class LossBreakdown:
+    """Where per-joint MOTA's errors come from, each a share of the true joints (the per-joint CLEAR MOT's
+    denominator). Poses are paired with true people as ``failures.match_poses`` pairs them (MPJPE under 500 mm).
+    ``missed``: joints of true people no pose was paired with (each a miss); ``extra``: joints of poses paired
+    with nobody (duplicates and ghosts, each a false positive); ``far``: joints of paired poses over
+    ``metrics.tracking_scores``' 150 mm (a miss and, unless it lands on someone else, a false positive).
+    ``id_changes``: frames in which a true person's paired pose carried another track id than the last pose
+    paired with them (a track that died and a new id took the person up, or two tracks swapping people); the
+    per-joint switches that remain are joints matched to a neighbour's pose."""
+
+    missed: float
+    extra: float
+    far: float
+    id_changes: int
+
+
+def loss_breakdown(
+    truth: list[np.ndarray], predicted: list[np.ndarray], ids: list[np.ndarray], *, joint_mm: float = 150.0
+) -> LossBreakdown:
+    """``truth[t]`` (N, J, 3), ``predicted[t]`` (P, J, 3) world mm with track ``ids[t]`` (P,)."""
+    missed = extra = far = total = changes = 0
+    last_id: dict[int, int] = {}
+    for gt, pred, tid in zip(truth, predicted, ids, strict=True):
+        total += gt.shape[0] * gt.shape[1]
+        pairs = match_poses(pred, gt)
+        missed += (len(gt) - len(pairs)) * gt.shape[1]
+        extra += (len(pred) - len(pairs)) * gt.shape[1]
+        for p, g in pairs:
+            far += int((np.linalg.norm(pred[p] - gt[g], axis=-1) > joint_mm).sum())
+            changes += int(g in last_id and last_id[g] != int(tid[p]))
+            last_id[g] = int(tid[p])
+    share = 1.0 / max(total, 1)
+    return LossBreakdown(missed * share, extra * share, far * share, changes)
+
+
+@dataclass(frozen=True)
 class GroupResult:
     failures: FailureScores
     pcp: float
     tracking: TrackingScores
     num_ids: int
     ms: float  # mean per frame, estimation and tracking
+    loss: LossBreakdown | None = None
 
 
 def evaluate(
@@ -131,6 +168,7 @@ def evaluate(
         tracking=tracking_scores(true_ids, truth, ids, predicted),
         num_ids=len({int(i) for frame in ids for i in frame}),
         ms=1000.0 * elapsed / max(T, 1),
+        loss=loss_breakdown(truth, predicted, ids),
     )
 
 
@@ -152,6 +190,23 @@ def table(rows: list[tuple[str, str, GroupResult]]) -> str:
         "person's same joint; dup / ghost / miss: % of true poses; PCP3D: every true pose an actor; MOTA, IDF1: "
         "per-joint CLEAR MOT at 150 mm, averaged over joints; IDsw: summed over joints; ids: track ids used "
         "(the truth has one per person); ms: mean per frame, estimation and tracking"
+    )
+    head = f"{'sequence':36s} {'input':9s} {'FN':>6s} {'FP':>6s} {'missed':>6s} {'extra':>6s} {'far':>6s} {'idchg':>5s}"
+    lines += ["", "Where MOTA's errors come from (% of true joints):", head, "-" * len(head)]
+    for name, grouping, r in rows:
+        t, b = r.tracking, r.loss
+        if b is None:
+            continue
+        lines.append(
+            f"{name:36s} {grouping:9s} {100 * t.misses / max(t.num_objects, 1):6.2f} "
+            f"{100 * t.false_positives / max(t.num_objects, 1):6.2f} {100 * b.missed:6.2f} {100 * b.extra:6.2f} "
+            f"{100 * b.far:6.2f} {b.id_changes:5d}"
+        )
+    lines.append(
+        "FN, FP: per-joint misses and false positives (with IDsw, 100 - MOTA); missed: joints of true people no "
+        "pose was paired with (MPJPE < 500 mm); extra: joints of poses paired with nobody (duplicates, ghosts); "
+        "far: paired poses' joints over 150 mm; idchg: frames a person's paired pose carried another track id "
+        "than before (fragments, swaps)"
     )
     return "\n".join(lines)
 

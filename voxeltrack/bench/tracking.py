@@ -21,6 +21,7 @@ from ..metrics import TrackingScores, tracking_scores
 from ..occlusion import occlusion
 from ..skeleton import ROOT
 from ..tracking import Tracker, TrackerConfig
+from ..tracks import NO_TRACK
 from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
 ROWS: dict[str, TrackerConfig] = {
@@ -76,9 +77,14 @@ def track_rows(
 
 
 def score(sequence: TrackingSequence, ids: list[np.ndarray]) -> TrackingScores:
-    """Per-joint CLEAR MOT of predicted ids (one array per frame, aligned with the detections)."""
+    """Per-joint CLEAR MOT of predicted ids (one array per frame, aligned with the detections). A pose without a
+    track (``NO_TRACK``: a tentative track's) is left out, as ``voxeltrack run`` leaves it out of its records."""
     gts = [sequence.gt(t) for t in range(sequence.num_frames)]
-    return tracking_scores([g[0] for g in gts], [g[1] for g in gts], ids, [d.joints for d in sequence.detections])
+    kept = [i != NO_TRACK for i in ids]
+    joints = [d.joints[k] for d, k in zip(sequence.detections, kept, strict=True)]
+    return tracking_scores(
+        [g[0] for g in gts], [g[1] for g in gts], [i[k] for i, k in zip(ids, kept, strict=True)], joints
+    )
 
 
 def run_ablation(
