@@ -145,3 +145,36 @@ def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
     # Nobody without a pose: no seed.
     both = refine(cameras, world + 20.0, np.array([0.9, 0.8]), views)
     assert both.keep.all() and len(both.seeds) == 0
+
+
+# A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the
+# upper body as one, the hips and legs as another.
+_LEGS = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]
+
+
+def _split(det: FrameDetections, row: int) -> FrameDetections:
+    """``det`` with 2D person ``row`` split into an upper-body person and a legs person (appended)."""
+    people = det.people.copy()
+    legs = np.zeros_like(people[row])
+    legs[_LEGS] = people[row, _LEGS]
+    people[row, _LEGS, 2] = 0.0
+    return FrameDetections(people=np.concatenate([people, legs[None]]), candidates=det.candidates)
+
+
+def test_a_person_split_in_two_by_the_detector_is_one_pose_with_its_legs_from_both_pieces():
+    cameras = _ring()
+    world = _people([(-600.0, 0.0), (0.0, 0.0), (600.0, 0.0)])  # roots 0.6 m apart
+    # Person 1 is occluded: its legs are seen only in views 0 and 1, and there the detector splits it.
+    hidden = np.zeros((5, 3, NUM_JOINTS), bool)
+    hidden[2:, 1, _LEGS] = True
+    views = _detections(cameras, world, hidden)
+    views[0], views[1] = _split(views[0], 1), _split(views[1], 1)
+    # ARN's poses 80 mm off, person 1's legs 150 mm off (hidden in most views).
+    arn = world + np.array([80.0, 0.0, 0.0])
+    arn[1, _LEGS] += np.array([0.0, 150.0, 0.0])
+    out = refine(cameras, arn, np.array([0.9, 0.8, 0.7]), views)
+    assert out.keep.all() and len(out.seeds) == 0  # one pose per person, the legs piece seeds nothing
+    assert _cross_person(out.joints, world) == 0
+    err = np.linalg.norm(out.joints - world, axis=-1)
+    assert np.all(err[1, _LEGS] < 5.0), err[1, _LEGS]  # the legs solved from the two split views
+    assert np.all(err < 5.0), err

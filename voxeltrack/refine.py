@@ -302,13 +302,29 @@ def _assign(
             enough = both.sum(-1) >= cfg.person_min_joints
             median = masked_median(dist.reshape(-1, dist.shape[-1]), both.reshape(-1, both.shape[-1]))
             cost = np.where(enough, median.reshape(enough.shape), np.inf)
+            claimed = np.zeros((P, Jn), bool)  # the valid joints of the 2D people each pose got in this view
             for p, d in _gated_match(cost, cfg.person_gate_mm):
                 owner[v][d] = p
+                claimed[p] = valid[d]
                 person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
                 take = (person[:, 2] >= cfg.min_score) & ok[v, p]
                 obs[v, p, take] = person[take, :2]
                 weight[v, p, take] = person[take, 2]
                 grouped[v, p, take] = True
+            _join_pieces(
+                people,
+                valid,
+                cost,
+                pixels[v],
+                mm_per_px[v],
+                ok[v],
+                claimed,
+                owner[v],
+                obs[v],
+                weight[v],
+                grouped[v],
+                cfg,
+            )
     found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
@@ -335,6 +351,56 @@ def _assign(
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
     return obs, weight, grouped | found[None], real, owner
+
+
+# A grouping detector splits a person in two where its part affinities break (OpenPose on a partly occluded
+# person: the upper body as one 2D person, the legs as another), so the Hungarian leaves one piece unclaimed: its
+# joints are lost to the pose and it can seed a duplicate. Pieces share at most this many joint types.
+_PIECE_OVERLAP = 1
+
+
+def _join_pieces(
+    people: np.ndarray,
+    valid: np.ndarray,
+    cost: np.ndarray,
+    pixels: np.ndarray,
+    mm_per_px: np.ndarray,
+    ok: np.ndarray,
+    claimed: np.ndarray,
+    owner: np.ndarray,
+    obs: np.ndarray,
+    weight: np.ndarray,
+    grouped: np.ndarray,
+    cfg: RefineConfig,
+) -> None:
+    """One view's 2D people (D, J, 3) the Hungarian left unclaimed, given as pieces to the poses that hold
+    another: a piece goes to the pose nearest it (``cost`` (P, D), median mm, within ``person_gate_mm``) among
+    those whose claimed joints (P, J) it (nearly) misses, and fills only joints the pose lacks, each within
+    ``person_gate_mm`` of its projection (``pixels`` (P, J, 2) at ``mm_per_px`` (P, J)). The piece is then that
+    pose's (``owner`` (D,)), so it seeds nothing. In place; ``obs`` (P, J, 2), ``weight``, ``grouped`` (P, J)
+    are this view's."""
+    held = owner >= 0
+    left = np.flatnonzero(~held)
+    if not len(left) or not held.any():
+        return
+    has = np.zeros(len(claimed), bool)
+    has[owner[held]] = True
+    for d in left[np.argsort(np.min(cost[:, left], axis=0), kind="stable")]:
+        overlap = (claimed & valid[d][None]).sum(-1)  # (P,)
+        eligible = has & (overlap <= _PIECE_OVERLAP) & np.isfinite(cost[:, d]) & (cost[:, d] <= cfg.person_gate_mm)
+        if not eligible.any():
+            continue
+        p = int(np.argmin(np.where(eligible, cost[:, d], np.inf)))
+        person = _unswap(people[d], pixels[p], ok[p], cfg.min_score)
+        near = np.linalg.norm(person[:, :2] - pixels[p], axis=-1) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
+        take = (person[:, 2] >= cfg.min_score) & ok[p] & ~claimed[p] & near
+        if not take.any():
+            continue
+        owner[d] = p
+        claimed[p] |= valid[d]
+        obs[p, take] = person[take, :2]
+        weight[p, take] = person[take, 2]
+        grouped[p, take] = True
 
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
