@@ -15,6 +15,7 @@ from voxeltrack.training.synthetic import (
     RigArrays,
     corrupt,
     floor_space,
+    frame_detections,
     hidden_joints,
     make_scene,
     panoptic_to_z_up,
@@ -302,6 +303,22 @@ def test_whole_person_left_right_swap_relabels_the_joints():
     pixels, det = _corrupt_simple(replace(Corruption.clean(), swap_person=1.0))
     np.testing.assert_array_equal(det.keypoints[:, :, J["l_wrist"], :2], pixels[:, :, J["r_wrist"]])
     np.testing.assert_array_equal(det.keypoints[:, :, J["neck"], :2], pixels[:, :, J["neck"]])
+
+
+def test_a_split_person_is_reported_as_an_upper_body_row_and_a_legs_row():
+    pixels, det = _corrupt_simple(replace(Corruption.clean(), split_person=1.0))
+    assert det.split.shape == (2, 3) and det.split.all()
+    views, owners = frame_detections(np.random.default_rng(0), det.keypoints, det.false_blobs, 2, det.split)
+    legs = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]
+    for v in range(2):
+        assert len(views[v].people) == 6 and sorted(owners[v].tolist()) == [0, 0, 1, 1, 2, 2]
+        scored = views[v].people[:, :, 2] > 0  # each row is one piece: the legs or the rest, never both
+        assert all(row[legs].all() != row[np.setdiff1d(np.arange(15), legs)].any() for row in scored)
+        for row, p in zip(views[v].people, owners[v], strict=True):
+            np.testing.assert_array_equal(row[row[:, 2] > 0, :2], pixels[v, p][row[:, 2] > 0])
+    # Off by default: the draws and rows as before.
+    _, plain = _corrupt_simple(Corruption.clean())
+    assert not plain.split.any()
 
 
 def test_default_corruption_drops_weakens_moves_and_adds_blobs():

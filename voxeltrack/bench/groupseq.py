@@ -52,10 +52,18 @@ class GroupSequence:
 
 
 def group_sequence(
-    cameras: list[Camera], *, grouped: bool, seed: int, num_frames: int = 150, num_people: int = 4
+    cameras: list[Camera],
+    *,
+    grouped: bool,
+    seed: int,
+    num_frames: int = 150,
+    num_people: int = 4,
+    corruption: Corruption | None = None,
 ) -> GroupSequence:
     """A sequence of ``num_people`` walking and meeting in the middle 3.5 m of the space fitted to ``cameras``,
-    at 25 fps (``training.sequences`` walks with most waypoints a meeting, nobody leaving)."""
+    at 25 fps (``training.sequences`` walks with most waypoints a meeting, nobody leaving); the detector's
+    failures ``corruption`` (default ``Corruption.realistic()``)."""
+    corruption = Corruption.realistic() if corruption is None else corruption
     space = fit_space(cameras)[0]
     config = SequenceConfig(
         num_people=num_people,
@@ -79,14 +87,14 @@ def group_sequence(
         shape = (V, num_people, -1)
         det = corrupt(
             rng,
-            Corruption.realistic(),
+            corruption,
             pixels.reshape(*shape, 2),
             depth.reshape(shape),
             in_view.reshape(shape),
             image_sizes=rig.image_size,
             heatmap_scale=np.full((V, 2), 4.0),
         )
-        views, _ = frame_detections(rng, det.keypoints, det.false_blobs, V)
+        views, _ = frame_detections(rng, det.keypoints, det.false_blobs, V, det.split)
         for v in range(V):
             frames[v][t] = views[v] if grouped else ungrouped(views[v])
     detections = tuple(Detections(c.name, c.image_size, frames[v]) for v, c in enumerate(cameras))

@@ -64,6 +64,9 @@ class Corruption:
     double_score: tuple[float, float] = (0.4, 0.9)  # ... at this share of its score
     lower_leg_dropout: float = 0.0  # per person and view: the ankles (half the time the knees too) are missed
     back_swap: float = 0.0  # a person seen from behind (nose farther than the neck) has left and right swapped
+    # per person and view: a grouping detector reports the person as two 2D people, the upper body and the hips
+    # and legs (OpenPose where an occluder breaks the part affinities); ``frame_detections`` makes the rows
+    split_person: float = 0.0
 
     @classmethod
     def clean(cls) -> Corruption:
@@ -117,7 +120,8 @@ class CorruptedDetections:
     no person (false blobs and double detections); ``sigma`` (V,) blob width in the camera's own heatmap
     pixels; ``hidden`` (V, P, J) whether the joint lies behind a nearer person or its own body, whether or not
     the corruption let that change the detection; ``taken`` (V, P, J) the keypoint was reported at another
-    person's same joint (``take_nearer``), before any left/right swap.
+    person's same joint (``take_nearer``), before any left/right swap; ``split`` (V, P) whether a grouping
+    detector reports the person as two 2D people in the view (``split_person``; ``frame_detections``).
     """
 
     keypoints: np.ndarray  # (V, P, J, 3)
@@ -125,6 +129,7 @@ class CorruptedDetections:
     sigma: np.ndarray  # (V,)
     hidden: np.ndarray  # (V, P, J) bool
     taken: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), dtype=bool))  # (V, P, J) bool
+    split: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (V, P) ``split_person``
 
 
 def hidden_joints(
@@ -288,7 +293,11 @@ def corrupt(
     if c.double_detection > 0:
         false_blobs = np.concatenate([false_blobs, _doubles(rng, c, keypoints, unit)], axis=0)
     hidden = by_others | by_self
-    return CorruptedDetections(keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden, taken=taken)
+    # Drawn last and only when asked for, so that the other failures draw as they did without it.
+    split = rng.random((V, P)) < c.split_person if c.split_person > 0 else np.zeros((V, P), dtype=bool)
+    return CorruptedDetections(
+        keypoints=keypoints, false_blobs=false_blobs, sigma=sigma, hidden=hidden, taken=taken, split=split
+    )
 
 
 def _doubles(rng: np.random.Generator, c: Corruption, keypoints: np.ndarray, unit: np.ndarray) -> np.ndarray:

@@ -214,7 +214,7 @@ def make_scene(
     kp = detections.keypoints  # (V, P, J, 3)
     V = len(cameras)
     # A child stream orders the rows, leaving the scene's own draws (and the older sets' numbers) as they were.
-    views, row_person = frame_detections(rng.spawn(1)[0], kp, detections.false_blobs, V)
+    views, row_person = frame_detections(rng.spawn(1)[0], kp, detections.false_blobs, V, detections.split)
     if render == "detections":
         common = (int(own[:, 0].max()), int(own[:, 1].max()))
         return Scene(
@@ -264,18 +264,36 @@ def make_scene(
     )
 
 
+# The rows a split person's hips and legs go to (``frame_detections``); the rest stay with the upper body.
+_LEGS = np.array([J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")])
+
+
 def frame_detections(
-    rng: np.random.Generator, keypoints: np.ndarray, false_blobs: np.ndarray, num_views: int
+    rng: np.random.Generator,
+    keypoints: np.ndarray,
+    false_blobs: np.ndarray,
+    num_views: int,
+    split: np.ndarray | None = None,
 ) -> tuple[tuple[FrameDetections, ...], tuple[np.ndarray, ...]]:
     """Per view: a row for every person with a scored joint, in a random order, and the false blobs as
-    candidates per joint; and the true person of each row."""
+    candidates per joint; and the true person of each row. ``split`` (V, P): persons reported as two rows,
+    the upper body and the hips and legs (``Corruption.split_person``), each row's true person the same."""
     view = false_blobs[:, 0].astype(np.int64)
     joint = false_blobs[:, 1].astype(np.int64)
     out, owners = [], []
     for v in range(num_views):
-        detected = np.flatnonzero((keypoints[v, :, :, 2] > 0).any(axis=1))
+        rows = keypoints[v].astype(np.float64)
+        person = np.arange(len(rows))
+        if split is not None and split[v].any():
+            legs = np.zeros_like(rows[split[v]])
+            legs[:, _LEGS] = rows[split[v]][:, _LEGS]
+            upper = rows[split[v]]
+            upper[:, _LEGS, 2] = 0.0
+            rows[split[v]] = upper
+            rows, person = np.concatenate([rows, legs]), np.concatenate([person, np.flatnonzero(split[v])])
+        detected = np.flatnonzero((rows[:, :, 2] > 0).any(axis=1))
         detected = detected[rng.permutation(len(detected))]
         candidates = [false_blobs[(view == v) & (joint == j), 2:5] for j in range(NUM_JOINTS)]
-        out.append(FrameDetections(people=keypoints[v, detected].astype(np.float64), candidates=candidates))
-        owners.append(detected)
+        out.append(FrameDetections(people=rows[detected], candidates=candidates))
+        owners.append(person[detected])
     return tuple(out), tuple(owners)
