@@ -1,12 +1,14 @@
 """Refinement from 2D detections: whose detection is whose, consensus triangulation, ghosts and duplicates."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, refine
-from voxeltrack.skeleton import NUM_JOINTS, J
+from voxeltrack.skeleton import FLIP, NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 
 
@@ -145,3 +147,65 @@ def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
     # Nobody without a pose: no seed.
     both = refine(cameras, world + 20.0, np.array([0.9, 0.8]), views)
     assert both.keep.all() and len(both.seeds) == 0
+
+
+def _swap_sides(pose, names):
+    """Pose (..., J, 3) or person (..., J, 3) with the left and right joints of ``names`` exchanged."""
+    out = pose.copy()
+    for n in names:
+        out[..., [J["l_" + n], J["r_" + n]], :] = pose[..., [J["r_" + n], J["l_" + n]], :]
+    return out
+
+
+def test_pose_with_its_legs_left_for_right_is_relabelled_by_the_views():
+    # ARN's cube now and then puts a person's legs left for right; every view's 2D person says otherwise. The old
+    # per-view repair 'put back' each 2D person to agree with the pose: a consistent, well supported, wrong pose.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    views = _detections(cameras, world)
+    arn = _swap_sides(world, ("hip", "knee", "ankle")) + 20.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
+
+
+def test_a_shin_swapped_in_one_view_is_put_back():
+    from voxeltrack.refine import _unswap
+
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    person = _detections(cameras, world)[0].people[0]
+    projected = person[:, :2].copy()
+    swapped = _swap_sides(person, ("knee", "ankle"))
+    assert np.allclose(_unswap(swapped, projected, np.ones(NUM_JOINTS, bool), 0.05), person)
+    assert np.allclose(_unswap(person, projected, np.ones(NUM_JOINTS, bool), 0.05), person)
+
+
+def test_refinement_of_a_mirrored_scene_is_the_mirror_image():
+    # The world reflected through the plane x = 0, the cameras with it and left and right relabelled: every view
+    # sees the same pixels, so a refinement that treats both sides alike gives the mirror image of its result.
+    rng = np.random.default_rng(3)
+    cameras = _ring()
+    world = _people([(-300.0, 0.0), (400.0, 250.0)])
+    hidden = rng.random((5, 2, NUM_JOINTS)) < 0.25
+    views = _detections(cameras, world, hidden)
+    noisy = []
+    for v in views:
+        people = v.people.copy()
+        people[..., :2] += rng.normal(0.0, 2.0, people[..., :2].shape)
+        noisy.append(FrameDetections(people=people))
+    people = noisy[1].people.copy()
+    people[0] = _swap_sides(people[0], ("shoulder", "elbow", "wrist"))  # one view reports an arm left for right
+    noisy[1] = FrameDetections(people=people)
+    arn = world + rng.normal(0.0, 40.0, world.shape)
+    arn[1] = _swap_sides(arn[1], ("hip", "knee", "ankle"))
+
+    A = np.diag([-1.0, 1.0, 1.0])  # x -> -x; the cameras' R @ A has determinant -1, which projection allows
+    flip = np.array(FLIP)
+    mirrored_cameras = [replace(c, R=c.R @ A) for c in cameras]
+    mirrored_views = [FrameDetections(people=v.people[:, flip]) for v in noisy]
+    scores = np.array([0.9, 0.8])
+    out = refine(cameras, arn, scores, noisy)
+    mirrored = refine(mirrored_cameras, (arn @ A)[:, flip], scores, mirrored_views)
+    assert out.keep.all() and mirrored.keep.all()
+    assert np.abs((mirrored.joints @ A)[:, flip] - out.joints).max() < 1e-3
+    assert np.linalg.norm(out.joints - world, axis=-1).max() < 60.0

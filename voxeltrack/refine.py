@@ -11,7 +11,9 @@ were made from are still at hand, so per frame:
 2. Every pose is projected into every view and detections are assigned to poses with mutual exclusion
    (Hungarian, gated in millimetres at the person's depth). Grouped 2D people go as wholes, by the median
    distance of their joints to the pose's projections, so a neighbour's wrist can never be taken from a 2D
-   person; their swapped arms and legs are put back. Ungrouped candidates are triangulated per joint type into
+   person. Where most views' 2D people have a pose's arm or leg the other way round, the pose is relabelled
+   (ARN's cube sometimes puts the legs left for right); then each 2D person's swapped arms and legs (or
+   forearms and shins alone) are put back. Ungrouped candidates are triangulated per joint type into
    3D joints and assembled into the poses down the kinematic tree (``_TREE``), each child a plausible bone
    length from its parent as placed; the lone candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
@@ -163,7 +165,11 @@ def refine(
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, vouched, real, owner = _assign(rig, current[idx], views, config, cache)
+        obs, weight, vouched, real, owner, order = _assign(rig, current[idx], views, config, cache)
+        # Where most views' 2D people say a pose has an arm or a leg left for right, the pose is relabelled
+        # (``_side_votes``), ARN's joints with it: the bone prior's fallback must be the same side's.
+        current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
+        initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
@@ -275,11 +281,12 @@ def _assign(
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
     cache: JointPoints,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
-    (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``), and per
-    view the pose each 2D person was given to (-1: none)."""
+    (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``), per
+    view the pose each 2D person was given to (-1: none), and each pose's joint order (P, J) as the views'
+    2D people relabelled it (``_side_votes``): the observations are for the poses so relabelled."""
     V, (P, Jn) = len(rig.cameras), joints.shape[:2]
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
     pixels = pixels.reshape(V, P, Jn, 2)
@@ -291,24 +298,40 @@ def _assign(
     weight = np.zeros((V, P, Jn))
     grouped = np.zeros((V, P, Jn), bool)
     owner = [np.full(len(det.people), -1) for det in views]  # per view: the pose each 2D person went to
+    matches: list[list[tuple[int, int]]] = []
     for v, det in enumerate(views):
         people = det.people
-        if len(people):
-            kp = people[:, :, :2]  # (D, J, 2)
-            valid = people[:, :, 2] >= cfg.min_score  # (D, J)
-            dist = np.linalg.norm(pixels[v][:, None] - kp[None], axis=-1) * mm_per_px[v][:, None]  # (P, D, J)
-            both = valid[None] & ok[v][:, None]
-            dist = np.where(both, dist, np.nan)
-            enough = both.sum(-1) >= cfg.person_min_joints
-            median = masked_median(dist.reshape(-1, dist.shape[-1]), both.reshape(-1, both.shape[-1]))
-            cost = np.where(enough, median.reshape(enough.shape), np.inf)
-            for p, d in _gated_match(cost, cfg.person_gate_mm):
-                owner[v][d] = p
-                person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
-                take = (person[:, 2] >= cfg.min_score) & ok[v, p]
-                obs[v, p, take] = person[take, :2]
-                weight[v, p, take] = person[take, 2]
-                grouped[v, p, take] = True
+        if not len(people):
+            matches.append([])
+            continue
+        kp = people[:, :, :2]  # (D, J, 2)
+        valid = people[:, :, 2] >= cfg.min_score  # (D, J)
+        dist = np.linalg.norm(pixels[v][:, None] - kp[None], axis=-1) * mm_per_px[v][:, None]  # (P, D, J)
+        both = valid[None] & ok[v][:, None]
+        dist = np.where(both, dist, np.nan)
+        enough = both.sum(-1) >= cfg.person_min_joints
+        median = masked_median(dist.reshape(-1, dist.shape[-1]), both.reshape(-1, both.shape[-1]))
+        cost = np.where(enough, median.reshape(enough.shape), np.inf)
+        matches.append(_gated_match(cost, cfg.person_gate_mm))
+    # The pose's own sides first, by the views' vote; then each 2D person's swapped chains are put back
+    # against the relabelled projections.
+    order = _side_votes(views, matches, pixels, ok, cfg.min_score)  # (P, J)
+    relabel = order[None]  # (1, P, J): the pose's joint j takes what it had at order[p, j]
+    pixels = np.take_along_axis(pixels, relabel[..., None], axis=2)
+    depth = np.take_along_axis(depth, relabel, axis=2)
+    ok = np.take_along_axis(ok, relabel, axis=2)
+    mm_per_px = np.take_along_axis(mm_per_px, relabel, axis=2)
+    hidden = np.take_along_axis(hidden, relabel, axis=2)
+    joints = np.take_along_axis(joints, order[..., None], axis=1)
+    for v, pairs in enumerate(matches):
+        people = views[v].people
+        for p, d in pairs:
+            owner[v][d] = p
+            person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
+            take = (person[:, 2] >= cfg.min_score) & ok[v, p]
+            obs[v, p, take] = person[take, :2]
+            weight[v, p, take] = person[take, 2]
+            grouped[v, p, take] = True
     found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
@@ -334,7 +357,7 @@ def _assign(
     real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
-    return obs, weight, grouped | found[None], real, owner
+    return obs, weight, grouped | found[None], real, owner, order
 
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
@@ -434,28 +457,84 @@ def _fill_joint_points(
 
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
-# right) joints.
+# right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
 _SIDES = tuple(
     (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
     for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
 )
 
 
+def _side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
+    """The chain's joints (both sides, (6,)) and the orders that swap it (2, 6): the whole limb, its distal two."""
+    left, right = _SIDES[chain]
+    both = np.concatenate([left, right])
+    whole = np.concatenate([right, left])
+    distal = np.concatenate([left[:1], right[1:], right[:1], left[1:]])
+    return both, np.stack([whole, distal])
+
+
+def _chain_fit(
+    person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float, chain: int, *, whole_only: bool
+) -> int | None:
+    """Which order of the 2D person's (J, 3) arm or leg ``_SIDES[chain]`` fits the pose's projections (J, 2):
+    0 as detected, 1 the whole limb left for right, 2 its distal two (``_side_swaps``), the swap only where its
+    joints lie within half the distance of the chain as detected; -1 where the chain as detected fits best
+    by that margin; None where nothing is clear or fewer than two of its joints are both seen and trusted
+    (ok (J,)). ``whole_only``: only the whole limb is tried."""
+    both, swaps = _side_swaps(chain)
+    seen = (person[both, 2] >= min_score) & ok[both]
+    if seen.sum() < 2:
+        return None
+    as_is = np.linalg.norm(person[both, :2] - projected[both], axis=-1)[seen].sum()
+    costs = [np.linalg.norm(person[order, :2] - projected[both], axis=-1)[seen].sum() for order in swaps]
+    costs = costs[:1] if whole_only else costs
+    k = int(np.argmin(costs))
+    if costs[k] < 0.5 * as_is:
+        return k + 1
+    return -1 if as_is < 0.5 * min(costs) else None
+
+
 def _unswap(person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
-    """A 2D person (J, 3) with the left and right of each arm and leg swapped back where the swapped chain
-    lies nearer the pose's projections (J, 2) than the chain as detected (ok (J,): projections to trust)."""
+    """A 2D person (J, 3) with the left and right of each arm and leg (or of its forearms or shins alone)
+    swapped back where the swapped chain lies nearer the pose's projections (J, 2) than the chain as detected
+    (ok (J,): projections to trust)."""
     out = person.copy()
-    for left, right in _SIDES:
-        both = np.concatenate([left, right])
-        seen = (out[both, 2] >= min_score) & ok[both]
-        if seen.sum() < 2:
-            continue
-        swapped = np.concatenate([right, left])
-        as_is = np.linalg.norm(out[both, :2] - projected[both], axis=-1)[seen].sum()
-        flipped = np.linalg.norm(out[swapped, :2] - projected[both], axis=-1)[seen].sum()
-        if flipped < 0.5 * as_is:
-            out[both] = out[swapped]
+    for chain in range(len(_SIDES)):
+        fit = _chain_fit(out, projected, ok, min_score, chain, whole_only=False)
+        if fit is not None and fit > 0:
+            both, swaps = _side_swaps(chain)
+            out[both] = out[swaps[fit - 1]]
     return out
+
+
+def _side_votes(
+    views: Sequence[FrameDetections],
+    matches: Sequence[Sequence[tuple[int, int]]],
+    pixels: np.ndarray,
+    ok: np.ndarray,
+    min_score: float,
+) -> np.ndarray:
+    """(P, J) joint order of each pose: the identity, or an arm's or a leg's left and right exchanged where
+    at least two of the 2D people matched to the pose (``matches``: per view, (pose, person) pairs) and more
+    than say otherwise see that chain swapped against its projections (V, P, J, 2), ok (V, P, J).
+
+    ARN's cube sometimes puts a person's legs left for right (5 of 425 poses on the Panoptic-like dev set,
+    the hips with them), and a 2D person compared alone with such a pose would be 'put back' to agree with
+    it in every view: a consistent, well supported, wrong pose. One view's 2D person swaps sides now and then
+    (people seen from behind), most views' do not."""
+    P, Jn = pixels.shape[1:3]
+    votes = np.zeros((P, len(_SIDES), 2), int)  # (as detected, swapped)
+    for v, pairs in enumerate(matches):
+        for p, d in pairs:
+            for chain in range(len(_SIDES)):
+                fit = _chain_fit(views[v].people[d], pixels[v, p], ok[v, p], min_score, chain, whole_only=True)
+                if fit is not None:
+                    votes[p, chain, int(fit > 0)] += 1
+    order = np.tile(np.arange(Jn), (P, 1))
+    for p, chain in zip(*np.nonzero((votes[..., 1] >= 2) & (votes[..., 1] > votes[..., 0])), strict=True):
+        left, right = _SIDES[chain]
+        order[p, np.concatenate([left, right])] = np.concatenate([right, left])
+    return order
 
 
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
