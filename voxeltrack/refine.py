@@ -465,22 +465,24 @@ _SIDES = tuple(
 
 
 def _side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
-    """The chain's joints (both sides, (6,)) and the orders that swap it (2, 6): the whole limb, its distal two."""
+    """The chain's joints (both sides, (6,)) and the orders that swap it (3, 6): the whole limb, its distal two
+    (a forearm or a shin), its root alone (what is left of a whole limb swapped with its distal two put back)."""
     left, right = _SIDES[chain]
     both = np.concatenate([left, right])
     whole = np.concatenate([right, left])
     distal = np.concatenate([left[:1], right[1:], right[:1], left[1:]])
-    return both, np.stack([whole, distal])
+    proximal = np.concatenate([right[:1], left[1:], left[:1], right[1:]])
+    return both, np.stack([whole, distal, proximal])
 
 
 def _chain_fit(
     person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float, chain: int, *, whole_only: bool
 ) -> int | None:
     """Which order of the 2D person's (J, 3) arm or leg ``_SIDES[chain]`` fits the pose's projections (J, 2):
-    0 as detected, 1 the whole limb left for right, 2 its distal two (``_side_swaps``), the swap only where its
-    joints lie within half the distance of the chain as detected; -1 where the chain as detected fits best
-    by that margin; None where nothing is clear or fewer than two of its joints are both seen and trusted
-    (ok (J,)). ``whole_only``: only the whole limb is tried."""
+    1 + k for the k-th swap of ``_side_swaps`` that fits best, where its joints lie within half the distance
+    of the chain as detected; -1 where the chain as detected fits best by that margin; None where nothing is
+    clear, or fewer than two of its joints are both seen and trusted (ok (J,)). ``whole_only``: only the whole
+    limb is tried."""
     both, swaps = _side_swaps(chain)
     seen = (person[both, 2] >= min_score) & ok[both]
     if seen.sum() < 2:
