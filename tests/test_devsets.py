@@ -198,3 +198,26 @@ def test_people_rows_come_in_a_random_order_and_name_their_true_person():
             np.testing.assert_allclose(view.people[:, :, :2], scene.pixels[v, owner])
             orders.append(owner.tolist() == sorted(owner.tolist()))
     assert not all(orders)
+
+
+def test_a_set_in_coco17_has_the_neck_and_mid_hip_a_coco_detector_implies():
+    from voxeltrack.bench.devsets import DevSet, in_layout
+
+    cams, space = _shelf()
+    scene = make_scene(
+        np.random.default_rng(8), cams, space, num_people=2, corruption=Corruption.default(), render="detections"
+    )
+    coco = in_layout(DevSet("x", tuple(cams), space, (scene,)), "coco17", "x, COCO-17").scenes[0]
+    np.testing.assert_array_equal(coco.poses, scene.poses)
+    for before, after in zip(scene.detections, coco.detections, strict=True):
+        for joint, (a, b) in (("neck", ("l_shoulder", "r_shoulder")), ("mid_hip", ("l_hip", "r_hip"))):
+            mean = 0.5 * (before.people[:, J[a], :2] + before.people[:, J[b], :2])
+            np.testing.assert_allclose(after.people[:, J[joint], :2], mean)
+            np.testing.assert_allclose(
+                after.people[:, J[joint], 2], np.minimum(before.people[:, J[a], 2], before.people[:, J[b], 2])
+            )
+        others = [j for j in range(NUM_JOINTS) if j not in (J["neck"], J["mid_hip"])]
+        np.testing.assert_array_equal(after.people[:, others], before.people[:, others])
+    size = (int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2]))
+    assert torch.equal(coco.heatmaps, frame_heatmaps(cams, coco.detections, size))
+    assert not torch.equal(coco.heatmaps, scene.heatmaps)

@@ -11,6 +11,10 @@ rendered from those detections as ``voxeltrack run`` renders a detections sessio
   the default corruption and with the realistic one;
 - court: 28 x 15 m, 8 cameras (a held-out random rig), 10 people in close groups.
 
+The Panoptic-like set with the default corruption is also scored as a COCO-17 detector reports it
+(``in_layout``): its neck and mid-hip are then the means of the shoulders and of the hips, converted on load
+as a COCO results file is (``skeleton.convert_keypoints``), while the true joints stay the body's.
+
 Every set is scored twice, with the detections grouped into people (what OpenPose or a top-down detector
 gives) and ungrouped (the paper's bottom-up input, ``io.detections.ungrouped``): ours sees the same heatmaps
 either way and gets the views as ``PoseEstimator.estimate(views=...)``; the triangulation reference
@@ -34,10 +38,11 @@ from ..camera import Camera, look_at
 from ..coverage import fit_space
 from ..estimate import PoseEstimator, apply_root_rule
 from ..failures import FailureScores, failure_scores, pcp_all
+from ..heatmaps import frame_heatmaps
 from ..io.detections import FrameDetections, ungrouped
 from ..metrics import ap_mpjpe
 from ..paths import REPO_ROOT
-from ..skeleton import JOINTS
+from ..skeleton import JOINTS, LAYOUT_JOINTS, convert_keypoints
 from ..training.synthetic import Corruption, Placement, Scene, make_scene, sample_poses
 from ..training.synthetic.cameras import RigArrays
 from ..volume import Space
@@ -103,6 +108,28 @@ def dev_set(
     return DevSet(name, cameras, space, scenes)
 
 
+def in_layout(data: DevSet, layout: str, name: str) -> DevSet:
+    """``data`` as a detector of ``layout`` (``skeleton.LAYOUT_JOINTS``) would report its people: each 2D
+    person's keypoints in that layout (its joints absent from the paper's 15, a COCO eye or ear, undetected),
+    converted back on load as a detections file of that layout is (the neck and mid-hip of COCO-17 become the
+    means of the shoulders and of the hips, scored by their minimum), and the heatmaps rendered from them
+    again. Candidates and true poses stay as they were."""
+    names = LAYOUT_JOINTS[layout]
+    index = {n: i for i, n in enumerate(JOINTS)}
+    scenes = []
+    for scene in data.scenes:
+        views = []
+        for det in scene.detections:
+            out = np.zeros((len(det.people), len(names), 3))
+            for k, n in enumerate(names):
+                if n in index:
+                    out[:, k] = det.people[:, index[n]]
+            views.append(FrameDetections(people=convert_keypoints(out, layout), candidates=det.candidates))
+        size = (int(scene.heatmaps.shape[-1]), int(scene.heatmaps.shape[-2]))
+        scenes.append(replace(scene, detections=tuple(views), heatmaps=frame_heatmaps(data.cameras, views, size)))
+    return DevSet(name, data.cameras, data.space, tuple(scenes))
+
+
 def shelf_cameras(shared_dir: Path | None) -> list[Camera] | None:
     """The Shelf rig: the shared calibrations where present, else the committed test fixture."""
     from ..io.calibration import load_calibration
@@ -144,6 +171,8 @@ def dev_sets(shared_dir: Path | None, *, num_frames: int = 20) -> list[DevSet]:
                     corruption=corruption,
                 )
             )
+        # The judged Panoptic captures come as COCO-17 people: the same scenes as that layout reports them.
+        sets.append(in_layout(sets[-2], "coco17", "panoptic-like, 3 people, default, COCO-17"))
     if shared_dir is not None and (shared_dir / "data" / "pizza_demo").is_dir():
         from ..io.calibration import load_calibration
         from .real import pizza_demo_session
