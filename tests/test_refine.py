@@ -176,8 +176,9 @@ def test_a_shin_swapped_in_one_view_is_put_back():
     person = _detections(cameras, world)[0].people[0]
     projected = person[:, :2].copy()
     swapped = _swap_sides(person, ("knee", "ankle"))
-    assert np.allclose(_unswap(swapped, projected, np.ones(NUM_JOINTS, bool), 0.05), person)
-    assert np.allclose(_unswap(person, projected, np.ones(NUM_JOINTS, bool), 0.05), person)
+    trusted = np.ones((1, NUM_JOINTS), bool)
+    assert np.allclose(_unswap(swapped[None], projected[None], trusted, 0.05)[0], person)
+    assert np.allclose(_unswap(person[None], projected[None], trusted, 0.05)[0], person)
 
 
 def test_refinement_of_a_mirrored_scene_is_the_mirror_image():

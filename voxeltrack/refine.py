@@ -314,8 +314,11 @@ def _assign(
         cost = np.where(enough, median.reshape(enough.shape), np.inf)
         matches.append(_gated_match(cost, cfg.person_gate_mm))
     # The pose's own sides first, by the views' vote; then each 2D person's swapped chains are put back
-    # against the relabelled projections.
-    order = _side_votes(views, matches, pixels, ok, cfg.min_score)  # (P, J)
+    # against the relabelled projections. All matched (view, pose, person) triples at once.
+    triples = np.array([(v, p, d) for v, pairs in enumerate(matches) for p, d in pairs], int).reshape(-1, 3)
+    tv, tp, td = triples.T
+    persons = np.stack([views[v].people[d] for v, _, d in triples]) if len(triples) else np.zeros((0, Jn, 3))
+    order = _side_votes(persons, pixels[tv, tp], ok[tv, tp], tp, P, cfg.min_score)  # (P, J)
     relabel = order[None]  # (1, P, J): the pose's joint j takes what it had at order[p, j]
     pixels = np.take_along_axis(pixels, relabel[..., None], axis=2)
     depth = np.take_along_axis(depth, relabel, axis=2)
@@ -323,15 +326,13 @@ def _assign(
     mm_per_px = np.take_along_axis(mm_per_px, relabel, axis=2)
     hidden = np.take_along_axis(hidden, relabel, axis=2)
     joints = np.take_along_axis(joints, order[..., None], axis=1)
-    for v, pairs in enumerate(matches):
-        people = views[v].people
-        for p, d in pairs:
-            owner[v][d] = p
-            person = _unswap(people[d], pixels[v, p], ok[v, p], cfg.min_score)
-            take = (person[:, 2] >= cfg.min_score) & ok[v, p]
-            obs[v, p, take] = person[take, :2]
-            weight[v, p, take] = person[take, 2]
-            grouped[v, p, take] = True
+    persons = _unswap(persons, pixels[tv, tp], ok[tv, tp], cfg.min_score)
+    for (v, p, d), person in zip(triples, persons, strict=True):
+        owner[v][d] = p
+        take = (person[:, 2] >= cfg.min_score) & ok[v, p]
+        obs[v, p, take] = person[take, :2]
+        weight[v, p, take] = person[take, 2]
+        grouped[v, p, take] = True
     found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
@@ -475,67 +476,59 @@ def _side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
     return both, np.stack([whole, distal, proximal])
 
 
-def _chain_fit(
-    person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float, chain: int, *, whole_only: bool
-) -> int | None:
-    """Which order of the 2D person's (J, 3) arm or leg ``_SIDES[chain]`` fits the pose's projections (J, 2):
-    1 + k for the k-th swap of ``_side_swaps`` that fits best, where its joints lie within half the distance
-    of the chain as detected; -1 where the chain as detected fits best by that margin; None where nothing is
-    clear, or fewer than two of its joints are both seen and trusted (ok (J,)). ``whole_only``: only the whole
-    limb is tried."""
-    both, swaps = _side_swaps(chain)
-    seen = (person[both, 2] >= min_score) & ok[both]
-    if seen.sum() < 2:
-        return None
-    as_is = np.linalg.norm(person[both, :2] - projected[both], axis=-1)[seen].sum()
-    costs = [np.linalg.norm(person[order, :2] - projected[both], axis=-1)[seen].sum() for order in swaps]
-    costs = costs[:1] if whole_only else costs
-    k = int(np.argmin(costs))
-    if costs[k] < 0.5 * as_is:
-        return k + 1
-    return -1 if as_is < 0.5 * min(costs) else None
-
-
-def _unswap(person: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
-    """A 2D person (J, 3) with the left and right of each arm and leg (or of its forearms or shins alone)
-    swapped back where the swapped chain lies nearer the pose's projections (J, 2) than the chain as detected
-    (ok (J,): projections to trust)."""
-    out = person.copy()
+def _limb_costs(
+    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far 2D people (K, J, 3) lie from poses' projections (K, J, 2), limb by limb (``_SIDES``): the summed
+    pixel distance (K, limbs, 4) of the limb's joints (both sides) as detected and in each order of
+    ``_side_swaps``, over the joints both seen and trusted (ok (K, J)); and how many those are (K, limbs)."""
+    K = len(persons)
+    costs = np.zeros((K, len(_SIDES), 4))
+    seen_count = np.zeros((K, len(_SIDES)), int)
     for chain in range(len(_SIDES)):
-        fit = _chain_fit(out, projected, ok, min_score, chain, whole_only=False)
-        if fit is not None and fit > 0:
-            both, swaps = _side_swaps(chain)
-            out[both] = out[swaps[fit - 1]]
+        both, swaps = _side_swaps(chain)
+        seen = (persons[:, both, 2] >= min_score) & ok[:, both]  # (K, 6)
+        orders = np.vstack([both, swaps])  # (4, 6)
+        d = np.linalg.norm(persons[:, orders, :2] - projected[:, None, both], axis=-1)  # (K, 4, 6)
+        costs[:, chain] = np.where(seen[:, None], d, 0.0).sum(-1)
+        seen_count[:, chain] = seen.sum(-1)
+    return costs, seen_count
+
+
+def _unswap(persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
+    """2D people (K, J, 3) with the left and right of each arm and leg (or of its forearm or shin, or its root
+    alone) swapped back where the best-fitting swap lies within half the distance of the chain as detected
+    from the poses' projections (K, J, 2) (ok (K, J): projections to trust, at least two joints)."""
+    out = persons.copy()
+    costs, seen = _limb_costs(out, projected, ok, min_score)
+    best = np.argmin(costs[..., 1:], axis=-1)  # (K, limbs)
+    fits = (seen >= 2) & (np.take_along_axis(costs[..., 1:], best[..., None], -1)[..., 0] < 0.5 * costs[..., 0])
+    for k, chain in zip(*np.nonzero(fits), strict=True):
+        both, swaps = _side_swaps(chain)
+        out[k, both] = persons[k, swaps[best[k, chain]]]
     return out
 
 
 def _side_votes(
-    views: Sequence[FrameDetections],
-    matches: Sequence[Sequence[tuple[int, int]]],
-    pixels: np.ndarray,
-    ok: np.ndarray,
-    min_score: float,
+    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, pose: np.ndarray, num_poses: int, min_score: float
 ) -> np.ndarray:
     """(P, J) joint order of each pose: the identity, or an arm's or a leg's left and right exchanged where
-    at least two of the 2D people matched to the pose (``matches``: per view, (pose, person) pairs) and more
-    than say otherwise see that chain swapped against its projections (V, P, J, 2), ok (V, P, J).
+    at least two of the 2D people (K, J, 3) matched to the pose (``pose`` (K,) which) and more than say otherwise
+    see that whole limb swapped against the pose's projections (K, J, 2), ok (K, J) as ``_unswap`` judges it.
 
-    ARN's cube sometimes puts a person's legs left for right (5 of 425 poses on the Panoptic-like dev set,
+    ARN's cube sometimes puts a person's legs left for right (5 of 449 poses on the Panoptic-like dev set,
     the hips with them), and a 2D person compared alone with such a pose would be 'put back' to agree with
     it in every view: a consistent, well supported, wrong pose. One view's 2D person swaps sides now and then
     (people seen from behind), most views' do not."""
-    P, Jn = pixels.shape[1:3]
-    votes = np.zeros((P, len(_SIDES), 2), int)  # (as detected, swapped)
-    for v, pairs in enumerate(matches):
-        for p, d in pairs:
-            for chain in range(len(_SIDES)):
-                fit = _chain_fit(views[v].people[d], pixels[v, p], ok[v, p], min_score, chain, whole_only=True)
-                if fit is not None:
-                    votes[p, chain, int(fit > 0)] += 1
-    order = np.tile(np.arange(Jn), (P, 1))
+    costs, seen = _limb_costs(persons, projected, ok, min_score)
+    as_is, whole = costs[..., 0], costs[..., 1]
+    votes = np.zeros((num_poses, len(_SIDES), 2), int)  # (as detected, swapped)
+    np.add.at(votes[..., 0], pose, (seen >= 2) & (as_is < 0.5 * whole))
+    np.add.at(votes[..., 1], pose, (seen >= 2) & (whole < 0.5 * as_is))
+    order = np.tile(np.arange(NUM_JOINTS), (num_poses, 1))
     for p, chain in zip(*np.nonzero((votes[..., 1] >= 2) & (votes[..., 1] > votes[..., 0])), strict=True):
-        left, right = _SIDES[chain]
-        order[p, np.concatenate([left, right])] = np.concatenate([right, left])
+        both, swaps = _side_swaps(chain)
+        order[p, both] = swaps[0]
     return order
 
 
