@@ -126,3 +126,20 @@ def test_a_prediction_that_would_break_a_bone_the_reading_keeps_whole_is_not_tak
     out = stage.update(1, np.array([1]), turned[None], support)
     assert not out.held.any() and not out.snapped.any()
     np.testing.assert_array_equal(out.joints[0], turned)
+
+
+def test_a_weak_joint_is_not_held_while_the_strongly_seen_joints_leave_the_prediction_too():
+    # Frames far apart in time (a capture sampled sparsely, its frame rate still the camera's): every limb moved
+    # from where the body's motion predicts it, the strongly seen ones included, so the weak wrist's 200 mm
+    # is the person moving, not a neighbour's wrist. With the strong joints on their predictions it is held.
+    rng = np.random.default_rng(5)
+    body = _body()
+    support = _support(4)
+    support[0, WRIST] = 2
+    for spread, articulation, held in ((120.0, 3.0, False), (120.0, 0.0, True), (5.0, 3.0, True)):
+        stage = Continuity(ContinuityConfig(articulation=articulation), frame_rate=25.0)
+        stage.update(0, np.array([1]), body[None], _support(4))
+        moved = body + rng.normal(0.0, spread, body.shape)  # each joint its own way (the limbs turning)
+        moved[WRIST] = body[WRIST] + np.array([0.0, 200.0, 0.0])
+        out = stage.update(1, np.array([1]), moved[None], support)
+        assert out.held[0, WRIST] == held  # articulation 0: the speed limit alone, as before

@@ -10,11 +10,13 @@ better. After linking, per tracked pose seen within ``max_gap`` frames:
 
 1. The prediction: the track's last pose moved by the median displacement of all its joints since (the body's
    motion; a few wild joints do not move a median).
-2. A joint further than a joint can move (``max_speed_mm_s``) from its prediction has jumped. A jumped joint
-   that this frame settles weakly (at most ``weak_views`` views) takes the 3D joint of its type triangulated
-   from this frame's candidates (``Estimate.joint_points``) nearest the prediction, if one lies within
-   ``snap_mm`` and no other pose holds it (``claimed_mm``): the detections support the continuous reading
-   too, it just lost the vote.
+2. A joint further than a joint can move (``max_speed_mm_s``) from its prediction, and further than
+   ``articulation`` times the median distance from their predictions of the joints both frames settle strongly,
+   has jumped: when the well-seen limbs leave the prediction too (frames far apart in time, a fast turn), so
+   may the weak ones, and the prediction is no guide. A jumped joint that this frame settles weakly (at most
+   ``weak_views`` views) takes the 3D joint of its type triangulated from this frame's candidates
+   (``Estimate.joint_points``) nearest the prediction, if one lies within ``snap_mm`` and no other pose holds
+   it (``claimed_mm``): the detections support the continuous reading too, it just lost the vote.
 3. Otherwise, if the track had it settled strongly (at least ``strong_views``), it is held at its prediction.
    Either way at most ``max_hold`` frames in a row: a real fast motion is never held for long, and a joint
    this frame settles strongly always passes as it is.
@@ -33,6 +35,7 @@ import numpy as np
 from .skeleton import BONE_ENDS, ROOT, J, plausible_bones
 
 _BONE_A, _BONE_B = BONE_ENDS
+_MIN_STRONG = 4  # strongly settled joints needed to judge the body's articulation
 
 
 @dataclass(frozen=True)
@@ -48,10 +51,16 @@ class ContinuityConfig:
     strong_views: int = 3
     max_hold: int = 6
     max_gap: int = 2
+    # The prediction is only as good as the body's motion explains the joints: a jump must also exceed this
+    # many times the median distance from their predictions of the joints both frames settle strongly (a
+    # capture sampled sparsely in time, or a fast turn, moves every limb away from the prediction).
+    articulation: float = 3.0
 
     def __post_init__(self) -> None:
         if self.max_speed_mm_s <= 0 or self.min_jump_mm < 0:
             raise ValueError(f"need max_speed_mm_s > 0, min_jump_mm >= 0: {self.max_speed_mm_s}, {self.min_jump_mm}")
+        if self.articulation < 0:
+            raise ValueError(f"articulation must be >= 0, got {self.articulation}")
         if self.max_hold < 0 or self.max_gap < 1:
             raise ValueError(f"need max_hold >= 0 and max_gap >= 1, got {self.max_hold}, {self.max_gap}")
 
@@ -108,7 +117,11 @@ class Continuity:
                 gap = frame - last.frame
                 limit = max(cfg.max_speed_mm_s * gap / self.frame_rate, cfg.min_jump_mm)
                 predicted = last.joints + np.median(joints[p] - last.joints, axis=0)
-                jumped = np.linalg.norm(joints[p] - predicted, axis=-1) > limit
+                off = np.linalg.norm(joints[p] - predicted, axis=-1)  # (J,) mm
+                strong = (sup[p] >= cfg.strong_views) & (last.support >= cfg.strong_views)
+                if strong.sum() >= _MIN_STRONG:
+                    limit = max(limit, cfg.articulation * float(np.median(off[strong])))
+                jumped = off > limit
                 others = np.delete(joints, p, axis=0)  # (P - 1, J, 3), as estimated
                 # Only weak readings give way, and none for more than ``max_hold`` frames in a row: a strong one,
                 # or a long run of weak ones, is the person moving (the Pose2Sim demo's acrobat at 60 fps).
