@@ -86,7 +86,9 @@ class TrackerConfig:
     use_location: bool = True
     location_norm: str = "gate"
     weak_streak: int = 5
-    confirm_frames: int = 3
+    # 2, not 3: the same tracks on 25 fps group sequences, and on a capture sampled sparsely in time (frames
+    # 0.4 s apart) a person's track breaks more often and each restart costs confirm_frames - 1 frames.
+    confirm_frames: int = 2
 
     def __post_init__(self) -> None:
         if self.location_norm not in LOCATION_NORMS:
