@@ -323,7 +323,7 @@ def _assign(
     # The pose's own sides first, by the views' vote; then each 2D person's swapped chains are put back
     # against the relabelled projections. All matched (view, pose, person) triples at once.
     triples = np.array([(v, p, d) for v, pairs in enumerate(matches) for p, d in pairs], int).reshape(-1, 3)
-    tv, tp, td = triples.T
+    tv, tp = triples[:, 0], triples[:, 1]  # (K,) each: view, pose
     persons = np.stack([views[v].people[d] for v, _, d in triples]) if len(triples) else np.zeros((0, Jn, 3))
     order = _side_votes(persons, pixels[tv, tp], ok[tv, tp], tp, P, cfg.min_score)  # (P, J)
     relabel = order[None]  # (1, P, J): the pose's joint j takes what it had at order[p, j]

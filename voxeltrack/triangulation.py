@@ -236,10 +236,11 @@ def joint_points(
             d = d / inliers.gate(rig.focal[v], z)[:, None]
         d = np.where((z > NEAR_MM)[:, None], d, np.inf)
         near = d.argmin(1)
-        hit = d[np.arange(K), near] < 1.0
+        nearest = d[np.arange(K), near]  # (K,) in gate units
+        hit = nearest < 1.0
         members[v, hit] = near[hit]
         gain[v, hit] = cands[v][near[hit], 2]
-        residual[hit] += d[np.arange(K), near][hit]
+        residual[hit] += nearest[hit]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
@@ -258,7 +259,7 @@ def joint_points(
     suppressed = np.zeros(len(H), bool)
     kept_members: list[list[int]] = []
     for k in order.tolist():
-        if suppressed[k]:  # most are: every pair of a kept joint's candidates made one
+        if suppressed[k]:  # checked first: a suppressed hypothesis needs no list of free candidates
             continue
         mine = [m if m >= 0 and m not in taken[v] else -1 for v, m in enumerate(columns[k])]
         if sum(m >= 0 for m in mine) < 2:
