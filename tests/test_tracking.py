@@ -9,7 +9,7 @@ import pytest
 
 from voxeltrack.occlusion import Occlusion
 from voxeltrack.poses import Poses3D
-from voxeltrack.tracking import Tracker, TrackerConfig, track_sequence
+from voxeltrack.tracking import Tracker, TrackerConfig, backfill_ids, track_sequence
 from voxeltrack.training.sequences import template_pose
 
 
@@ -30,6 +30,13 @@ def test_separated_walkers_keep_their_ids():
     for link in links:
         assert link.ids.tolist() == [1, 2, 3]
     assert all(len(link.matched) == 3 and not link.created for link in links[1:])
+
+
+def test_a_sequence_records_a_confirmed_tracks_first_frame_and_no_one_frame_track():
+    # B walks in at frame 2; a ghost lives in frame 3 only.
+    frames = [_poses((0.0, 0.0), *[(3000.0, 0.0)] * (t >= 2), *[(-3000.0, 0.0)] * (t == 3)) for t in range(5)]
+    ids = [links.ids.tolist() for links in track_sequence(frames)]
+    assert ids == [[1], [1], [1, 2], [1, 2, -1], [1, 2]]
 
 
 def test_gate_rejects_a_jump_and_starts_a_new_track():
@@ -229,11 +236,18 @@ def test_a_track_started_after_the_first_frame_gets_no_id_unless_it_lasts():
         links = tracker.update(t, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0), (300.0, 0.0)))
         assert links.ids.tolist() == [1, 2, 3, -1] and links.tentative == links.created
     assert tracker.update(3, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0))).ids.tolist() == [1, 2, 3]
-    # Someone who walks in and stays is recorded from their third frame on, with one id.
-    got = [
-        tracker.update(t, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0), (-3000.0, 0.0))).ids[3] for t in (4, 5, 6, 7)
-    ]
+    # Someone who walks in and stays gets an id from their third frame on, and that frame names their first two
+    # poses for the caller to record under it (``backfill_ids``).
+    links = [tracker.update(t, _poses((0.0, 0.0), (2000.0, 0.0), (2450.0, 0.0), (-3000.0, 0.0))) for t in (4, 5, 6, 7)]
+    got = [lk.ids[3] for lk in links]
     assert got[:2] == [-1, -1] and got[2] == got[3] > 3
+    assert [lk.backfill for lk in links] == [(), (), ((got[2], 4, 3), (got[2], 5, 3)), ()]
+    held = {4: links[0].ids, 5: links[1].ids}
+    filled = backfill_ids(held, links[2])
+    assert list(filled) == [4, 5] and all(ids.tolist() == [1, 2, 3, got[2]] for ids in filled.values())
+    assert held[4].tolist() == [1, 2, 3, -1]  # new arrays: the held ones stay as they were
+    with pytest.raises(ValueError, match="not held"):
+        backfill_ids({5: links[1].ids}, links[2])
     # confirm_frames=1: every new track is recorded at once.
     at_once = Tracker(TrackerConfig(confirm_frames=1))
     at_once.update(0, _poses((0.0, 0.0)))

@@ -25,16 +25,19 @@ The paper's tracker (section "Tracking Framework"), frame by frame:
   consecutive frames, and it goes at its first miss. In a close group a pose straddling two people, or a
   duplicate beside someone tracked, lives a frame or two: it is never recorded, nor does it take a real
   person's pose from a confirmed track (tentative tracks are offered the poses the confirmed ones left). A
-  person who walks in is recorded ``confirm_frames - 1`` frames late. A track unmatched for more than
-  ``max_missed`` frames is retired for good. A matched track's feature becomes ``momentum * old + (1 -
-  momentum) * new``, renormalised (FairMOT's linear blending).
+  person who walks in is still recorded from their first frame: the caller holds back the last
+  ``confirm_frames - 1`` frames' ``Links``, and the frame that confirms a track names the poses it had in them
+  (``Links.backfill``), which then get its id (``backfill_ids``; the pipeline's ``Serial`` therefore publishes a
+  frame ``confirm_frames - 1`` frames after tracking it). A track that dies tentative is never recorded. A
+  track unmatched for more than ``max_missed`` frames is retired for good. A matched track's feature becomes
+  ``momentum * old + (1 - momentum) * new``, renormalised (FairMOT's linear blending).
 
 ``Links`` records everything a decision used, so the app can show why two poses were (not) linked.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -73,8 +76,8 @@ class TrackerConfig:
     the views that see the root (the paper's "just adding them"). ``location_norm``: see ``LOCATION_NORMS``.
     ``weak_streak``: a track takes a weak pose only after this many consecutive matched frames (module doc).
     ``confirm_frames``: a track started after the tracker's first frame is tentative until matched in this many
-    consecutive frames: its poses get no id until then, and it goes as soon as it misses a frame (module doc).
-    1: every track is confirmed at once.
+    consecutive frames: its poses get no id until then (``Links.backfill`` names them once it is), and it goes
+    as soon as it misses a frame (module doc). 1: every track is confirmed at once.
     """
 
     gate_mm: float = 500.0
@@ -113,7 +116,9 @@ class Links:
     the frame's poses (P). Distances in mm, costs unitless.
 
     ``ids`` (P,): the track id each pose got, ``NO_TRACK`` for a weak pose that continued no track and for a
-    pose of a tentative track (``tentative``; ``matched`` and ``created`` name those tracks too).
+    pose of a tentative track (``tentative``; ``matched`` and ``created`` name those tracks too) until a later
+    frame confirms it (``backfill_ids`` then gives the pose its id). ``backfill``: (track id, frame, pose
+    index) of the poses that tracks confirmed in this frame had in earlier frames, while tentative.
     ``location_distance`` (T, P) mm, ``location_cost`` (T, P) the normalised distance, ``appearance_cost``
     (T, P) cosine distance (NaN where a feature is missing;
     None when appearance was not used), ``cost`` (T, P) what the assignment minimised, ``gate`` (T, P) whether
@@ -139,6 +144,7 @@ class Links:
     view_weights: np.ndarray | None  # (P, V)
     has_feature: np.ndarray  # (P,) bool
     tentative: tuple[int, ...] = ()  # track ids started this frame as tentative (their poses: no id)
+    backfill: tuple[tuple[int, int, int], ...] = ()  # (track id, earlier frame, pose index there)
 
     def select(self, keep: np.ndarray) -> Links:
         """The same decisions restricted to the poses ``keep`` (P,) bool, pose indices renumbered."""
@@ -187,6 +193,9 @@ class Links:
             "rejected": [list(r) for r in self.rejected],
             "retired": list(self.retired),
             "tentative": list(self.tentative),
+            # Only the ids: the pose indices are another frame's, before its record dropped the untracked poses
+            # (that record names the rows it got this way: ``pipeline.track_frame``'s "backfilled").
+            "confirmed": sorted({t for t, _, _ in self.backfill}),
             "view_weights": arr(self.view_weights),
             "has_feature": arr(self.has_feature),
         }
@@ -203,6 +212,7 @@ class Track:
     history: list[int] = field(default_factory=list)  # frames it was matched in
     streak: int = 1  # consecutive frames matched, up to the last one
     confirmed: bool = True  # False: tentative, its poses not yet recorded (``confirm_frames``)
+    tentative_poses: list[tuple[int, int]] = field(default_factory=list)  # (frame, pose index) while tentative
 
 
 class Tracker:
@@ -292,6 +302,7 @@ class Tracker:
         # tie: the nearer takes it (a tie-break far below any real difference in cost).
         allowed = np.where(gate, cost + 1e-6 * distance / cfg.gate_mm, _FORBIDDEN)
         taken = np.zeros(P, dtype=bool)
+        backfill: list[tuple[int, int, int]] = []
         rounds = ((strong, confirmed), (strong, ~confirmed), (~strong, continuous))
         for wanted, eligible in rounds:
             columns = np.flatnonzero(wanted & ~taken)
@@ -307,8 +318,14 @@ class Tracker:
                 matched.append((track.id, c))
                 matched_rows[r] = taken[c] = True
                 track.streak = track.streak + 1 if track.last_frame == frame - 1 else 1
-                track.confirmed = track.confirmed or track.streak >= cfg.confirm_frames
-                ids[c] = track.id if track.confirmed else NO_TRACK
+                if not track.confirmed and track.streak >= cfg.confirm_frames:
+                    track.confirmed = True
+                    backfill.extend((track.id, f, i) for f, i in track.tentative_poses)
+                    track.tentative_poses.clear()
+                if track.confirmed:
+                    ids[c] = track.id
+                else:
+                    track.tentative_poses.append((frame, c))
                 track.pose = poses.joints[c].copy()
                 track.last_frame = frame
                 track.history.append(frame)
@@ -345,6 +362,7 @@ class Tracker:
                 ids[c] = track.id
             else:
                 tentative.append(track.id)
+                track.tentative_poses.append((frame, c))
         self.active = still_active
 
         return Links(
@@ -362,6 +380,7 @@ class Tracker:
             rejected=tuple(rejected),
             retired=tuple(retired),
             tentative=tuple(tentative),
+            backfill=tuple(backfill),
             view_weights=view_weights,
             has_feature=has_feature,
         )
@@ -452,6 +471,19 @@ def _blend(old: np.ndarray | None, new: np.ndarray, momentum: float) -> np.ndarr
     return mixed / norm if norm > 1e-8 else new.copy()
 
 
+def backfill_ids(held: Mapping[int, np.ndarray], links: Links) -> dict[int, np.ndarray]:
+    """The ids (P,) of the held frames ``held`` (frame -> its ``Links.ids``, the frames not yet recorded) with
+    the poses ``links.backfill`` names given the ids of the tracks this frame confirmed: only the frames that
+    change, in increasing order, as new arrays. ``held`` must hold at least the last ``confirm_frames - 1``
+    frames before ``links.frame``, where a track confirmed now had its tentative poses."""
+    out: dict[int, np.ndarray] = {}
+    for tid, frame, index in sorted(links.backfill, key=lambda b: b[1]):
+        if frame not in held:
+            raise ValueError(f"frame {frame}, which track {tid} claims, is not held (hold confirm_frames - 1 frames)")
+        out.setdefault(frame, held[frame].copy())[index] = tid
+    return out
+
+
 def track_sequence(
     frames: Sequence[Poses3D],
     features: Sequence[np.ndarray | None] | None = None,
@@ -459,11 +491,15 @@ def track_sequence(
     *,
     first_frame: int = 0,
 ) -> list[Links]:
-    """Track a sequence: ``frames[i]`` is frame ``first_frame + i``, ``features[i]`` its fused (P, d)."""
+    """Track a sequence: ``frames[i]`` is frame ``first_frame + i``, ``features[i]`` its fused (P, d). The
+    poses of a tentative track that was confirmed later have its id (``backfill_ids``), as a run records them."""
     if features is not None and len(features) != len(frames):
         raise ValueError(f"{len(features)} feature sets for {len(frames)} frames")
     tracker = Tracker(config)
-    return [
-        tracker.update(first_frame + i, poses, None if features is None else features[i])
-        for i, poses in enumerate(frames)
-    ]
+    out: dict[int, Links] = {}
+    for i, poses in enumerate(frames):
+        links = tracker.update(first_frame + i, poses, None if features is None else features[i])
+        for frame, ids in backfill_ids({f: out[f].ids for _, f, _ in links.backfill}, links).items():
+            out[frame] = replace(out[frame], ids=ids)
+        out[links.frame] = links
+    return list(out.values())

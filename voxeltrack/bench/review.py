@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -29,7 +29,7 @@ from ..appearance import sample_features
 from ..occlusion import occlusion
 from ..review import KINDS, Flag, ReviewConfig, build_queue, link_risks, space_bounds
 from ..skeleton import BONES, FLIP, ROOT
-from ..tracking import Tracker, TrackerConfig
+from ..tracking import Links, Tracker, TrackerConfig, backfill_ids
 from ..tracks import NO_TRACK, FrameTracks, Tracks
 from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
@@ -59,7 +59,7 @@ class Tracked:
 
 def track(sequence: TrackingSequence, config: TrackerConfig) -> Tracked:
     tracker = Tracker(config)
-    frames, linking, person = [], [], {}
+    by_frame: dict[int, Links] = {}
     for t in range(sequence.num_frames):
         poses = sequence.detections[t]
         view_features = occ = None
@@ -68,7 +68,13 @@ def track(sequence: TrackingSequence, config: TrackerConfig) -> Tracked:
             view_features = sample_features(maps, sequence.cameras, poses.joints[:, ROOT])
             occ = occlusion(poses, sequence.cameras) if config.use_occlusion else None
         links = tracker.update(t, poses, view_features=view_features, occlusion=occ)
-        keep = links.ids != NO_TRACK
+        # A tentative track's poses get its id once it is confirmed, as ``voxeltrack run`` records them.
+        for frame, ids in backfill_ids({f: by_frame[f].ids for _, f, _ in links.backfill}, links).items():
+            by_frame[frame] = replace(by_frame[frame], ids=ids)
+        by_frame[t] = links
+    frames, linking, person = [], [], {}
+    for t, links in by_frame.items():
+        poses, keep = sequence.detections[t], links.ids != NO_TRACK
         frames.append(FrameTracks(t, links.ids[keep], poses.scores[keep], poses.joints[keep]))
         linking.append(links.to_json())
         for i, p in zip(links.ids[keep].tolist(), sequence.detection_people[t][keep].tolist(), strict=True):

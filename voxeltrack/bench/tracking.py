@@ -20,7 +20,7 @@ from ..appearance import sample_features
 from ..metrics import TrackingScores, tracking_scores
 from ..occlusion import occlusion
 from ..skeleton import ROOT
-from ..tracking import Tracker, TrackerConfig
+from ..tracking import Links, Tracker, TrackerConfig, backfill_ids
 from ..tracks import NO_TRACK
 from ..training.sequences import SequenceConfig, TrackingSequence, make_sequence, render_feature_maps
 
@@ -46,7 +46,7 @@ class AblationRow:
     switches_per_sequence: tuple[int, ...] = ()
 
 
-def _step(tracker: Tracker, t: int, sequence: TrackingSequence, maps: torch.Tensor | None) -> np.ndarray:
+def _step(tracker: Tracker, t: int, sequence: TrackingSequence, maps: torch.Tensor | None) -> Links:
     """One frame of one row: sample Re-ID features and reason about occlusion if the row uses them, then link."""
     config = tracker.config
     poses = sequence.detections[t]
@@ -55,14 +55,16 @@ def _step(tracker: Tracker, t: int, sequence: TrackingSequence, maps: torch.Tens
         view_features = sample_features(maps, sequence.cameras, poses.joints[:, ROOT])
         if config.use_occlusion:
             occ = occlusion(poses, sequence.cameras)
-    return tracker.update(t, poses, view_features=view_features, occlusion=occ).ids
+    return tracker.update(t, poses, view_features=view_features, occlusion=occ)
 
 
 def track_rows(
     sequence: TrackingSequence, rows: dict[str, TrackerConfig]
 ) -> dict[str, tuple[list[np.ndarray], np.ndarray]]:
     """Track one sequence with every row's configuration in lockstep, so each frame's feature maps are rendered
-    once and dropped after: per row, the predicted ids per frame and the ms each frame took (T,)."""
+    once and dropped after: per row, the predicted ids per frame and the ms each frame took (T,). A tentative
+    track's poses get its id once it is confirmed (``tracking.backfill_ids``), as ``voxeltrack run`` records
+    them."""
     trackers = {name: Tracker(config) for name, config in rows.items()}
     ids: dict[str, list[np.ndarray]] = {name: [] for name in rows}
     ms: dict[str, list[float]] = {name: [] for name in rows}
@@ -71,14 +73,18 @@ def track_rows(
         maps = render_feature_maps(sequence, t) if needs_maps else None
         for name, tracker in trackers.items():
             start = time.perf_counter()
-            ids[name].append(_step(tracker, t, sequence, maps))
+            links = _step(tracker, t, sequence, maps)
+            for frame, confirmed in backfill_ids({f: ids[name][f] for _, f, _ in links.backfill}, links).items():
+                ids[name][frame] = confirmed
+            ids[name].append(links.ids)
             ms[name].append(1000.0 * (time.perf_counter() - start))
     return {name: (ids[name], np.asarray(ms[name])) for name in rows}
 
 
 def score(sequence: TrackingSequence, ids: list[np.ndarray]) -> TrackingScores:
     """Per-joint CLEAR MOT of predicted ids (one array per frame, aligned with the detections). A pose without a
-    track (``NO_TRACK``: a tentative track's) is left out, as ``voxeltrack run`` leaves it out of its records."""
+    track (``NO_TRACK``: a tentative track's that died) is left out, as ``voxeltrack run`` leaves it out of its
+    records."""
     gts = [sequence.gt(t) for t in range(sequence.num_frames)]
     kept = [i != NO_TRACK for i in ids]
     joints = [d.joints[k] for d, k in zip(sequence.detections, kept, strict=True)]
