@@ -68,6 +68,23 @@ def test_a_weak_jumped_joint_snaps_to_the_candidate_joint_near_its_prediction_un
     np.testing.assert_array_equal(out.joints, seen)
 
 
+def test_poses_given_as_others_claim_candidates_too():
+    # A frame's pose given an id later passes the stage alone (``pipeline.track_frame``); the frame's other
+    # tracked poses still claim the candidates their joints sit on.
+    body, seen = _body(), _body()
+    seen[WRIST] += np.array([0.0, 450.0, 0.0])
+    weak = _support(4)
+    weak[0, WRIST] = 2
+    candidate = body[WRIST] + 15.0
+    neighbour = _body(1500.0)
+    neighbour[WRIST] = candidate
+    for others, snapped in ((None, True), (neighbour[None], False)):
+        stage = Continuity(ContinuityConfig(), frame_rate=25.0)
+        stage.update(0, np.array([1]), body[None], _support(4))
+        out = stage.update(1, np.array([1]), seen[None], weak, {WRIST: candidate[None]}, others=others)
+        assert out.snapped[0, WRIST] == snapped and out.held[0, WRIST] != snapped
+
+
 def test_a_joint_is_held_at_most_max_hold_frames_in_a_row():
     stage = Continuity(ContinuityConfig(max_hold=3), frame_rate=25.0)
     body = _body()

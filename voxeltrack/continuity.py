@@ -102,14 +102,19 @@ class Continuity:
         joints: np.ndarray,
         support: np.ndarray,
         joint_points: Mapping[int, np.ndarray] | None = None,
+        *,
+        others: np.ndarray | None = None,
     ) -> Continued:
         """Tracked poses ``joints`` (P, J, 3) with track ``ids`` (P,) and ``support`` (P, J) views per joint;
-        ``joint_points``: per joint type the frame's 3D joints triangulated from candidates (M, 3)."""
+        ``joint_points``: per joint type the frame's 3D joints triangulated from candidates (M, 3). ``others``
+        (Q, J, 3): more tracked poses of the frame, as estimated, whose tracks this call leaves alone (a frame's
+        poses given an id later, ``pipeline.track_frame``): their joints claim candidates too."""
         cfg = self.config
         out, sup = joints.astype(np.float64, copy=True), support.astype(np.int64, copy=True)
         held = np.zeros(joints.shape[:2], bool)
         snapped = np.zeros(joints.shape[:2], bool)
         points = joint_points or {}
+        extra = np.zeros((0, *joints.shape[1:])) if others is None else others
         for p, tid in enumerate(ids.tolist()):
             last = self._tracks.get(tid)
             holds = np.zeros(joints.shape[1], np.int64)
@@ -122,12 +127,12 @@ class Continuity:
                 if strong.sum() >= _MIN_STRONG:
                     limit = max(limit, cfg.articulation * float(np.median(off[strong])))
                 jumped = off > limit
-                others = np.delete(joints, p, axis=0)  # (P - 1, J, 3), as estimated
+                claims = np.concatenate([np.delete(joints, p, axis=0), extra])  # (P - 1 + Q, J, 3), as estimated
                 # Only weak readings give way, and none for more than ``max_hold`` frames in a row: a strong one,
                 # or a long run of weak ones, is the person moving (the Pose2Sim demo's acrobat at 60 fps).
                 weak = jumped & (sup[p] <= cfg.weak_views) & (last.holds < cfg.max_hold)
                 for j in np.flatnonzero(weak).tolist():
-                    near = _unclaimed_nearest(points.get(j), predicted[j], others[:, j], cfg)
+                    near = _unclaimed_nearest(points.get(j), predicted[j], claims[:, j], cfg)
                     if near is not None:
                         out[p, j], snapped[p, j] = near, True
                         sup[p, j], holds[j] = max(sup[p, j], 2), last.holds[j] + 1
