@@ -3,7 +3,7 @@
 import numpy as np
 
 from voxeltrack.occlusion import occlusion
-from voxeltrack.pipeline import FrameEstimate, PipelineConfig, Serial, track_frame
+from voxeltrack.pipeline import FrameEstimate, PipelineConfig, Serial, flush_frames, track_frame
 from voxeltrack.poses import Poses3D
 from voxeltrack.skeleton import NUM_JOINTS
 from voxeltrack.training.sequences import template_pose
@@ -34,9 +34,35 @@ def test_a_pose_without_support_continues_a_track_but_never_starts_one():
     cameras = random_rig(np.random.default_rng(0), num_cameras=4)
     cfg = PipelineConfig()
     serial = Serial.start(cfg, 25.0)
+    records = []
     for t in range(6):  # a person tracked for six frames, and an unsupported pose 3 m away all along
-        record = track_frame(serial, _estimate(t, [0.0, 3000.0], [True, False], cameras), cfg)
-        assert record.track_ids.tolist() == [1]  # the unsupported one starts nothing and is not recorded
+        records += track_frame(serial, _estimate(t, [0.0, 3000.0], [True, False], cameras), cfg)
     # The person's support fails for a frame: their track goes on.
-    record = track_frame(serial, _estimate(6, [20.0], [False], cameras), cfg)
-    assert record.track_ids.tolist() == [1]
+    records += track_frame(serial, _estimate(6, [20.0], [False], cameras), cfg)
+    records += flush_frames(serial)
+    assert [r.frame for r in records] == list(range(7))
+    # The unsupported pose starts nothing and is never recorded.
+    assert [r.track_ids.tolist() for r in records] == [[1]] * 7
+
+
+def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_frame_ghost_nowhere():
+    cameras = random_rig(np.random.default_rng(0), num_cameras=4)
+    cfg = PipelineConfig()  # confirm_frames 2: a track started after frame 0 is tentative for a frame
+    serial = Serial.start(cfg, 25.0)
+    # A in every frame; B walks in at frame 3 and stays; a ghost 3 m away in frame 5 only.
+    scene = {t: [0.0] + [3000.0] * (t >= 3) + [-3000.0] * (t == 5) for t in range(8)}
+    records = []
+    for t, xs in scene.items():
+        got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras), cfg)
+        assert [r.frame for r in got] == ([t - 1] if t else [])  # each frame's record comes a frame late
+        records += got
+    records += flush_frames(serial)
+    assert [r.frame for r in records] == list(range(8))
+    ids = [r.track_ids.tolist() for r in records]
+    assert ids == [[1]] * 3 + [[1, 2]] * 5  # B from frame 3 on, one id; the ghost's track (id 3) nowhere
+    walk_in = records[3]
+    np.testing.assert_allclose(walk_in.poses.joints[1], template_pose() + [3000.0, 0.0, 0.0])  # as estimated
+    assert walk_in.occlusion_weights.shape == (2, 4) and walk_in.linking["ids"] == [1, 2]
+    assert walk_in.linking["backfilled"] == [1] and walk_in.linking["tentative"] == [2]
+    assert records[4].linking["confirmed"] == [2] and records[4].linking["backfilled"] == []
+    assert records[5].linking["tentative"] == [3] and records[6].linking["retired"] == [3]

@@ -9,14 +9,17 @@ killed or cancelled run leaves the previous results as they were).
 
 Two parts: ``estimate_frame`` (heatmaps -> ``FrameEstimate``: poses, peaks, voxels, occlusion, appearance)
 depends on its frame alone and runs wherever ``executor.py`` puts it, in chunks of frames (``chunks.py``);
-``track_frame`` links the estimates in frame order, here, once over the run (``Serial`` is what it keeps).
+``track_frame`` links the estimates in frame order, here, once over the run (``Serial`` is what it keeps). It
+hands a frame's record on ``TrackerConfig.confirm_frames - 1`` frames after the frame itself: a track that
+starts tentative is recorded from its first frame once a later frame confirms it (``tracking.py``), so the
+frames it may still claim are held back, and ``flush_frames`` gives the last ones at the end of the run.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +40,7 @@ from .occlusion import Occlusion, occlusion
 from .peaks import PeakConfig
 from .poses import Poses3D
 from .skeleton import ROOT
-from .tracking import Tracker, TrackerConfig
+from .tracking import Links, Tracker, TrackerConfig, backfill_ids
 from .tracks import NO_TRACK
 
 Progress = Callable[[str, int, int], None]
@@ -220,9 +223,12 @@ def run_session(
                 for est in batch:
                     if should_stop is not None and should_stop():
                         raise Cancelled(f"run of {session.name} cancelled at frame {est.frame}")
-                    writer.write(track_frame(serial, est, cfg))
+                    for record in track_frame(serial, est, cfg):
+                        writer.write(record)
                     if progress is not None:
                         progress("frames", est.frame + 1, total)
+        for record in flush_frames(serial):
+            writer.write(record)
         return writer.finish()
 
 
@@ -273,36 +279,92 @@ def estimate_frame(estimator: PoseEstimator, rig: Rig, item: FrameInput, cfg: Pi
 
 
 @dataclass
+class _Pending:
+    """A frame tracked but not yet recorded: a track now tentative may claim its poses when confirmed. ``links``
+    covers all the frame's poses (P); ``joints`` (P, J, 3) world mm, ``held`` / ``snapped`` (P, J): the
+    continuity stage's reading of the tracked ones; ``backfilled`` (P,): the poses a later frame gave an id."""
+
+    est: FrameEstimate
+    links: Links
+    joints: np.ndarray
+    held: np.ndarray
+    snapped: np.ndarray
+    backfilled: np.ndarray
+
+
+@dataclass
 class Serial:
-    """What the serial part keeps from frame to frame: the tracker and the continuity stage's memory."""
+    """What the serial part keeps from frame to frame: the tracker, the continuity stage's memory, and the frames
+    tracked but not yet recorded, by frame number (``track_frame``)."""
 
     tracker: Tracker
     continuity: Continuity
+    pending: dict[int, _Pending] = field(default_factory=dict)
 
     @classmethod
     def start(cls, cfg: PipelineConfig, frame_rate: float) -> Serial:
         return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate))
 
 
-def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> FrameRecord:
+def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> list[FrameRecord]:
     """The serial part: link one frame's poses to the tracks (frames in order), keep the tracks' weakly seen
-    joints continuous, and make the frame's record."""
-    poses, occ = est.poses, est.occlusion
+    joints continuous, and return the records of the frames now complete, in frame order.
+
+    A track started after the first frame gets no id until ``confirm_frames`` frames running confirm it
+    (``tracking.py``: a ghost or a duplicate lives a frame or two); when one does, its poses in the frames before
+    are recorded too, under its id, and pass the continuity stage as a track's first frames. So a frame is
+    complete, and its record returned, only once no tentative track can claim its poses: ``confirm_frames - 1``
+    frames later (``flush_frames`` returns the rest at the end)."""
+    poses = est.poses
     strong = (poses.scores >= cfg.min_score) & est.supported
-    links = serial.tracker.update(est.frame, poses, view_features=est.view_features, occlusion=occ, may_start=strong)
+    links = serial.tracker.update(
+        est.frame, poses, view_features=est.view_features, occlusion=est.occlusion, may_start=strong
+    )
+    pending = serial.pending
+    for frame, ids in backfill_ids({f: h.links.ids for f, h in pending.items()}, links).items():
+        item = pending[frame]
+        new, before = ids != item.links.ids, item.links.ids != NO_TRACK
+        joints = item.est.poses.joints
+        continued = serial.continuity.update(
+            frame, ids[new], joints[new], item.est.support[new], item.est.joint_points, others=joints[before]
+        )
+        item.joints[new], item.held[new], item.snapped[new] = continued.joints, continued.held, continued.snapped
+        item.backfilled |= new
+        item.links = replace(item.links, ids=ids)
+    pending[est.frame] = _continued(serial, est, links)
+    last_claimable = est.frame - (serial.tracker.config.confirm_frames - 1)
+    return [_record(pending.pop(f)) for f in sorted(pending) if f <= last_claimable]
+
+
+def flush_frames(serial: Serial) -> list[FrameRecord]:
+    """The records of the frames ``track_frame`` still holds, in frame order: the run is over, no track can be
+    confirmed any more."""
+    return [_record(serial.pending.pop(f)) for f in sorted(serial.pending)]
+
+
+def _continued(serial: Serial, est: FrameEstimate, links: Links) -> _Pending:
+    """This frame's tracked poses through the continuity stage (the tracker compares the next frame with them)."""
     tracked = links.ids != NO_TRACK
-    support = est.support
-    if not tracked.all():
-        poses = type(poses)(joints=poses.joints[tracked], scores=poses.scores[tracked])
-        occ = occ.select(tracked)
-        links = links.select(tracked)
-        support = support[tracked]
-    continued = serial.continuity.update(est.frame, links.ids, poses.joints, support, est.joint_points)
-    serial.tracker.revise(links.ids, continued.joints)  # the next frame is compared with this reading
-    poses = type(poses)(joints=continued.joints, scores=poses.scores)
+    continued = serial.continuity.update(
+        est.frame, links.ids[tracked], est.poses.joints[tracked], est.support[tracked], est.joint_points
+    )
+    serial.tracker.revise(links.ids[tracked], continued.joints)
+    P, J = est.poses.joints.shape[:2]
+    joints = est.poses.joints.astype(np.float64, copy=True)
+    held, snapped = np.zeros((P, J), bool), np.zeros((P, J), bool)
+    joints[tracked], held[tracked], snapped[tracked] = continued.joints, continued.held, continued.snapped
+    return _Pending(est, links, joints, held, snapped, backfilled=np.zeros(P, bool))
+
+
+def _record(item: _Pending) -> FrameRecord:
+    """A complete frame's record: its tracked poses only (weak poses no track took and tentative tracks that
+    died are left out of everything)."""
+    est = item.est
+    tracked = item.links.ids != NO_TRACK
+    occ, links = est.occlusion.select(tracked), item.links.select(tracked)
     return FrameRecord(
         frame=est.frame,
-        poses=poses,
+        poses=Poses3D(joints=item.joints[tracked], scores=est.poses.scores[tracked]),
         track_ids=links.ids,
         root_peaks=est.root_peaks,
         root_scores=est.root_scores,
@@ -314,8 +376,9 @@ def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> Fram
         occlusion_depth=occ.depth,
         linking={
             **links.to_json(),
-            "held": [np.flatnonzero(h).tolist() for h in continued.held],
-            "snapped": [np.flatnonzero(s).tolist() for s in continued.snapped],
+            "held": [np.flatnonzero(h).tolist() for h in item.held[tracked]],
+            "snapped": [np.flatnonzero(s).tolist() for s in item.snapped[tracked]],
+            "backfilled": np.flatnonzero(item.backfilled[tracked]).tolist(),
             "timings_ms": {k: round(v, 2) for k, v in est.timings_ms.items()},
         },
     )

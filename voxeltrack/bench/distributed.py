@@ -34,7 +34,15 @@ from ..estimate import root_space
 from ..executor import DaskExecutor, local_cluster
 from ..io.results import ResultsWriter, RunMeta
 from ..io.session import Session, load_session
-from ..pipeline import PipelineConfig, Serial, default_frontend, estimate_frame, load_estimator, track_frame
+from ..pipeline import (
+    PipelineConfig,
+    Serial,
+    default_frontend,
+    estimate_frame,
+    flush_frames,
+    load_estimator,
+    track_frame,
+)
 
 
 @dataclass(frozen=True)
@@ -75,12 +83,15 @@ def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
             rig = rig or estimator.rig(session.cameras, session.space, size)
             est = estimate_frame(estimator, rig, item, cfg)
             t2 = time.perf_counter()
-            record = track_frame(serial, est, cfg)
+            records = track_frame(serial, est, cfg)
             t3 = time.perf_counter()
-            writer.write(record)
+            for record in records:
+                writer.write(record)
             stages["3D estimate + occlusion"] += t2 - t1
             stages["tracking"] += t3 - t2
             stages["writing"] += time.perf_counter() - t3
+        for record in flush_frames(serial):
+            writer.write(record)
         writer.finish()
     return Row("in-process", session.num_frames, time.perf_counter() - start, stages)
 
@@ -101,8 +112,11 @@ def on_cluster(client, session: Session, out: Path, cfg: PipelineConfig, chunk_f
             compute += result.compute_s
             t = time.perf_counter()
             for est in result:
-                writer.write(track_frame(serial, est, cfg))
+                for record in track_frame(serial, est, cfg):
+                    writer.write(record)
             client_s += time.perf_counter() - t
+        for record in flush_frames(serial):
+            writer.write(record)
         writer.finish()
     wall = time.perf_counter() - start
     idle = (workers * wall - compute) / len(tasks)

@@ -30,7 +30,15 @@ from ..failures import FailureScores, failure_scores, match_poses, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
-from ..pipeline import PipelineConfig, Serial, detection_heatmaps, estimate_frame, load_estimator, track_frame
+from ..pipeline import (
+    PipelineConfig,
+    Serial,
+    detection_heatmaps,
+    estimate_frame,
+    flush_frames,
+    load_estimator,
+    track_frame,
+)
 from ..training.sequences import SequenceConfig, make_sequence, place_bodies
 from ..training.synthetic import Corruption, corrupt, frame_detections, sample_motions
 from ..training.synthetic.cameras import RigArrays
@@ -164,10 +172,13 @@ def evaluate(
         if rig is None:
             rig = estimator.rig(sequence.cameras, sequence.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
         start = time.perf_counter()
-        record = track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)
+        records = track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)
         elapsed += time.perf_counter() - start
-        predicted.append(record.poses.joints)
-        ids.append(record.track_ids)
+        predicted += [r.poses.joints for r in records]
+        ids += [r.track_ids for r in records]
+    records = flush_frames(serial)
+    predicted += [r.poses.joints for r in records]
+    ids += [r.track_ids for r in records]
     truth = list(sequence.truth)
     true_ids = [np.arange(1, len(g) + 1) for g in truth]
     return GroupResult(
