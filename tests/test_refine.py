@@ -202,7 +202,7 @@ def test_pose_with_its_legs_left_for_right_is_relabelled_by_the_views():
 
 
 def test_a_shin_swapped_in_one_view_is_put_back():
-    from voxeltrack.refine import _unswap
+    from voxeltrack.sides import unswap
 
     cameras = _ring()
     world = _people([(0.0, 0.0)])
@@ -210,8 +210,8 @@ def test_a_shin_swapped_in_one_view_is_put_back():
     projected = person[:, :2].copy()
     swapped = _swap_sides(person, ("knee", "ankle"))
     trusted = np.ones((1, NUM_JOINTS), bool)
-    assert np.allclose(_unswap(swapped[None], projected[None], trusted, 0.05)[0], person)
-    assert np.allclose(_unswap(person[None], projected[None], trusted, 0.05)[0], person)
+    assert np.allclose(unswap(swapped[None], projected[None], trusted, 0.05)[0], person)
+    assert np.allclose(unswap(person[None], projected[None], trusted, 0.05)[0], person)
 
 
 def test_refinement_of_a_mirrored_scene_is_the_mirror_image():

@@ -11,9 +11,11 @@ were made from are still at hand, so per frame:
 2. Every pose is projected into every view and detections are assigned to poses with mutual exclusion
    (Hungarian, gated in millimetres at the person's depth). Grouped 2D people go as wholes, by the median
    distance of their joints to the pose's projections, so a neighbour's wrist can never be taken from a 2D
-   person. Where most views' 2D people have a pose's arm or leg the other way round, the pose is relabelled
-   (ARN's cube sometimes puts the legs left for right); then each 2D person's swapped arms and legs (or
-   forearms and shins alone) are put back. Ungrouped candidates are triangulated per joint type into
+   person. Left and right are sides.py's: the views' 2D people are first made to agree with one another on
+   each arm and leg by geometry alone; where most of them have a pose's limb the other way round, the pose is
+   relabelled (ARN's cube sometimes puts the legs left for right or crosses them); a limb only one view saw
+   is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
+   pair that contradicts its nose relabelled. Ungrouped candidates are triangulated per joint type into
    3D joints and assembled into the poses down the kinematic tree (``_TREE``), each child a plausible bone
    length from its parent as placed; the lone candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
@@ -44,6 +46,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
+from .sides import consistent_sides, facing_order, side_votes, unswap
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
@@ -167,11 +170,16 @@ def refine(
         idx = np.flatnonzero(keep)
         obs, weight, vouched, real, owner, order = _assign(rig, current[idx], views, config, cache)
         # Where most views' 2D people say a pose has an arm or a leg left for right, the pose is relabelled
-        # (``_side_votes``), ARN's joints with it: the bone prior's fallback must be the same side's.
+        # (``sides.side_votes``), ARN's joints with it: the bone prior's fallback must be the same side's.
         current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
+        # A pose turned against itself (``sides.facing_order``) has one limb pair's labels the wrong way round.
+        facing = facing_order(solved)
+        solved = np.take_along_axis(solved, facing[..., None], axis=1)
+        solved_used = np.take_along_axis(solved_used, facing, axis=1)
+        initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False
@@ -286,7 +294,7 @@ def _assign(
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
     (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``), per
     view the pose each 2D person was given to (-1: none), and each pose's joint order (P, J) as the views'
-    2D people relabelled it (``_side_votes``): the observations are for the poses so relabelled."""
+    2D people relabelled it (``sides.side_votes``): the observations are for the poses so relabelled."""
     V, (P, Jn) = len(rig.cameras), joints.shape[:2]
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
     pixels = pixels.reshape(V, P, Jn, 2)
@@ -325,7 +333,8 @@ def _assign(
     triples = np.array([(v, p, d) for v, pairs in enumerate(matches) for p, d in pairs], int).reshape(-1, 3)
     tv, tp = triples[:, 0], triples[:, 1]  # (K,) each: view, pose
     persons = np.stack([views[v].people[d] for v, _, d in triples]) if len(triples) else np.zeros((0, Jn, 3))
-    order = _side_votes(persons, pixels[tv, tp], ok[tv, tp], tp, P, cfg.min_score)  # (P, J)
+    persons, settled = consistent_sides(rig, persons, tv, tp, cfg.min_score)
+    order = side_votes(persons, pixels[tv, tp], ok[tv, tp], tp, P, cfg.min_score)  # (P, J)
     relabel = order[None]  # (1, P, J): the pose's joint j takes what it had at order[p, j]
     pixels = np.take_along_axis(pixels, relabel[..., None], axis=2)
     depth = np.take_along_axis(depth, relabel, axis=2)
@@ -333,7 +342,7 @@ def _assign(
     mm_per_px = np.take_along_axis(mm_per_px, relabel, axis=2)
     hidden = np.take_along_axis(hidden, relabel, axis=2)
     joints = np.take_along_axis(joints, order[..., None], axis=1)
-    persons = _unswap(persons, pixels[tv, tp], ok[tv, tp], cfg.min_score)
+    persons = unswap(persons, pixels[tv, tp], ok[tv, tp], cfg.min_score, fixed=settled)
     for (v, p, d), person in zip(triples, persons, strict=True):
         owner[v][d] = p
         take = (person[:, 2] >= cfg.min_score) & ok[v, p]
@@ -424,7 +433,7 @@ def _join_pieces(
         if not eligible.any():
             continue
         p = int(np.argmin(np.where(eligible, cost[:, d], np.inf)))
-        person = _unswap(people[d][None], pixels[p][None], ok[p][None], cfg.min_score)[0]
+        person = unswap(people[d][None], pixels[p][None], ok[p][None], cfg.min_score)[0]
         near = np.linalg.norm(person[:, :2] - pixels[p], axis=-1) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
         take = (person[:, 2] >= cfg.min_score) & ok[p] & ~claimed[p] & near
         if not take.any():
@@ -534,79 +543,6 @@ def _fill_joint_points(
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
 # right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
-_SIDES = tuple(
-    (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
-    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
-)
-
-
-def _side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
-    """The chain's joints (both sides, (6,)) and the orders that swap it (3, 6): the whole limb, its distal two
-    (a forearm or a shin), its root alone (what is left of a whole limb swapped with its distal two put back)."""
-    left, right = _SIDES[chain]
-    both = np.concatenate([left, right])
-    whole = np.concatenate([right, left])
-    distal = np.concatenate([left[:1], right[1:], right[:1], left[1:]])
-    proximal = np.concatenate([right[:1], left[1:], left[:1], right[1:]])
-    return both, np.stack([whole, distal, proximal])
-
-
-def _limb_costs(
-    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """How far 2D people (K, J, 3) lie from poses' projections (K, J, 2), limb by limb (``_SIDES``): the summed
-    pixel distance (K, limbs, 4) of the limb's joints (both sides) as detected and in each order of
-    ``_side_swaps``, over the joints both seen and trusted (ok (K, J)); and how many those are (K, limbs)."""
-    K = len(persons)
-    costs = np.zeros((K, len(_SIDES), 4))
-    seen_count = np.zeros((K, len(_SIDES)), int)
-    for chain in range(len(_SIDES)):
-        both, swaps = _side_swaps(chain)
-        seen = (persons[:, both, 2] >= min_score) & ok[:, both]  # (K, 6)
-        orders = np.vstack([both, swaps])  # (4, 6)
-        d = np.linalg.norm(persons[:, orders, :2] - projected[:, None, both], axis=-1)  # (K, 4, 6)
-        costs[:, chain] = np.where(seen[:, None], d, 0.0).sum(-1)
-        seen_count[:, chain] = seen.sum(-1)
-    return costs, seen_count
-
-
-def _unswap(persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
-    """2D people (K, J, 3) with the left and right of each arm and leg (or of its forearm or shin, or its root
-    alone) swapped back where the best-fitting swap lies within half the distance of the chain as detected
-    from the poses' projections (K, J, 2) (ok (K, J): projections to trust, at least two joints)."""
-    out = persons.copy()
-    costs, seen = _limb_costs(out, projected, ok, min_score)
-    best = np.argmin(costs[..., 1:], axis=-1)  # (K, limbs)
-    fits = (seen >= 2) & (np.take_along_axis(costs[..., 1:], best[..., None], -1)[..., 0] < 0.5 * costs[..., 0])
-    for k, chain in zip(*np.nonzero(fits), strict=True):
-        both, swaps = _side_swaps(chain)
-        out[k, both] = persons[k, swaps[best[k, chain]]]
-    return out
-
-
-def _side_votes(
-    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, pose: np.ndarray, num_poses: int, min_score: float
-) -> np.ndarray:
-    """(P, J) joint order of each pose: the identity, or an arm's or a leg's left and right exchanged where
-    at least two of the 2D people (K, J, 3) matched to the pose (``pose`` (K,) which) and more than say otherwise
-    see that whole limb swapped against the pose's projections (K, J, 2), ok (K, J) as ``_unswap`` judges it.
-
-    ARN's cube sometimes puts a person's legs left for right (5 of 449 poses on the Panoptic-like dev set,
-    the hips with them), and a 2D person compared alone with such a pose would be 'put back' to agree with
-    it in every view: a consistent, well supported, wrong pose. One view's 2D person swaps sides now and then
-    (people seen from behind), most views' do not."""
-    costs, seen = _limb_costs(persons, projected, ok, min_score)
-    as_is, whole = costs[..., 0], costs[..., 1]
-    votes = np.zeros((num_poses, len(_SIDES), 2), int)  # (as detected, swapped)
-    np.add.at(votes[..., 0], pose, (seen >= 2) & (as_is < 0.5 * whole))
-    np.add.at(votes[..., 1], pose, (seen >= 2) & (whole < 0.5 * as_is))
-    order = np.tile(np.arange(NUM_JOINTS), (num_poses, 1))
-    for p, chain in zip(*np.nonzero((votes[..., 1] >= 2) & (votes[..., 1] > votes[..., 0])), strict=True):
-        both, swaps = _side_swaps(chain)
-        order[p, both] = swaps[0]
-    return order
-
-
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
     """Hungarian matching of rows to columns of ``cost`` (NaN/inf: forbidden), pairs over ``gate`` dropped."""
     allowed = np.isfinite(cost) & (cost <= gate)

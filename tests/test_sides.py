@@ -1,0 +1,94 @@
+"""Left and right across views (sides.py): views made to agree by geometry, poses turned against themselves."""
+
+import numpy as np
+
+from voxeltrack.camera import look_at, project_views
+from voxeltrack.io.detections import FrameDetections
+from voxeltrack.refine import refine
+from voxeltrack.sides import SIDES, consistent_sides, facing_order
+from voxeltrack.skeleton import NUM_JOINTS, J
+from voxeltrack.training.synthetic import sample_poses
+from voxeltrack.triangulation import ViewArrays
+
+
+def _ring(num: int = 5, radius: float = 5000.0):
+    return [
+        look_at(
+            f"c{i}",
+            np.array([radius * np.cos(a), radius * np.sin(a), 2500.0]),
+            np.array([0.0, 0.0, 1000.0]),
+            focal=1400.0,
+            image_size=(1920, 1080),
+        )
+        for i, a in enumerate(np.linspace(0, 2 * np.pi, num, endpoint=False))
+    ]
+
+
+def _person(seed: int = 0) -> np.ndarray:
+    """A walking person (J, 3) world mm, feet about z = 0, legs apart."""
+    return sample_poses(np.random.default_rng(seed), 1, activities={"walking": 1.0})[0]
+
+
+def _seen(cameras, pose):
+    """Exact 2D people (V, J, 3) of one pose in every view."""
+    pixels = project_views(cameras, pose)[0]
+    return np.concatenate([pixels, np.ones((len(cameras), NUM_JOINTS, 1))], axis=-1)
+
+
+def _swap(pose, names):
+    out = pose.copy()
+    for n in names:
+        out[..., [J["l_" + n], J["r_" + n]], :] = pose[..., [J["r_" + n], J["l_" + n]], :]
+    return out
+
+
+def test_views_that_swapped_a_limb_are_made_to_agree_with_the_others():
+    cameras = _ring()
+    persons = _seen(cameras, _person())
+    wrong = persons.copy()
+    wrong[1] = _swap(persons[1], ("hip", "knee", "ankle"))  # the whole leg
+    wrong[3] = _swap(persons[3], ("elbow", "wrist"))  # a forearm alone
+    view = np.arange(len(cameras))
+    out, settled = consistent_sides(ViewArrays.of(cameras), wrong, view, np.zeros(len(cameras), int), 0.1)
+    assert np.allclose(out, persons)
+    assert settled.all()
+    # Two views alone cannot say which of them is wrong: nothing is settled, nothing changes.
+    out, settled = consistent_sides(ViewArrays.of(cameras[:2]), wrong[:2], view[:2], np.zeros(2, int), 0.1)
+    assert np.allclose(out, wrong[:2]) and not settled.any()
+
+
+def test_the_labels_most_views_report_are_kept():
+    # Three views of five report the legs one way: the pose's labels are theirs, the other two are relabelled.
+    cameras = _ring()
+    persons = _seen(cameras, _person())
+    reported = persons.copy()
+    reported[[0, 2]] = _swap(persons[[0, 2]], ("hip", "knee", "ankle"))
+    out, _ = consistent_sides(ViewArrays.of(cameras), reported, np.arange(5), np.zeros(5, int), 0.1)
+    assert np.allclose(out, persons)
+
+
+def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it():
+    # ARN crossed the shins and two views' detectors swapped the whole leg: each 2D person alone, compared with
+    # the crossed pose, would be 'put back' to agree with it; the views compared with each other are not.
+    cameras = _ring()
+    world = _person()[None]
+    views = _seen(cameras, world[0])
+    views[[1, 4]] = _swap(views[[1, 4]], ("hip", "knee", "ankle"))
+    arn = _swap(world, ("knee", "ankle")) + 20.0
+    out = refine(cameras, arn, np.array([0.9]), [FrameDetections(people=v[None]) for v in views])
+    assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
+
+
+def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
+    pose = _person()
+    assert (facing_order(pose[None]) == np.arange(NUM_JOINTS)).all()
+    turned = _swap(pose, ("hip", "knee", "ankle"))
+    order = facing_order(turned[None])
+    assert np.allclose(turned[order[0]], pose)
+    # Arms the wrong way round are the arms'; a pose without a usable nose is left as it is.
+    arms = _swap(pose, ("shoulder", "elbow", "wrist"))
+    assert np.allclose(arms[facing_order(arms[None])[0]], pose)
+    blind = turned.copy()
+    blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0
+    assert (facing_order(blind[None]) == np.arange(NUM_JOINTS)).all()
+    assert len(SIDES) == 2

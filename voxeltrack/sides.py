@@ -1,0 +1,262 @@
+"""Left and right of each arm and leg: which of a 2D person's limbs a detector reported the other way round,
+and which of a 3D pose's.
+
+Detectors swap sides now and then (a person seen from behind, crossed legs, an arm across the body), and so
+does ARN's cube (the legs left for right, sometimes with the hips). Each limb chain (shoulder-elbow-wrist,
+hip-knee-ankle) can be read in four orders (``side_swaps``): as detected, the whole limb swapped, its distal
+two alone (a forearm or a shin), or its root alone. The refinement (``refine.py``) decides the order three
+ways, in this sequence:
+
+1. ``consistent_sides``: across the views of one pose, by geometry alone. Two views' 2D people agree on a
+   limb's labels when the rays of the same joint meet; the order of each view's limb is chosen so that the
+   views agree with one another, and the labels most views reported as detected are kept. No 3D estimate is
+   involved, so a pose ARN got mirrored cannot drag the detections with it.
+2. ``side_votes``: the pose's own labels, where the (now consistent) views' 2D people fit it better in
+   another order.
+3. ``unswap``: a view's limb against the pose's projections, for the limbs step 1 could not decide (seen in
+   one view only).
+
+Pixels are each camera's full image; rays and distances world mm (camera.py's conventions).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .skeleton import NUM_JOINTS, J
+from .triangulation import ViewArrays, normalised
+
+SIDES = tuple(
+    (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
+    for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
+)
+
+# Rays further apart than this at their closest (mm) count as this far: a joint a view reported at another
+# person's limb should cost a disagreement, not outweigh every other joint of the pair.
+_RAY_CAP_MM = 200.0
+
+
+def side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
+    """The chain's joints (both sides, (6,)) and the orders that swap it (3, 6): the whole limb, its distal two
+    (a forearm or a shin), its root alone (what is left of a whole limb swapped with its distal two put back).
+
+    With the identity as order 0 these are orders 1, 2 and 3, and composing two orders is the XOR of their
+    numbers (the whole limb is its root and its distal two swapped): ``consistent_sides`` relies on that."""
+    left, right = SIDES[chain]
+    both = np.concatenate([left, right])
+    whole = np.concatenate([right, left])
+    distal = np.concatenate([left[:1], right[1:], right[:1], left[1:]])
+    proximal = np.concatenate([right[:1], left[1:], left[:1], right[1:]])
+    return both, np.stack([whole, distal, proximal])
+
+
+def _orders(chain: int) -> tuple[np.ndarray, np.ndarray]:
+    """The chain's joints (6,) and all four orders (4, 6), the identity first."""
+    both, swaps = side_swaps(chain)
+    return both, np.vstack([both, swaps])
+
+
+def limb_costs(
+    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far 2D people (K, J, 3) lie from poses' projections (K, J, 2), limb by limb (``SIDES``): the summed
+    pixel distance (K, limbs, 4) of the limb's joints (both sides) in each of the four orders (as detected,
+    then ``side_swaps``'), over the joints both seen and trusted (ok (K, J)); and how many those are (K, limbs)."""
+    K = len(persons)
+    costs = np.zeros((K, len(SIDES), 4))
+    seen_count = np.zeros((K, len(SIDES)), int)
+    for chain in range(len(SIDES)):
+        both, orders = _orders(chain)
+        seen = (persons[:, both, 2] >= min_score) & ok[:, both]  # (K, 6)
+        d = np.linalg.norm(persons[:, orders, :2] - projected[:, None, both], axis=-1)  # (K, 4, 6)
+        costs[:, chain] = np.where(seen[:, None], d, 0.0).sum(-1)
+        seen_count[:, chain] = seen.sum(-1)
+    return costs, seen_count
+
+
+def reorder(persons: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """2D people (K, J, 3) with each limb chain read in its order ``codes`` (K, limbs) (0: as they are)."""
+    out = persons.copy()
+    for chain in range(len(SIDES)):
+        both, orders = _orders(chain)
+        for k in np.flatnonzero(codes[:, chain]):
+            out[k, both] = persons[k, orders[codes[k, chain]]]
+    return out
+
+
+def unswap(
+    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, min_score: float, fixed: np.ndarray | None = None
+) -> np.ndarray:
+    """2D people (K, J, 3) with the left and right of each arm and leg (or of its forearm or shin, or its root
+    alone) swapped back where the best-fitting swap lies within half the distance of the chain as detected
+    from the poses' projections (K, J, 2) (ok (K, J): projections to trust, at least two joints). ``fixed``
+    (K, limbs): limbs left as they are (their order was settled across views, ``consistent_sides``)."""
+    costs, seen = limb_costs(persons, projected, ok, min_score)
+    best = 1 + np.argmin(costs[..., 1:], axis=-1)  # (K, limbs)
+    fits = (seen >= 2) & (np.take_along_axis(costs, best[..., None], -1)[..., 0] < 0.5 * costs[..., 0])
+    if fixed is not None:
+        fits &= ~fixed
+    return reorder(persons, np.where(fits, best, 0))
+
+
+def side_votes(
+    persons: np.ndarray, projected: np.ndarray, ok: np.ndarray, pose: np.ndarray, num_poses: int, min_score: float
+) -> np.ndarray:
+    """(P, J) joint order of each pose: the identity, or an arm's or a leg's read in another of the four orders
+    where at least two of the 2D people (K, J, 3) matched to the pose (``pose`` (K,) which) fit the pose's
+    projections (K, J, 2) best in that order, within half the cost as detected, and more of them than fit it
+    best as it is (ok (K, J) as ``unswap`` judges it).
+
+    ARN's cube sometimes puts a person's legs left for right (5 of 449 poses on the Panoptic-like dev set,
+    the hips with them) or crosses them (the shins alone), and a 2D person compared alone with such a pose
+    would be 'put back' to agree with it in every view: a consistent, well supported, wrong pose."""
+    costs, seen = limb_costs(persons, projected, ok, min_score)
+    best = np.argmin(costs, axis=-1)  # (K, limbs)
+    second = np.partition(costs, 1, axis=-1)[..., 1]
+    clear = (seen >= 2) & (np.take_along_axis(costs, best[..., None], -1)[..., 0] < 0.5 * second)
+    votes = np.zeros((num_poses, len(SIDES), 4), int)
+    k, chain = np.nonzero(clear)
+    np.add.at(votes, (pose[k], chain, best[k, chain]), 1)
+    order = np.tile(np.arange(NUM_JOINTS), (num_poses, 1))
+    winner = 1 + np.argmax(votes[..., 1:], axis=-1)  # (P, limbs)
+    count = np.take_along_axis(votes, winner[..., None], -1)[..., 0]
+    for p, chain in zip(*np.nonzero((count >= 2) & (count > votes[..., 0])), strict=True):
+        both, orders = _orders(chain)
+        order[p, both] = orders[winner[p, chain]]
+    return order
+
+
+def consistent_sides(
+    rig: ViewArrays, persons: np.ndarray, view: np.ndarray, pose: np.ndarray, min_score: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each limb of the 2D people (K, J, 3) matched to poses (``view``, ``pose`` (K,) which) read so that the
+    views of a pose agree (module doc, step 1) -> (2D people reordered (K, J, 3), which limbs were settled
+    (K, limbs) bool).
+
+    Between two views a limb read in relative order r costs the mean over the joints both see of the
+    distance between their rays (capped at ``_RAY_CAP_MM``). Each view's order is chosen against the others'
+    by coordinate descent from the orders as detected; the labels then kept are those most of the pose's
+    views reported (a tie settles nothing). A view's order changes only where it halves that view's cost
+    against the others; limbs fewer than two other views speak about are left unsettled."""
+    K = len(persons)
+    settled = np.zeros((K, len(SIDES)), bool)
+    if K < 2:
+        return persons.copy(), settled
+    origin, rays = _rays(rig, persons, view)  # (K, 3), (K, J, 3)
+    seen = persons[:, :, 2] >= min_score  # (K, J)
+    codes = np.zeros((K, len(SIDES)), int)
+    for p in np.unique(pose):
+        ks = np.flatnonzero(pose == p)
+        if len(ks) < 2:
+            continue
+        for chain in range(len(SIDES)):
+            cost, informed = _pair_costs(origin[ks], rays[ks], seen[ks], chain)  # (n, n, 4), (n, n)
+            code, improved, decided = _descend(cost, informed)
+            codes[ks, chain] = code
+            settled[ks, chain] = decided & (improved | ((informed.sum(1) >= 2) & (code == 0)))
+    return reorder(persons, codes), settled
+
+
+def _rays(rig: ViewArrays, persons: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres (K, 3) and unit rays (K, J, 3), world, of the 2D people's joints."""
+    K, Jn = persons.shape[:2]
+    xy = np.zeros((K, Jn, 2))
+    for v in np.unique(view):
+        at = view == v
+        xy[at] = normalised(rig.cameras[v], persons[at, :, :2].reshape(-1, 2)).reshape(-1, Jn, 2)
+    R, t = rig.P[view, :, :3], rig.P[view, :, 3]  # (K, 3, 3), (K, 3)
+    origin = -np.einsum("kji,kj->ki", R, t)
+    rays = np.einsum("kji,kmj->kmi", R, np.concatenate([xy, np.ones((K, Jn, 1))], axis=-1))
+    return origin, rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+def _pair_costs(origin: np.ndarray, rays: np.ndarray, seen: np.ndarray, chain: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, n, 4) cost of each pair of views reading the chain in each relative order, and (n, n) whether the
+    pair shares at least two of its joints in every order (else its costs are 0: it says nothing)."""
+    n = len(origin)
+    both, orders = _orders(chain)
+    a, b = np.triu_indices(n, 1)
+    da = rays[a][:, None, both]  # (M, 1, 6, 3): view a's joints as read
+    db = rays[b][:, orders]  # (M, 4, 6, 3): view b's in each order
+    common = seen[a][:, None, both] & seen[b][:, orders]  # (M, 4, 6)
+    cross = np.cross(da, db)
+    norm = np.linalg.norm(cross, axis=-1)
+    w0 = (origin[a] - origin[b])[:, None, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.abs(np.einsum("mojd,mojd->moj", np.broadcast_to(w0, cross.shape), cross)) / norm
+    gap = np.where(common & (norm > 1e-9), np.minimum(gap, _RAY_CAP_MM), 0.0)
+    count = (common & (norm > 1e-9)).sum(-1)  # (M, 4)
+    enough = (count >= 2).all(-1)  # (M,)
+    mean = np.where(enough[:, None], gap.sum(-1) / np.maximum(count, 1), 0.0)
+    cost = np.zeros((n, n, 4))
+    cost[a, b], cost[b, a] = mean, mean
+    informed = np.zeros((n, n), bool)
+    informed[a, b] = informed[b, a] = enough
+    return cost, informed
+
+
+def _descend(cost: np.ndarray, informed: np.ndarray, sweeps: int = 3) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Orders (n,) of n views minimising the summed pair costs ``cost`` (n, n, 4) (relative order = XOR),
+    relabelled so that most views keep their own (0); whether each view's order beat its own by half; and
+    whether the labels were decided at all (False: as many views reported them one way as another)."""
+    n = len(cost)
+    code = np.zeros(n, int)
+
+    def totals(k: int) -> np.ndarray:  # (4,) view k's cost in each order, the others' as they stand
+        ls = np.flatnonzero(np.arange(n) != k)
+        return np.array([cost[k, ls, c ^ code[ls]].sum() for c in range(4)])
+
+    for _ in range(sweeps):
+        changed = False
+        for k in range(n):
+            t = totals(k)
+            best = int(np.argmin(t))
+            if t[best] < t[code[k]]:
+                code[k], changed = best, True
+        if not changed:
+            break
+    counts = np.bincount(code, minlength=4)
+    top = np.sort(counts)[-2:]
+    if top[1] == top[0]:
+        return np.zeros(n, int), np.zeros(n, bool), False
+    code ^= int(np.argmax(counts))
+    improved = np.array(
+        [code[k] != 0 and informed[k].sum() >= 2 and totals(k)[code[k]] < 0.5 * totals(k)[0] for k in range(n)]
+    )
+    return np.where(improved, code, 0), improved, True
+
+
+# A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces.
+_MIN_FACING_MM = 30.0
+
+
+def facing_order(joints: np.ndarray) -> np.ndarray:
+    """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
+    included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
+    about the spine and exactly one of the two contradicts the way the nose faces.
+
+    Across the spine (neck minus the hips' midpoint) a person's right lies along forward x spine, forward the
+    nose's offset from the neck: true for the shoulders and for the hips of 99.8% of the synthetic bodies,
+    and shoulders and hips never twisted more than 45 degrees apart. Consistent views (``consistent_sides``)
+    still leave poses turned this way where most views' detector saw one limb pair the other way round."""
+    P = len(joints)
+    order = np.tile(np.arange(NUM_JOINTS), (P, 1))
+    if P == 0:
+        return order
+    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+    spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+
+    def across(v: np.ndarray) -> np.ndarray:
+        return v - np.einsum("pi,pi->p", v, spine)[:, None] * spine
+
+    forward = across(joints[:, J["nose"]] - joints[:, J["neck"]])
+    right = np.cross(forward, spine)
+    lr = [across(joints[:, right_[0]] - joints[:, left[0]]) for left, right_ in SIDES]  # shoulders, hips
+    twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
+    wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
+    flip = twisted & (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (wrong.sum(1) == 1)
+    for p in np.flatnonzero(flip):
+        chain = int(np.argmax(wrong[p]))
+        both, orders = _orders(chain)
+        order[p, both] = orders[1]
+    return order
