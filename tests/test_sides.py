@@ -81,14 +81,19 @@ def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it()
 
 def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     pose = _person()
-    assert (facing_order(pose[None]) == np.arange(NUM_JOINTS)).all()
+    seen = np.full((1, NUM_JOINTS), 3)
+    assert (facing_order(pose[None], seen) == np.arange(NUM_JOINTS)).all()
     turned = _swap(pose, ("hip", "knee", "ankle"))
-    order = facing_order(turned[None])
+    order = facing_order(turned[None], seen)
     assert np.allclose(turned[order[0]], pose)
-    # Arms the wrong way round are the arms'; a pose without a usable nose is left as it is.
+    # Arms the wrong way round are the arms'.
     arms = _swap(pose, ("shoulder", "elbow", "wrist"))
-    assert np.allclose(arms[facing_order(arms[None])[0]], pose)
+    assert np.allclose(arms[facing_order(arms[None], seen)[0]], pose)
+    # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
     blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0
-    assert (facing_order(blind[None]) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(blind[None], seen) == np.arange(NUM_JOINTS)).all()
+    weak = seen.copy()
+    weak[0, J["r_hip"]] = 1
+    assert (facing_order(turned[None], weak) == np.arange(NUM_JOINTS)).all()
     assert len(SIDES) == 2

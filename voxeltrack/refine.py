@@ -165,6 +165,7 @@ def refine(
     current = initial.copy()
     used = np.zeros(current.shape[:2], int)
     unsupported = np.zeros(P, bool)
+    people_given = any(len(det.people) for det in views)
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
@@ -175,11 +176,15 @@ def refine(
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
         solved = _bone_prior(solved, initial[idx])
-        # A pose turned against itself (``sides.facing_order``) has one limb pair's labels the wrong way round.
-        facing = facing_order(solved)
-        solved = np.take_along_axis(solved, facing[..., None], axis=1)
-        solved_used = np.take_along_axis(solved_used, facing, axis=1)
-        initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
+        if people_given:
+            # A pose turned against itself (``sides.facing_order``) has one limb pair's labels the wrong way
+            # round. Only where views gave whole 2D people: from ungrouped candidates a twisted pose more often
+            # holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses of 4 on the
+            # room set were made worse).
+            facing = facing_order(solved, solved_used)
+            solved = np.take_along_axis(solved, facing[..., None], axis=1)
+            solved_used = np.take_along_axis(solved_used, facing, axis=1)
+            initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False

@@ -129,32 +129,41 @@ def side_votes(
 def consistent_sides(
     rig: ViewArrays, persons: np.ndarray, view: np.ndarray, pose: np.ndarray, min_score: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each limb of the 2D people (K, J, 3) matched to poses (``view``, ``pose`` (K,) which) read so that the
-    views of a pose agree (module doc, step 1) -> (2D people reordered (K, J, 3), which limbs were settled
-    (K, limbs) bool).
+    """Each limb of the 2D people (K, J, 3) matched to poses (``view``, ``pose`` (K,) which; one 2D person per
+    view and pose) read so that the views of a pose agree (module doc, step 1) -> (2D people reordered
+    (K, J, 3), which limbs were settled (K, limbs) bool).
 
     Between two views a limb read in relative order r costs the mean over the joints both see of the
     distance between their rays (capped at ``_RAY_CAP_MM``). Each view's order is chosen against the others'
     by coordinate descent from the orders as detected; the labels then kept are those most of the pose's
     views reported (a tie settles nothing). A view's order changes only where it halves that view's cost
     against the others; limbs fewer than two other views speak about are left unsettled."""
-    K = len(persons)
+    K, V = len(persons), len(rig.cameras)
     settled = np.zeros((K, len(SIDES)), bool)
     if K < 2:
         return persons.copy(), settled
+    poses, slot_pose = np.unique(pose, return_inverse=True)
+    slot = np.full((len(poses), V), -1)  # (P', V): each pose's 2D person in each view
+    slot[slot_pose, view] = np.arange(K)
+    a, b = np.triu_indices(V, 1)
+    pa, pb = slot[:, a], slot[:, b]  # (P', M)
+    both = (pa >= 0) & (pb >= 0)
     origin, rays = _rays(rig, persons, view)  # (K, 3), (K, J, 3)
     seen = persons[:, :, 2] >= min_score  # (K, J)
-    codes = np.zeros((K, len(SIDES)), int)
-    for p in np.unique(pose):
-        ks = np.flatnonzero(pose == p)
-        if len(ks) < 2:
-            continue
-        for chain in range(len(SIDES)):
-            cost, informed = _pair_costs(origin[ks], rays[ks], seen[ks], chain)  # (n, n, 4), (n, n)
-            code, improved, decided = _descend(cost, informed)
-            codes[ks, chain] = code
-            settled[ks, chain] = decided & (improved | ((informed.sum(1) >= 2) & (code == 0)))
-    return reorder(persons, codes), settled
+    cost = np.zeros((len(poses), len(SIDES), V, V, 4))
+    informed = np.zeros((len(poses), len(SIDES), V, V), bool)
+    q, m = np.nonzero(both)
+    for chain in range(len(SIDES)):
+        mean, enough = _pair_costs(origin, rays, seen, pa[q, m], pb[q, m], chain)
+        cost[q, chain, a[m], b[m]] = cost[q, chain, b[m], a[m]] = mean
+        informed[q, chain, a[m], b[m]] = informed[q, chain, b[m], a[m]] = enough
+    G = len(poses) * len(SIDES)
+    present = np.repeat(slot >= 0, len(SIDES), axis=0)  # (G, V), G = pose-major, chain-minor
+    code, improved, decided = _descend(cost.reshape(G, V, V, 4), informed.reshape(G, V, V), present)
+    code, improved = code.reshape(len(poses), len(SIDES), V), improved.reshape(len(poses), len(SIDES), V)
+    agree = decided.reshape(len(poses), len(SIDES), 1) & (improved | ((informed.sum(-1) >= 2) & (code == 0)))
+    k = slot_pose, slice(None), view  # each 2D person's (pose, chain, view) entries
+    return reorder(persons, code[k]), agree[k]
 
 
 def _rays(rig: ViewArrays, persons: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,70 +179,73 @@ def _rays(rig: ViewArrays, persons: np.ndarray, view: np.ndarray) -> tuple[np.nd
     return origin, rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
-def _pair_costs(origin: np.ndarray, rays: np.ndarray, seen: np.ndarray, chain: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n, n, 4) cost of each pair of views reading the chain in each relative order, and (n, n) whether the
-    pair shares at least two of its joints in every order (else its costs are 0: it says nothing)."""
-    n = len(origin)
+def _pair_costs(
+    origin: np.ndarray, rays: np.ndarray, seen: np.ndarray, a: np.ndarray, b: np.ndarray, chain: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 4) cost of 2D people a and b (M,) each reading the chain in each relative order, and (M,) whether
+    the pair shares at least two of its joints in every order (else its costs are 0: it says nothing)."""
     both, orders = _orders(chain)
-    a, b = np.triu_indices(n, 1)
-    da = rays[a][:, None, both]  # (M, 1, 6, 3): view a's joints as read
-    db = rays[b][:, orders]  # (M, 4, 6, 3): view b's in each order
-    common = seen[a][:, None, both] & seen[b][:, orders]  # (M, 4, 6)
+    da = rays[a][:, None, both]  # (M, 1, 6, 3): a's joints as read
+    db = rays[b][:, orders]  # (M, 4, 6, 3): b's in each order
     cross = np.cross(da, db)
     norm = np.linalg.norm(cross, axis=-1)
+    common = seen[a][:, None, both] & seen[b][:, orders] & (norm > 1e-9)  # (M, 4, 6)
     w0 = (origin[a] - origin[b])[:, None, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        gap = np.abs(np.einsum("mojd,mojd->moj", np.broadcast_to(w0, cross.shape), cross)) / norm
-    gap = np.where(common & (norm > 1e-9), np.minimum(gap, _RAY_CAP_MM), 0.0)
-    count = (common & (norm > 1e-9)).sum(-1)  # (M, 4)
-    enough = (count >= 2).all(-1)  # (M,)
-    mean = np.where(enough[:, None], gap.sum(-1) / np.maximum(count, 1), 0.0)
-    cost = np.zeros((n, n, 4))
-    cost[a, b], cost[b, a] = mean, mean
-    informed = np.zeros((n, n), bool)
-    informed[a, b] = informed[b, a] = enough
-    return cost, informed
+        gap = np.abs((w0 * cross).sum(-1)) / norm  # distance between the two lines
+    gap = np.where(common, np.minimum(gap, _RAY_CAP_MM), 0.0)
+    count = common.sum(-1)  # (M, 4)
+    enough = (count >= 2).all(-1)
+    return np.where(enough[:, None], gap.sum(-1) / np.maximum(count, 1), 0.0), enough
 
 
-def _descend(cost: np.ndarray, informed: np.ndarray, sweeps: int = 3) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Orders (n,) of n views minimising the summed pair costs ``cost`` (n, n, 4) (relative order = XOR),
-    relabelled so that most views keep their own (0); whether each view's order beat its own by half; and
-    whether the labels were decided at all (False: as many views reported them one way as another)."""
-    n = len(cost)
-    code = np.zeros(n, int)
+def _descend(
+    cost: np.ndarray, informed: np.ndarray, present: np.ndarray, sweeps: int = 3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For G groups of V views (a pose's limb; ``present`` (G, V) the views that saw it), orders (G, V)
+    minimising the summed pair costs ``cost`` (G, V, V, 4) (the relative order of two views is the XOR of
+    theirs; absent pairs cost 0), relabelled so that most present views keep their own (0); (G, V) whether
+    each view's order beat its own by half; (G,) whether the labels were decided at all (False: as many
+    views reported them one way as another)."""
+    G, V = cost.shape[:2]
+    rows = np.arange(G)
+    code = np.zeros((G, V), int)
 
-    def totals(k: int) -> np.ndarray:  # (4,) view k's cost in each order, the others' as they stand
-        ls = np.flatnonzero(np.arange(n) != k)
-        return np.array([cost[k, ls, c ^ code[ls]].sum() for c in range(4)])
+    def totals(k: int | slice) -> np.ndarray:  # (G, [V,] 4): view k's cost in each order, the others' as they are
+        rel = code[:, :, None] ^ np.arange(4)  # (G, V, 4): the relative order to each other view
+        c = cost[:, k]
+        return np.take_along_axis(c, rel if c.ndim == 3 else rel[:, None], axis=-1).sum(-2)
 
     for _ in range(sweeps):
         changed = False
-        for k in range(n):
+        for k in range(V):
             t = totals(k)
-            best = int(np.argmin(t))
-            if t[best] < t[code[k]]:
-                code[k], changed = best, True
+            best = np.argmin(t, axis=1)
+            better = t[rows, best] < t[rows, code[:, k]]
+            code[better, k] = best[better]
+            changed |= bool(better.any())
         if not changed:
             break
-    counts = np.bincount(code, minlength=4)
-    top = np.sort(counts)[-2:]
-    if top[1] == top[0]:
-        return np.zeros(n, int), np.zeros(n, bool), False
-    code ^= int(np.argmax(counts))
-    improved = np.array(
-        [code[k] != 0 and informed[k].sum() >= 2 and totals(k)[code[k]] < 0.5 * totals(k)[0] for k in range(n)]
-    )
-    return np.where(improved, code, 0), improved, True
+    counts = np.stack([((code == c) & present).sum(1) for c in range(4)], axis=1)  # (G, 4)
+    top = np.sort(counts, axis=1)
+    decided = top[:, -1] > top[:, -2]
+    code ^= np.argmax(counts, axis=1)[:, None]
+    t = totals(slice(None))  # (G, V, 4)
+    mine = np.take_along_axis(t, code[..., None], axis=-1)[..., 0]
+    improved = (code != 0) & (informed.sum(-1) >= 2) & (mine < 0.5 * t[..., 0]) & decided[:, None] & present
+    return np.where(improved, code, 0), improved, decided
 
 
 # A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces.
 _MIN_FACING_MM = 30.0
 
 
-def facing_order(joints: np.ndarray) -> np.ndarray:
+def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
-    about the spine and exactly one of the two contradicts the way the nose faces.
+    about the spine and exactly one of the two contradicts the way the nose faces. Only where the nose, the
+    shoulders and the hips each rest on at least two views (``views`` (P, J), as the solve used them): a
+    joint ARN guessed can turn a pose as far, and relabelling would not mend it.
 
     Across the spine (neck minus the hips' midpoint) a person's right lies along forward x spine, forward the
     nose's offset from the neck: true for the shoulders and for the hips of 99.8% of the synthetic bodies,
@@ -254,7 +266,9 @@ def facing_order(joints: np.ndarray) -> np.ndarray:
     lr = [across(joints[:, right_[0]] - joints[:, left[0]]) for left, right_ in SIDES]  # shoulders, hips
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
+    placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
     flip = twisted & (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (wrong.sum(1) == 1)
+    flip &= (placed >= 2).all(1)
     for p in np.flatnonzero(flip):
         chain = int(np.argmax(wrong[p]))
         both, orders = _orders(chain)
