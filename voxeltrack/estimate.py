@@ -349,7 +349,9 @@ class PoseEstimator:
         index, scores = find_peaks(root_heat, replace(cfg.peaks, kernel=kernel), sites=sites)
         centers = rig.root_space.index_to_world(index.to(torch.float64)).float()  # (P, 3)
         mark("peaks")
-        joints = self.joints_at(rig, heatmaps, centers).numpy().astype(np.float64)
+        # The cubes' max-pooled heatmaps once per frame: ARN runs again at the refinement's seeds.
+        cube_maps = pool_views(heatmaps, rig.cube_pool)
+        joints = self.joints_at(rig, heatmaps, centers, cube_maps).numpy().astype(np.float64)
         mark("arn")
         support = np.zeros(joints.shape[:2], np.int64)
         joint_points: dict[int, np.ndarray] = {}
@@ -363,7 +365,8 @@ class PoseEstimator:
                 # People JEN gave no root (two people under one peak): ARN at roots seeded from the detections,
                 # then one refinement of everyone, so the new poses and the old share the detections fairly.
                 seeds = torch.from_numpy(refined.seeds).float()
-                joints = np.concatenate([joints, self.joints_at(rig, heatmaps, seeds).numpy().astype(np.float64)])
+                at_seeds = self.joints_at(rig, heatmaps, seeds, cube_maps).numpy().astype(np.float64)
+                joints = np.concatenate([joints, at_seeds])
                 centers = torch.cat([centers, seeds])
                 scores = torch.cat([scores, torch.from_numpy(refined.seed_scores).to(scores.dtype)])
                 again = refine(
@@ -417,13 +420,17 @@ class PoseEstimator:
             joints = torch.where(has_signal, joints + step, joints)
         return joints
 
-    def joints_at(self, rig: Rig, heatmaps: torch.Tensor, centers: torch.Tensor) -> torch.Tensor:
-        """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm."""
+    def joints_at(
+        self, rig: Rig, heatmaps: torch.Tensor, centers: torch.Tensor, cube_maps: Sequence[torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """ARN for people rooted at ``centers`` (P, 3) world mm -> joints (P, J, 3) world mm. ``cube_maps``:
+        ``pool_views(heatmaps, rig.cube_pool)``, when the caller has them."""
         if centers.shape[0] == 0:
             return torch.zeros(0, NUM_JOINTS, 3)
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
-        cubes = sample_cubes(rig.cameras, pool_views(heatmaps, rig.cube_pool), centers, rig.space, cfg)
+        pooled = pool_views(heatmaps, rig.cube_pool) if cube_maps is None else cube_maps
+        cubes = sample_cubes(rig.cameras, pooled, centers, rig.space, cfg)
         # One cube alone runs about three times slower than two on CPU (24 against 7 ms a call on 2 cores: the
         # convolutions take another path for a batch of one), so a lone cube goes with a copy of itself.
         lone = cubes.shape[0] == 1
