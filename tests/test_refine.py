@@ -243,3 +243,57 @@ def test_refinement_of_a_mirrored_scene_is_the_mirror_image():
     assert out.keep.all() and mirrored.keep.all()
     assert np.abs((mirrored.joints @ A)[:, flip] - out.joints).max() < 1e-3
     assert np.linalg.norm(out.joints - world, axis=-1).max() < 60.0
+
+
+def test_three_weak_views_of_a_joint_outvote_two_confident_ones_elsewhere():
+    # Grouped detectors on close groups: two views report a neighbour's wrist with confidence (it is in front),
+    # three report the person's own, occluded, weakly. The most inlier views win, not the most weight.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j = J["l_wrist"]
+    elsewhere = world[0, j] + np.array([0.0, 0.0, 250.0])  # where the neighbour's wrist is
+    views = _detections(cameras, world)
+    for v, det in enumerate(views):
+        people = det.people.copy()
+        if v >= 3:
+            people[0, j] = [*project_views([cameras[v]], elsewhere[None])[0][0, 0], 1.0]
+        else:
+            people[0, j, 2] = 0.3
+        views[v] = FrameDetections(people=people)
+    arn = world + 150.0
+    err = {
+        rule: np.linalg.norm(
+            refine(cameras, arn, np.array([0.9]), views, RefineConfig(views_first=rule)).joints[0, j] - world[0, j]
+        )
+        for rule in (True, False)
+    }
+    assert err[True] < 5.0 and err[False] > 100.0, err
+
+
+def test_a_joint_repeating_a_nearer_persons_is_not_taken():
+    # A grouping detector hands a hidden wrist the one in front: in the three views where person 0 stands
+    # before person 1, person 1's 2D person has person 0's left wrist. Those three agree with each other, the
+    # two views that see person 1's own wrist only with each other.
+    cameras = _ring()
+    world = _people([(400.0, 0.0), (-400.0, 0.0)])  # person 0 nearer cameras 0, 1 and 4
+    j = J["l_wrist"]
+    views = _detections(cameras, world)
+    for v in (0, 1, 4):
+        people = views[v].people.copy()
+        mine = np.argmin(
+            np.linalg.norm(
+                people[:, J["neck"], :2] - project_views([cameras[v]], world[1, J["neck"]][None])[0][0, 0], axis=-1
+            )
+        )
+        front = 1 - mine
+        people[mine, j] = people[front, j] + [1.0, -1.0, 0.0]
+        views[v] = FrameDetections(people=people)
+    arn = world + 150.0
+    err = {
+        rule: np.linalg.norm(
+            refine(cameras, arn, np.array([0.9, 0.8]), views, RefineConfig(drop_repeated=rule)).joints[1, j]
+            - world[1, j]
+        )
+        for rule in (True, False)
+    }
+    assert err[True] < 5.0 and err[False] > 100.0, err

@@ -17,12 +17,14 @@ were made from are still at hand, so per frame:
    3D joints and assembled into the poses down the kinematic tree (``_TREE``), each child a plausible bone
    length from its parent as placed; the lone candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
-   the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint).
+   the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint). One
+   that the 2D person of a pose nearer the camera repeats in the same view is dropped (``drop_repeated``).
 4. Each joint is re-solved by a consensus triangulation: the joint as it stands and the two-view triangulation
    of every pair of observing views are hypotheses; the one whose inliers (within ``inlier_mm`` at the point or
-   ``inlier_px`` in the image) weigh most wins, and the weighted DLT of its inliers replaces the joint if it
-   moved less than ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A
-   joint one vouched view sees moves onto that view's ray; a joint no view sees stays as ARN put it.
+   ``inlier_px`` in the image) weigh most wins (where 2D people observe the joint: the most inliers, their weight
+   breaking ties; ``views_first``), and the weighted DLT of its inliers replaces the joint if it moved less than
+   ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A joint one vouched
+   view sees moves onto that view's ray; a joint no view sees stays as ARN put it.
 5. A refined joint that makes one of its bones implausibly long or short is put back if that mends the bone.
 6. Poses without the support of a real person (``min_support_views``, ``min_tree_joints``) are dropped as
    ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
@@ -83,8 +85,17 @@ class RefineConfig:
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
     person_max_shift_mm: float = 1500.0
     lone_ray: bool = True  # a joint one vouched view sees moves onto that view's ray
+    # Where 2D people observe a joint, the hypothesis with the most inlier views wins, their weight only breaks
+    # ties. By weight alone, two views' confident detections of a neighbour's or the mirrored joint outvoted
+    # three weak (occluded) ones of the person's own (``voxeltrack bench groups``, grouped seed 0, continuity
+    # off: joints solved from two views and over 100 mm 325 -> 256, all over 100 mm 8.1% -> 7.3%).
+    views_first: bool = True
     hidden_weight: float = 0.25  # weight of an observation behind a nearer pose's box
     occluder_margin_mm: float = 150.0  # ... a pose at least this much nearer the camera
+    # A 2D person's joint that a nearer pose's 2D person has too (within ``inlier_px``) is the occluder's: a
+    # grouping detector hands a hidden joint the one in front (grouped seed 0 of ``voxeltrack bench groups``,
+    # continuity off: joints over 100 mm 7.3% -> 6.9%).
+    drop_repeated: bool = True
     min_score: float = 0.05  # detections scored below this are ignored
     # A pose is a ghost unless this many views' 2D people give it at least ``min_support_joints`` joints, or
     # the tree places ``min_tree_joints`` of its joints from candidates (measured on close groups of the Shelf
@@ -165,12 +176,12 @@ def refine(
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, vouched, real, owner, order = _assign(rig, current[idx], views, config, cache)
+        obs, weight, vouched, people, real, owner, order = _assign(rig, current[idx], views, config, cache)
         # Where most views' 2D people say a pose has an arm or a leg left for right, the pose is relabelled
         # (``_side_votes``), ARN's joints with it: the bone prior's fallback must be the same side's.
         current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
-        solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, config)
+        solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, people, config)
         solved = _bone_prior(solved, initial[idx])
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
@@ -281,9 +292,10 @@ def _assign(
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
     cache: JointPoints,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
-    their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J) and each pose's support
+    their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J), whether a 2D
+    person gave it (V, P, J), each pose's support
     (P,) whether the pose has the support of a real person (see ``RefineConfig.min_support_views``), per
     view the pose each 2D person was given to (-1: none), and each pose's joint order (P, J) as the views'
     2D people relabelled it (``_side_votes``): the observations are for the poses so relabelled."""
@@ -358,6 +370,11 @@ def _assign(
                 grouped[v],
                 cfg,
             )
+    if cfg.drop_repeated:
+        repeated = _repeated_by_nearer(obs, depth, ok, cfg)
+        # The 2D person is still the pose's: it counts for its support (``min_support_views``), not its joint.
+        obs[repeated] = np.nan
+        weight[repeated] = 0.0
     found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
@@ -383,7 +400,7 @@ def _assign(
     real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
-    return obs, weight, grouped | found[None], real, owner, order
+    return obs, weight, grouped | found[None], grouped, real, owner, order
 
 
 # A grouping detector splits a person in two where its part affinities break (OpenPose on a partly occluded
@@ -616,6 +633,18 @@ def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if allowed[r, c]]
 
 
+def _repeated_by_nearer(obs: np.ndarray, depth: np.ndarray, ok: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """(V, P, J) observations (V, P, J, 2) px that another pose's observation of the same joint in the same view
+    repeats (within ``inlier_px``) where that pose is nearer the camera by ``occluder_margin_mm`` (mean depth
+    (V, P, J) of the joints ``ok`` sees): a grouping detector hands a hidden joint the occluder's."""
+    count = ok.sum(-1)
+    body = np.where(count > 0, np.where(ok, depth, 0.0).sum(-1) / np.maximum(count, 1), np.inf)  # (V, P)
+    with np.errstate(invalid="ignore"):
+        same = np.linalg.norm(obs[:, :, None] - obs[:, None], axis=-1) < cfg.inlier_px  # (V, P, Q, J), NaN: False
+    nearer = body[:, None, :] + cfg.occluder_margin_mm < body[:, :, None]  # (V, P, Q): Q nearer than P
+    return np.any(same & nearer[..., None], axis=2)
+
+
 def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin_mm: float) -> np.ndarray:
     """(V, P, J) whether each pose joint projects inside the joint box of another pose nearer the camera."""
     u, v = pixels[..., 0], pixels[..., 1]
@@ -633,10 +662,16 @@ def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin
 
 
 def _solve(
-    rig: ViewArrays, initial: np.ndarray, obs: np.ndarray, weight: np.ndarray, vouched: np.ndarray, cfg: RefineConfig
+    rig: ViewArrays,
+    initial: np.ndarray,
+    obs: np.ndarray,
+    weight: np.ndarray,
+    vouched: np.ndarray,
+    people: np.ndarray,
+    cfg: RefineConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Consensus triangulation of every joint (module doc, step 4) from ``initial`` (P, J, 3) -> joints
-    (P, J, 3), views used (P, J)."""
+    (P, J, 3), views used (P, J). ``people`` (V, P, J): the observations 2D people gave (``views_first``)."""
     V, P, Jn = weight.shape
     N = P * Jn
     has = (weight > 0).reshape(V, N)
@@ -665,9 +700,13 @@ def _solve(
     limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
     shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
     score = np.where(np.isnan(H[..., 0]) | (shift > limit), -1.0, score)
-    # Ties go to the hypothesis with more inlier views, then to ARN's own joint (index 0).
     n_in = inlier.sum(0)
-    best = np.argmax(score + 1e-3 * n_in, axis=0)  # (N,)
+    rank = score + 1e-3 * n_in  # ties by weight go to the hypothesis with more inlier views
+    if cfg.views_first:
+        # Lexicographic: inlier views, then their weight (every weight is at most the largest score).
+        by_views = np.where(score < 0, -1.0, n_in * (score.max(initial=0.0) + 1.0) + score)
+        rank = np.where(people.reshape(V, N).any(0), by_views, rank)
+    best = np.argmax(rank, axis=0)  # (N,); exact ties go to ARN's own joint (index 0)
     chosen = inlier[:, best, np.arange(N)]  # (V, N)
     enough = chosen.sum(0) >= 2
     X = dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
