@@ -89,6 +89,9 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     # Arms the wrong way round are the arms'.
     arms = _swap(pose, ("shoulder", "elbow", "wrist"))
     assert np.allclose(arms[facing_order(arms[None], seen)[0]], pose)
+    # A person mirrored whole (most views saw them from behind) is turned back whole.
+    mirrored = _swap(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+    assert np.allclose(mirrored[facing_order(mirrored[None], seen)[0]], pose)
     # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
     blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0

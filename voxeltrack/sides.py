@@ -243,14 +243,16 @@ _MIN_FACING_MM = 30.0
 def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
-    about the spine and exactly one of the two contradicts the way the nose faces. Only where the nose, the
+    about the spine and exactly one of the two contradicts the way the nose faces, or both exchanged where
+    both contradict it and the two are not twisted apart. Only where the nose, the
     shoulders and the hips each rest on at least two views (``views`` (P, J), as the solve used them): a
     joint ARN guessed can turn a pose as far, and relabelling would not mend it.
 
     Across the spine (neck minus the hips' midpoint) a person's right lies along forward x spine, forward the
-    nose's offset from the neck: true for the shoulders and for the hips of 99.8% of the synthetic bodies,
-    and shoulders and hips never twisted more than 45 degrees apart. Consistent views (``consistent_sides``)
-    still leave poses turned this way where most views' detector saw one limb pair the other way round."""
+    nose's offset from the neck: of 4974 synthetic bodies with the nose 30 mm or more off the neck (horizontal
+    offsets), 2 had both pairs against it (the head turned back), none one pair alone, and shoulders and hips
+    were never twisted more than 45 degrees apart. Consistent views (``consistent_sides``) still leave poses
+    turned this way where most views' detector saw a limb pair, or the whole person, the other way round."""
     P = len(joints)
     order = np.tile(np.arange(NUM_JOINTS), (P, 1))
     if P == 0:
@@ -267,10 +269,11 @@ def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
-    flip = twisted & (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (wrong.sum(1) == 1)
-    flip &= (placed >= 2).all(1)
-    for p in np.flatnonzero(flip):
-        chain = int(np.argmax(wrong[p]))
+    facing = (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (placed >= 2).all(1)
+    # Twisted: the one pair against the nose. Not twisted but both against it: the whole person (most views
+    # saw them from behind, and a detector swaps left and right there; the nose comes from the views in front).
+    turned = np.where(twisted, wrong.sum(1) == 1, wrong.sum(1) == 2)
+    for p, chain in zip(*np.nonzero(wrong & (facing & turned)[:, None]), strict=True):
         both, orders = _orders(chain)
         order[p, both] = orders[1]
     return order
