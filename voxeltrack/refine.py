@@ -177,10 +177,11 @@ def refine(
     used = np.zeros(current.shape[:2], int)
     unsupported = np.zeros(P, bool)
     people_given = any(len(det.people) for det in views)
+    sides: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # consistent_sides by the 2D people matched
     for _ in range(config.iterations):
         # Ghosts leave after each pass, so the next assignment no longer lets them hold real people's joints.
         idx = np.flatnonzero(keep)
-        obs, weight, vouched, people, real, owner, order = _assign(rig, current[idx], views, config, cache)
+        obs, weight, vouched, people, real, owner, order = _assign(rig, current[idx], views, config, cache, sides)
         # Where most views' 2D people say a pose has an arm or a leg left for right, the pose is relabelled
         # (``sides.side_votes``), ARN's joints with it: the bone prior's fallback must be the same side's.
         current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
@@ -305,6 +306,7 @@ def _assign(
     views: Sequence[FrameDetections],
     cfg: RefineConfig,
     cache: JointPoints,
+    sides: dict[bytes, tuple[np.ndarray, np.ndarray]],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
     """Detections assigned to poses (P, J, 3) in every view: observations (V, P, J, 2) px (NaN: none),
     their weights (V, P, J), whether a grouped 2D person or the tree vouches for each (V, P, J), whether a 2D
@@ -350,7 +352,12 @@ def _assign(
     triples = np.array([(v, p, d) for v, pairs in enumerate(matches) for p, d in pairs], int).reshape(-1, 3)
     tv, tp = triples[:, 0], triples[:, 1]  # (K,) each: view, pose
     persons = np.stack([views[v].people[d] for v, _, d in triples]) if len(triples) else np.zeros((0, Jn, 3))
-    persons, settled = consistent_sides(rig, persons, tv, tp, cfg.min_score)
+    # The views' agreement depends only on which 2D people went to which pose: the next pass, which mostly
+    # matches the same, reuses it (``sides``, one refinement's memo).
+    key = triples.tobytes()
+    if key not in sides:
+        sides[key] = consistent_sides(rig, persons, tv, tp, cfg.min_score)
+    persons, settled = sides[key]
     order = side_votes(persons, pixels[tv, tp], ok[tv, tp], tp, P, cfg.min_score)  # (P, J)
     relabel = order[None]  # (1, P, J): the pose's joint j takes what it had at order[p, j]
     pixels = np.take_along_axis(pixels, relabel[..., None], axis=2)

@@ -208,29 +208,35 @@ def _descend(
     each view's order beat its own by half; (G,) whether the labels were decided at all (False: as many
     views reported them one way as another)."""
     G, V = cost.shape[:2]
-    rows = np.arange(G)
     code = np.zeros((G, V), int)
 
-    def totals(k: int | slice) -> np.ndarray:  # (G, [V,] 4): view k's cost in each order, the others' as they are
+    def totals(cost: np.ndarray, code: np.ndarray, k: int | slice) -> np.ndarray:
+        """(G, [V,] 4): view k's cost in each order, the others' as they stand."""
         rel = code[:, :, None] ^ np.arange(4)  # (G, V, 4): the relative order to each other view
         c = cost[:, k]
         return np.take_along_axis(c, rel if c.ndim == 3 else rel[:, None], axis=-1).sum(-2)
 
+    # Most limbs' views agree as detected (no view would gain by another order): they need no descent.
+    start = cost.sum(2)  # (G, V, 4): totals with every view as detected
+    active = np.flatnonzero((start.min(-1) < start[..., 0]).any(-1))
+    sub, sub_code = cost[active], code[active]
+    rows = np.arange(len(active))
     for _ in range(sweeps):
         changed = False
         for k in range(V):
-            t = totals(k)
+            t = totals(sub, sub_code, k)
             best = np.argmin(t, axis=1)
-            better = t[rows, best] < t[rows, code[:, k]]
-            code[better, k] = best[better]
+            better = t[rows, best] < t[rows, sub_code[:, k]]
+            sub_code[better, k] = best[better]
             changed |= bool(better.any())
         if not changed:
             break
+    code[active] = sub_code
     counts = np.stack([((code == c) & present).sum(1) for c in range(4)], axis=1)  # (G, 4)
     top = np.sort(counts, axis=1)
     decided = top[:, -1] > top[:, -2]
     code ^= np.argmax(counts, axis=1)[:, None]
-    t = totals(slice(None))  # (G, V, 4)
+    t = totals(cost, code, slice(None))  # (G, V, 4)
     mine = np.take_along_axis(t, code[..., None], axis=-1)[..., 0]
     improved = (code != 0) & (informed.sum(-1) >= 2) & (mine < 0.5 * t[..., 0]) & decided[:, None] & present
     return np.where(improved, code, 0), improved, decided
