@@ -2,26 +2,15 @@
 
 import numpy as np
 
-from voxeltrack.camera import look_at, project_views
+from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections
 from voxeltrack.refine import refine
-from voxeltrack.sides import SIDES, consistent_sides, facing_order
+from voxeltrack.sides import consistent_sides, facing_order
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
-
-def _ring(num: int = 5, radius: float = 5000.0):
-    return [
-        look_at(
-            f"c{i}",
-            np.array([radius * np.cos(a), radius * np.sin(a), 2500.0]),
-            np.array([0.0, 0.0, 1000.0]),
-            focal=1400.0,
-            image_size=(1920, 1080),
-        )
-        for i, a in enumerate(np.linspace(0, 2 * np.pi, num, endpoint=False))
-    ]
+from .test_refine import _ring, _swap_sides
 
 
 def _person(seed: int = 0) -> np.ndarray:
@@ -35,19 +24,12 @@ def _seen(cameras, pose):
     return np.concatenate([pixels, np.ones((len(cameras), NUM_JOINTS, 1))], axis=-1)
 
 
-def _swap(pose, names):
-    out = pose.copy()
-    for n in names:
-        out[..., [J["l_" + n], J["r_" + n]], :] = pose[..., [J["r_" + n], J["l_" + n]], :]
-    return out
-
-
 def test_views_that_swapped_a_limb_are_made_to_agree_with_the_others():
     cameras = _ring()
     persons = _seen(cameras, _person())
     wrong = persons.copy()
-    wrong[1] = _swap(persons[1], ("hip", "knee", "ankle"))  # the whole leg
-    wrong[3] = _swap(persons[3], ("elbow", "wrist"))  # a forearm alone
+    wrong[1] = _swap_sides(persons[1], ("hip", "knee", "ankle"))  # the whole leg
+    wrong[3] = _swap_sides(persons[3], ("elbow", "wrist"))  # a forearm alone
     view = np.arange(len(cameras))
     out, settled = consistent_sides(ViewArrays.of(cameras), wrong, view, np.zeros(len(cameras), int), 0.1)
     assert np.allclose(out, persons)
@@ -62,7 +44,7 @@ def test_the_labels_most_views_report_are_kept():
     cameras = _ring()
     persons = _seen(cameras, _person())
     reported = persons.copy()
-    reported[[0, 2]] = _swap(persons[[0, 2]], ("hip", "knee", "ankle"))
+    reported[[0, 2]] = _swap_sides(persons[[0, 2]], ("hip", "knee", "ankle"))
     out, _ = consistent_sides(ViewArrays.of(cameras), reported, np.arange(5), np.zeros(5, int), 0.1)
     assert np.allclose(out, persons)
 
@@ -73,8 +55,8 @@ def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it()
     cameras = _ring()
     world = _person()[None]
     views = _seen(cameras, world[0])
-    views[[1, 4]] = _swap(views[[1, 4]], ("hip", "knee", "ankle"))
-    arn = _swap(world, ("knee", "ankle")) + 20.0
+    views[[1, 4]] = _swap_sides(views[[1, 4]], ("hip", "knee", "ankle"))
+    arn = _swap_sides(world, ("knee", "ankle")) + 20.0
     out = refine(cameras, arn, np.array([0.9]), [FrameDetections(people=v[None]) for v in views])
     assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
 
@@ -83,14 +65,14 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     pose = _person()
     seen = np.full((1, NUM_JOINTS), 3)
     assert (facing_order(pose[None], seen) == np.arange(NUM_JOINTS)).all()
-    turned = _swap(pose, ("hip", "knee", "ankle"))
+    turned = _swap_sides(pose, ("hip", "knee", "ankle"))
     order = facing_order(turned[None], seen)
     assert np.allclose(turned[order[0]], pose)
     # Arms the wrong way round are the arms'.
-    arms = _swap(pose, ("shoulder", "elbow", "wrist"))
+    arms = _swap_sides(pose, ("shoulder", "elbow", "wrist"))
     assert np.allclose(arms[facing_order(arms[None], seen)[0]], pose)
     # A person mirrored whole (most views saw them from behind) is turned back whole.
-    mirrored = _swap(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+    mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
     assert np.allclose(mirrored[facing_order(mirrored[None], seen)[0]], pose)
     # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
@@ -99,4 +81,3 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     weak = seen.copy()
     weak[0, J["r_hip"]] = 1
     assert (facing_order(turned[None], weak) == np.arange(NUM_JOINTS)).all()
-    assert len(SIDES) == 2
