@@ -64,23 +64,20 @@ def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it()
 def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     pose = _person()
     seen = np.full((1, NUM_JOINTS), 3)
-    near = np.array([0.5])  # px a mm spans at the pose: a camera about 3 m away, focal 1400 px
-    assert (facing_order(pose[None], seen, near) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(pose[None], seen) == np.arange(NUM_JOINTS)).all()
     turned = _swap_sides(pose, ("hip", "knee", "ankle"))
-    order = facing_order(turned[None], seen, near)
+    order = facing_order(turned[None], seen)
     assert np.allclose(turned[order[0]], pose)
     # Arms the wrong way round are the arms'.
     arms = _swap_sides(pose, ("shoulder", "elbow", "wrist"))
-    assert np.allclose(arms[facing_order(arms[None], seen, near)[0]], pose)
+    assert np.allclose(arms[facing_order(arms[None], seen)[0]], pose)
     # A person mirrored whole (most views saw them from behind) is turned back whole.
     mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
-    assert np.allclose(mirrored[facing_order(mirrored[None], seen, near)[0]], pose)
+    assert np.allclose(mirrored[facing_order(mirrored[None], seen)[0]], pose)
     # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
     blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0
-    assert (facing_order(blind[None], seen, near) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(blind[None], seen) == np.arange(NUM_JOINTS)).all()
     weak = seen.copy()
     weak[0, J["r_hip"]] = 1
-    assert (facing_order(turned[None], weak, near) == np.arange(NUM_JOINTS)).all()
-    # ... or one seen from so far that its nose's offset spans a few pixels (a court's cameras).
-    assert (facing_order(turned[None], seen, np.array([0.05])) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(turned[None], weak) == np.arange(NUM_JOINTS)).all()

@@ -193,7 +193,7 @@ def refine(
             # round. Only where views gave whole 2D people: from ungrouped candidates a twisted pose more often
             # holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses of 4 on the
             # room set were made worse).
-            facing = facing_order(solved, solved_used, _px_per_mm(rig, solved[:, J["neck"]]))
+            facing = facing_order(solved, solved_used)
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
             initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
@@ -572,14 +572,6 @@ def _fill_joint_points(
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
 # right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
-def _px_per_mm(rig: ViewArrays, points: np.ndarray) -> np.ndarray:
-    """(N,) pixels a millimetre spans at points (N, 3) world in their second-best view (0 if fewer than two
-    views have them in front)."""
-    depth = np.einsum("vj,nj->vn", rig.P[:, 2, :3], points) + rig.P[:, 2, 3][:, None]  # (V, N) mm
-    scale = np.where(depth > NEAR_MM, rig.focal[:, None] / np.maximum(depth, NEAR_MM), 0.0)
-    return np.sort(scale, axis=0)[-2] if len(scale) >= 2 else np.zeros(len(points))
-
-
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
     """Hungarian matching of rows to columns of ``cost`` (NaN/inf: forbidden), pairs over ``gate`` dropped."""
     allowed = np.isfinite(cost) & (cost <= gate)

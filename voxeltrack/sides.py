@@ -242,24 +242,17 @@ def _descend(
     return np.where(improved, code, 0), improved, decided
 
 
-# The nose's offset from the neck, across the spine, says which way a person faces only where it is one a body
-# has (synthetic bodies: median 91 mm, 5th percentile 28, at most 168) and the images resolve it. On the dev
-# sets (court, Shelf, Panoptic-like) the 15 relabellings from an offset under 60 mm, over 200 (a misplaced nose
-# or neck) or spanning under 35 px in the second-best view (the court's cameras 15-25 m away) made 10 poses
-# worse and mended 1; the 10 within all three bounds mended every pose.
-_FACING_MM = (60.0, 200.0)
-_MIN_FACING_PX = 35.0
+# A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces.
+_MIN_FACING_MM = 30.0
 
 
-def facing_order(joints: np.ndarray, views: np.ndarray, px_per_mm: np.ndarray) -> np.ndarray:
+def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
     about the spine and exactly one of the two contradicts the way the nose faces, or both exchanged where
     both contradict it and the two are not twisted apart. Only where the nose, the
     shoulders and the hips each rest on at least two views (``views`` (P, J), as the solve used them): a
-    joint ARN guessed can turn a pose as far, and relabelling would not mend it; and only where the nose's
-    offset is resolved in the images (``px_per_mm`` (P,): pixels a millimetre spans at the pose in its
-    second-best view).
+    joint ARN guessed can turn a pose as far, and relabelling would not mend it.
 
     Across the spine (neck minus the hips' midpoint) a person's right lies along forward x spine, forward the
     nose's offset from the neck: of 4974 synthetic bodies with the nose 30 mm or more off the neck (horizontal
@@ -282,9 +275,7 @@ def facing_order(joints: np.ndarray, views: np.ndarray, px_per_mm: np.ndarray) -
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
-    offset = np.linalg.norm(forward, axis=-1)
-    facing = (offset >= _FACING_MM[0]) & (offset <= _FACING_MM[1]) & (offset * px_per_mm >= _MIN_FACING_PX)
-    facing &= (placed >= 2).all(1)
+    facing = (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (placed >= 2).all(1)
     # Twisted: the one pair against the nose. Not twisted but both against it: the whole person (most views
     # saw them from behind, and a detector swaps left and right there; the nose comes from the views in front).
     turned = np.where(twisted, wrong.sum(1) == 1, wrong.sum(1) == 2)
