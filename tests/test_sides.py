@@ -78,10 +78,6 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     blind = turned.copy()
     blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0
     assert (facing_order(blind[None], seen) == np.arange(NUM_JOINTS)).all()
-    # ... nor one whose nose lies further from the neck than a body's (a misplaced nose says nothing).
-    far = turned.copy()
-    far[J["nose"]] = far[J["neck"]] + 3.0 * (turned[J["nose"]] - turned[J["neck"]])
-    assert (facing_order(far[None], seen) == np.arange(NUM_JOINTS)).all()
     weak = seen.copy()
     weak[0, J["r_hip"]] = 1
     assert (facing_order(turned[None], weak) == np.arange(NUM_JOINTS)).all()

@@ -242,11 +242,8 @@ def _descend(
     return np.where(improved, code, 0), improved, decided
 
 
-# A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces;
-# one further than 200 mm was misplaced, or the neck was (synthetic bodies: median 91 mm, at most 168). On the
-# court's dev set, seen from 15-25 m, the relabellings from offsets of 212-631 mm made 5 poses worse, changed 4
-# by under 20 mm and mended 1.
-_FACING_MM = (30.0, 200.0)
+# A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces.
+_MIN_FACING_MM = 30.0
 
 
 def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
@@ -278,8 +275,7 @@ def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
-    offset = np.linalg.norm(forward, axis=-1)
-    facing = (offset >= _FACING_MM[0]) & (offset <= _FACING_MM[1]) & (placed >= 2).all(1)
+    facing = (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (placed >= 2).all(1)
     # Twisted: the one pair against the nose. Not twisted but both against it: the whole person (most views
     # saw them from behind, and a detector swaps left and right there; the nose comes from the views in front).
     turned = np.where(twisted, wrong.sum(1) == 1, wrong.sum(1) == 2)
