@@ -15,9 +15,10 @@ were made from are still at hand, so per frame:
    each arm and leg by geometry alone; where most of them have a pose's limb the other way round, the pose is
    relabelled (ARN's cube sometimes puts the legs left for right or crosses them); a limb only one view saw
    is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
-   pair that contradicts its nose relabelled. Ungrouped candidates are triangulated per joint type into
-   3D joints and assembled into the poses down the kinematic tree (``_TREE``), each child a plausible bone
-   length from its parent as placed; the lone candidates left go to whoever still lacks that joint in a view.
+   pair that contradicts its nose relabelled, and one mirrored whole against its nose is turned back.
+   Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
+   kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; the lone
+   candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
    the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint). One
    that the 2D person of a pose nearer the camera repeats in the same view is dropped (``drop_repeated``).
@@ -189,10 +190,10 @@ def refine(
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, people, config)
         solved = _bone_prior(solved, initial[idx])
         if people_given:
-            # A pose turned against itself (``sides.facing_order``) has one limb pair's labels the wrong way
-            # round. Only where views gave whole 2D people: from ungrouped candidates a twisted pose more often
-            # holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses of 4 on the
-            # room set were made worse).
+            # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them,
+            # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
+            # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses
+            # of 4 on the room set were made worse).
             facing = facing_order(solved, solved_used)
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
@@ -570,8 +571,6 @@ def _fill_joint_points(
         cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
 
 
-# Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
-# right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
     """Hungarian matching of rows to columns of ``cost`` (NaN/inf: forbidden), pairs over ``gate`` dropped."""
     allowed = np.isfinite(cost) & (cost <= gate)
@@ -585,12 +584,17 @@ def _repeated_by_nearer(obs: np.ndarray, depth: np.ndarray, ok: np.ndarray, cfg:
     """(V, P, J) observations (V, P, J, 2) px that another pose's observation of the same joint in the same view
     repeats (within ``inlier_px``) where that pose is nearer the camera by ``occluder_margin_mm`` (mean depth
     (V, P, J) of the joints ``ok`` sees): a grouping detector hands a hidden joint the occluder's."""
-    count = ok.sum(-1)
-    body = np.where(count > 0, np.where(ok, depth, 0.0).sum(-1) / np.maximum(count, 1), np.inf)  # (V, P)
+    body = _body_depth(depth, ok)  # (V, P)
     with np.errstate(invalid="ignore"):
         same = np.linalg.norm(obs[:, :, None] - obs[:, None], axis=-1) < cfg.inlier_px  # (V, P, Q, J), NaN: False
     nearer = body[:, None, :] + cfg.occluder_margin_mm < body[:, :, None]  # (V, P, Q): Q nearer than P
     return np.any(same & nearer[..., None], axis=2)
+
+
+def _body_depth(depth: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(V, P) each pose's mean depth (mm) in each view over its joints ``ok`` sees, inf where it sees none."""
+    count = ok.sum(-1)
+    return np.where(count > 0, np.where(ok, depth, 0.0).sum(-1) / np.maximum(count, 1), np.inf)
 
 
 def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin_mm: float) -> np.ndarray:
@@ -599,8 +603,7 @@ def _behind_nearer(pixels: np.ndarray, depth: np.ndarray, ok: np.ndarray, margin
     inf = np.inf
     lo_u, hi_u = np.where(ok, u, inf).min(-1), np.where(ok, u, -inf).max(-1)  # (V, Q)
     lo_v, hi_v = np.where(ok, v, inf).min(-1), np.where(ok, v, -inf).max(-1)
-    count = ok.sum(-1)
-    body = np.where(count > 0, np.where(ok, depth, 0.0).sum(-1) / np.maximum(count, 1), inf)  # (V, Q)
+    body = _body_depth(depth, ok)  # (V, Q)
     inside = (u[..., None] >= lo_u[:, None, None]) & (u[..., None] <= hi_u[:, None, None])
     inside &= (v[..., None] >= lo_v[:, None, None]) & (v[..., None] <= hi_v[:, None, None])  # (V, P, J, Q)
     nearer = body[:, None, None, :] + margin_mm < depth[..., None]

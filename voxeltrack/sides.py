@@ -26,6 +26,8 @@ import numpy as np
 from .skeleton import NUM_JOINTS, J
 from .triangulation import ViewArrays, normalised
 
+# Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
+# right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
 SIDES = tuple(
     (np.array([J["l_" + n] for n in names]), np.array([J["r_" + n] for n in names]))
     for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
