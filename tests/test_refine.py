@@ -7,9 +7,10 @@ import pytest
 
 from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
-from voxeltrack.refine import RefineConfig, refine
+from voxeltrack.refine import RefineConfig, _seeds, refine
 from voxeltrack.skeleton import FLIP, NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
+from voxeltrack.triangulation import ViewArrays
 
 
 def _ring(num: int = 5, radius: float = 5000.0):
@@ -147,6 +148,24 @@ def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
     # Nobody without a pose: no seed.
     both = refine(cameras, world + 20.0, np.array([0.9, 0.8]), views)
     assert both.keep.all() and len(both.seeds) == 0
+
+
+def test_second_person_under_a_pose_between_two_is_seeded():
+    cameras = _ring()
+    world = _people([(-225.0, 0.0), (225.0, 0.0)])  # roots 0.45 m apart
+    views = _detections(cameras, world)  # grouped: lone hips keep the plain gap (``_seeds``)
+    # JEN's one root between the two, nearer person 0 (within the seeds' gap of both): the pose stands for
+    # person 0, and person 1 is seeded.
+    mid = world[:, J["mid_hip"]]
+    between = world[:1] - mid[0] + (0.6 * mid[0] + 0.4 * mid[1])
+    rig = ViewArrays.of(cameras)
+    cfg = RefineConfig()
+    assert np.linalg.norm(between[0, J["mid_hip"]] - world[:, J["mid_hip"]], axis=-1).max() < cfg.recover_gap_mm
+    seeds, _ = _seeds(rig, views, between, None, cfg, {})
+    assert len(seeds) == 1
+    assert np.linalg.norm(seeds[0] - world[1, J["mid_hip"]]) < 150.0
+    # Poses on both people: no seed.
+    assert len(_seeds(rig, views, world, None, cfg, {})[0]) == 0
 
 
 # A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the

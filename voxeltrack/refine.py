@@ -109,7 +109,8 @@ class RefineConfig:
     min_tree_joints: int = 4
     duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
     # People JEN gave no root, seeded from the detections (``_seeds``) for ARN and a second refinement: seeds
-    # this far from every kept pose's root, with a score (mean keypoint score x share of views) of at least this.
+    # this far from every kept pose's root (or straddled: ``_seeds``), with a score (mean keypoint score x share of
+    # views) of at least this.
     recover_missed: bool = True
     recover_gap_mm: float = 300.0
     recover_min_score: float = 0.3
@@ -233,12 +234,14 @@ def _seeds(
     ARN at: in a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped
     2D people are associated across views and triangulated (``baselines.triangulate_people``); the ungrouped
     candidates give their 3D hips (``triangulation.candidate_joints``). A seed's score is its mean keypoint score
-    times the share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a kept
-    root or of a better seed, are dropped. ``owner``: per view the pose each 2D person went to (-1: none), if known;
-    the 2D people are triangulated only where two views hold a 2D person no pose took (the association costs
-    more than the rest of the refinement), all of them, since a pose straddling two people takes one of them
-    in some views and the other elsewhere. The seeds' poses are ARN's and the refinement's, not these triangulations:
-    on corrupted detections a triangulated body often breaks several bones, the refinement mends them."""
+    times the share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a better
+    seed, are dropped, and so are those within the gap of a kept root unless that pose straddles two people (it
+    stands for the seed nearest it, and that one is farther than the gap from this). ``owner``: per view the pose
+    each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a 2D
+    person no pose took (the association costs more than the rest of the refinement), all of them, since a pose
+    straddling two people takes one of them in some views and the other elsewhere. The seeds' poses are ARN's and
+    the refinement's, not these triangulations: on corrupted detections a triangulated body often breaks several
+    bones, the refinement mends them."""
     empty = np.zeros((0, 3)), np.zeros(0)
     if not cfg.recover_missed:
         return empty
@@ -272,15 +275,32 @@ def _seeds(
             scores.append(score.sum(0)[seen >= 3] / V)  # mean over the views behind it x their share
     if not roots:
         return empty
+    whole = np.zeros(sum(map(len, roots)), bool)  # seeds of whole 2D people (the rest: lone hips)
+    whole[: len(roots[0]) if left >= 2 else 0] = True
     root, score = np.concatenate(roots), np.concatenate(scores)
-    taken = list(kept[:, ROOT])
+    finite = np.isfinite(root).all(-1)
+    root = np.where(finite[:, None], root, np.inf)
+    gap = cfg.recover_gap_mm
+    to_kept = np.linalg.norm(root[:, None] - kept[None, :, ROOT], axis=-1)  # (S, K)
+    # Each kept pose stands for the whole-person seed nearest its root. Such a seed within the gap of a kept
+    # pose is a second person that pose straddles when the pose stands for another, farther than the gap from
+    # this one: JEN can put one root between two people 0.4 m apart, within the gap of both (Shelf close groups,
+    # grouped: misses 8.6% -> 6.9%). A lone hip can be a phantom of two people's hips: the rule is not for it
+    # (the court, ungrouped: MPJPE 122.7 -> 123.0 mm with it).
+    nearest = np.argmin(np.where(whole[:, None], to_kept, np.inf), axis=0) if whole.any() else None  # (K,)
+    allowed = np.ones(len(root), bool)  # far from every kept root, or a second person one straddles
+    for s in range(len(root)):
+        for k in np.flatnonzero(to_kept[s] <= gap):
+            other = -1 if nearest is None or not whole[s] else int(nearest[k])
+            allowed[s] &= other not in (-1, s) and np.linalg.norm(root[other] - root[s]) > gap
+    taken: list[np.ndarray] = []
     out = []
     for i in np.argsort(-score, kind="stable"):
         if score[i] < cfg.recover_min_score:
             break
-        if not np.isfinite(root[i]).all():
+        if not finite[i] or not allowed[i]:
             continue
-        if taken and np.min(np.linalg.norm(np.array(taken) - root[i], axis=-1)) <= cfg.recover_gap_mm:
+        if taken and np.min(np.linalg.norm(np.array(taken) - root[i], axis=-1)) <= gap:
             continue
         taken.append(root[i])
         out.append(i)
