@@ -143,6 +143,11 @@ def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
     # A seed is a root for ARN: the mid-hip (grouped) or a hip (ungrouped), within a hip's width.
     assert np.linalg.norm(out.seeds[0] - world[1, J["mid_hip"]]) < 150.0
     assert out.seed_scores[0] > RefineConfig().recover_min_score
+    # Grouped 2D people give the seed's body too (the estimator's start where ARN's cube strays), lone hips none.
+    if grouping == "grouped":
+        assert np.median(np.linalg.norm(out.seed_joints[0] - world[1], axis=-1)) < 30.0
+    else:
+        assert np.isnan(out.seed_joints).all()
     off = refine(cameras, world[:1] + 20.0, np.array([0.9]), views, RefineConfig(recover_missed=False))
     assert len(off.seeds) == 0
     # Nobody without a pose: no seed.
@@ -161,7 +166,7 @@ def test_second_person_under_a_pose_between_two_is_seeded():
     rig = ViewArrays.of(cameras)
     cfg = RefineConfig()
     assert np.linalg.norm(between[0, J["mid_hip"]] - world[:, J["mid_hip"]], axis=-1).max() < cfg.recover_gap_mm
-    seeds, _ = _seeds(rig, views, between, None, cfg, {})
+    seeds = _seeds(rig, views, between, None, cfg, {})[0]
     assert len(seeds) == 1
     assert np.linalg.norm(seeds[0] - world[1, J["mid_hip"]]) < 150.0
     # Poses on both people: no seed.

@@ -366,6 +366,11 @@ class PoseEstimator:
                 # then one refinement of everyone, so the new poses and the old share the detections fairly.
                 seeds = torch.from_numpy(refined.seeds).float()
                 at_seeds = self.joints_at(rig, heatmaps, seeds, cube_maps).numpy().astype(np.float64)
+                # ARN's cube can centre on a neighbour the seed was not (the seed's person faint in the
+                # heatmaps): that pose would duplicate the neighbour's, so the seed's triangulation starts instead.
+                strayed = np.linalg.norm(at_seeds[:, ROOT] - refined.seeds, axis=-1) > cfg.refine.recover_gap_mm
+                strayed &= np.isfinite(refined.seed_joints).all(axis=(1, 2))
+                at_seeds[strayed] = refined.seed_joints[strayed]
                 joints = np.concatenate([joints, at_seeds])
                 centers = torch.cat([centers, seeds])
                 scores = torch.cat([scores, torch.from_numpy(refined.seed_scores).to(scores.dtype)])

@@ -142,6 +142,9 @@ class Refined:
     views: np.ndarray  # (P', J) int
     seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
     seed_scores: np.ndarray  # (S,)
+    # (S, J, 3) world mm: each seed's triangulated 2D people, NaN for a seed from lone hips. Where ARN's pose at a
+    # seed lands on a neighbour, the estimator starts the seed's refinement from this instead.
+    seed_joints: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_JOINTS, 3)))
     # Poses dropped as ghosts (no support, ``min_support_views`` / ``min_tree_joints``) that duplicate no kept
     # pose nor each other: ``weak`` (P,) bool, disjoint from ``keep``, and their joints (W, J, 3) as refined up to
     # the pass that dropped them. A tracker may let them continue a track (a faint person seen at the edge of
@@ -170,9 +173,17 @@ def refine(
     rig = ViewArrays.of(cameras)
     cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
-        seeds, seed_scores = _seeds(rig, views, joints, None, config, cache)
+        seeds, seed_scores, seed_joints = _seeds(rig, views, joints, None, config, cache)
         none = np.zeros(0, bool)
-        return Refined(none, joints.copy(), np.zeros((0, NUM_JOINTS), int), seeds, seed_scores, joint_points=cache)
+        return Refined(
+            none,
+            joints.copy(),
+            np.zeros((0, NUM_JOINTS), int),
+            seeds,
+            seed_scores,
+            seed_joints=seed_joints,
+            joint_points=cache,
+        )
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
     initial = joints.astype(np.float64)
     current = initial.copy()
@@ -207,9 +218,17 @@ def refine(
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
     weak = unsupported_apart(current, scores, keep, unsupported, config.duplicate_mm)
-    seeds, seed_scores = _seeds(rig, views, current[keep], owner, config, cache)
+    seeds, seed_scores, seed_joints = _seeds(rig, views, current[keep], owner, config, cache)
     return Refined(
-        keep, current[keep], used[keep], seeds, seed_scores, weak=weak, weak_joints=current[weak], joint_points=cache
+        keep,
+        current[keep],
+        used[keep],
+        seeds,
+        seed_scores,
+        seed_joints=seed_joints,
+        weak=weak,
+        weak_joints=current[weak],
+        joint_points=cache,
     )
 
 
@@ -229,33 +248,43 @@ def _seeds(
     owner: list[np.ndarray] | None,
     cfg: RefineConfig,
     cache: JointPoints,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Roots (S, 3) world mm and scores (S,) of people no kept pose (K, J, 3) covers, for the estimator to run
-    ARN at: in a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped
-    2D people are associated across views and triangulated (``baselines.triangulate_people``); the ungrouped
-    candidates give their 3D hips (``triangulation.candidate_joints``). A seed's score is its mean keypoint score
-    times the share of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a better
-    seed, are dropped, and so are those within the gap of a kept root unless that pose straddles two people (it
-    stands for the seed nearest it, and that one is farther than the gap from this). ``owner``: per view the pose
-    each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a 2D
-    person no pose took (the association costs more than the rest of the refinement), all of them, since a pose
-    straddling two people takes one of them in some views and the other elsewhere. The seeds' poses are ARN's and
-    the refinement's, not these triangulations: on corrupted detections a triangulated body often breaks several
-    bones, the refinement mends them."""
-    empty = np.zeros((0, 3)), np.zeros(0)
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roots (S, 3) world mm, scores (S,) and triangulated poses (S, J, 3) (NaN: none) of people no kept pose
+    (K, J, 3) covers, for the estimator to run ARN at: in a close group JEN's root channel can hold one peak for
+    two people 0.4-0.9 m apart. The grouped 2D people are associated across views and triangulated
+    (``baselines.triangulate_people``), and so are those no pose took by themselves; the ungrouped candidates give
+    their 3D hips (``triangulation.candidate_joints``). A seed's score is its mean keypoint score times the share
+    of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a better seed, are
+    dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands for
+    the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the
+    pose each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a
+    2D person no pose took (the association costs more than the rest of the refinement), all of them, since a
+    pose straddling two people takes one of them in some views and the other elsewhere. The seeds' poses are
+    ARN's and the refinement's, not these triangulations (unless ARN's cube strays to a neighbour,
+    ``PoseEstimator.estimate``): on corrupted detections a triangulated body often breaks several bones, the
+    refinement mends them."""
+    empty = np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3))
     if not cfg.recover_missed:
         return empty
     V = len(views)
-    roots, scores = [], []
+    roots, scores, bodies = [], [], []
     if owner is None:
         left = sum(len(det.people) > 0 for det in views)
     else:
         scored = [(det.people[:, :, 2] >= cfg.min_score).sum(-1) >= cfg.min_support_joints for det in views]
         left = sum(bool(np.any(s & (o < 0))) for s, o in zip(scored, owner, strict=True))
     if left >= 2:
-        found = triangulate_people(rig.cameras, views)
-        roots.append(found.joints[:, ROOT])
-        scores.append(found.scores)
+        found = [triangulate_people(rig.cameras, views)]
+        if owner is not None:
+            # The 2D people no pose took, by themselves as well: among everyone's, the epipolar association
+            # can pair a missed person's with a neighbour's and triangulate a body between the two (bench
+            # groups, grouped seed 1: one person missed for 20 frames 0.45-0.6 m from another).
+            rest = [FrameDetections(people=det.people[o < 0]) for det, o in zip(views, owner, strict=True)]
+            found.append(triangulate_people(rig.cameras, rest))
+        roots += [f.joints[:, ROOT] for f in found]
+        scores += [f.scores for f in found]
+        bodies += [f.joints for f in found]
+    num_whole = sum(map(len, roots))  # seeds of whole 2D people (the rest: lone hips)
     hips = (J["l_hip"], J["r_hip"])
     if any(sum(len(usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
         _fill_joint_points(rig, views, cfg, cache)
@@ -273,11 +302,11 @@ def _seeds(
             seen = (members >= 0).sum(0)
             roots.append(points[seen >= 3])
             scores.append(score.sum(0)[seen >= 3] / V)  # mean over the views behind it x their share
+            bodies.append(np.full((int((seen >= 3).sum()), NUM_JOINTS, 3), np.nan))
     if not roots:
         return empty
-    whole = np.zeros(sum(map(len, roots)), bool)  # seeds of whole 2D people (the rest: lone hips)
-    whole[: len(roots[0]) if left >= 2 else 0] = True
-    root, score = np.concatenate(roots), np.concatenate(scores)
+    whole = np.arange(sum(map(len, roots))) < num_whole
+    root, score, body = np.concatenate(roots), np.concatenate(scores), np.concatenate(bodies).reshape(-1, NUM_JOINTS, 3)
     finite = np.isfinite(root).all(-1)
     root = np.where(finite[:, None], root, np.inf)
     gap = cfg.recover_gap_mm
@@ -304,7 +333,7 @@ def _seeds(
             continue
         taken.append(root[i])
         out.append(i)
-    return root[out].reshape(-1, 3), score[out]
+    return root[out].reshape(-1, 3), score[out], body[out]
 
 
 def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray, limit_mm: float) -> np.ndarray:
