@@ -5,7 +5,7 @@ import numpy as np
 from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections
 from voxeltrack.refine import refine
-from voxeltrack.sides import consistent_sides, facing_order
+from voxeltrack.sides import consistent_sides, facing_order, front_against
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
@@ -64,20 +64,56 @@ def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it()
 def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     pose = _person()
     seen = np.full((1, NUM_JOINTS), 3)
-    assert (facing_order(pose[None], seen) == np.arange(NUM_JOINTS)).all()
+    against = np.ones((1, 2), bool)  # a front view reported both pairs the other way round
+    assert (facing_order(pose[None], seen, against) == np.arange(NUM_JOINTS)).all()
     turned = _swap_sides(pose, ("hip", "knee", "ankle"))
-    order = facing_order(turned[None], seen)
+    order = facing_order(turned[None], seen, against)
     assert np.allclose(turned[order[0]], pose)
     # Arms the wrong way round are the arms'.
     arms = _swap_sides(pose, ("shoulder", "elbow", "wrist"))
-    assert np.allclose(arms[facing_order(arms[None], seen)[0]], pose)
+    assert np.allclose(arms[facing_order(arms[None], seen, against)[0]], pose)
     # A person mirrored whole (most views saw them from behind) is turned back whole.
     mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
-    assert np.allclose(mirrored[facing_order(mirrored[None], seen)[0]], pose)
+    assert np.allclose(mirrored[facing_order(mirrored[None], seen, against)[0]], pose)
     # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
     blind[J["nose"]] = blind[J["neck"]] + 10.0 * (blind[J["neck"]] - blind[J["mid_hip"]]) / 500.0
-    assert (facing_order(blind[None], seen) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(blind[None], seen, against) == np.arange(NUM_JOINTS)).all()
     weak = seen.copy()
     weak[0, J["r_hip"]] = 1
-    assert (facing_order(turned[None], weak) == np.arange(NUM_JOINTS)).all()
+    assert (facing_order(turned[None], weak, against) == np.arange(NUM_JOINTS)).all()
+    # A twisted pose needs no front view; a person mirrored whole does.
+    assert np.allclose(turned[facing_order(turned[None], seen, ~against)[0]], pose)
+    assert (facing_order(mirrored[None], seen, ~against) == np.arange(NUM_JOINTS)).all()
+
+
+def test_a_person_mirrored_whole_is_turned_only_where_a_front_view_says_so():
+    # Four views saw the person from behind and swapped left and right (their nose weak), and the pose followed
+    # them; the fifth saw the face. The 3D nose says the pose is turned either way: the face's view decides.
+    cameras = _ring()
+    rig = ViewArrays.of(cameras)
+    pose = _person()
+    mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+    seen = np.full((1, NUM_JOINTS), 5)
+    pixels, depth, _ = project_views(cameras, pose)
+    shoulders = np.linalg.norm(pixels[:, J["l_shoulder"]] - pixels[:, J["r_shoulder"]], axis=-1)
+    face = int(np.argmax(np.where(depth[:, J["nose"]] < depth[:, J["neck"]], shoulders, -np.inf)))
+    behind = _seen(cameras, mirrored)
+    behind[:, J["nose"], 2] = 0.2
+    owner = [np.zeros(1, int)] * len(cameras)
+
+    def order(people):
+        against = front_against(rig, mirrored[None], [v[None] for v in people], owner, 0.1)
+        return facing_order(mirrored[None], seen, against)[0]
+
+    people = behind.copy()
+    people[face] = _seen(cameras, pose)[face]  # as a detector labels a face: right
+    assert np.allclose(mirrored[order(people)], pose)
+    # ... though another view with its nose scored (seen side-on from behind) agrees with the pose.
+    people[(face + 2) % len(cameras), J["nose"], 2] = 1.0
+    assert np.allclose(mirrored[order(people)], pose)
+    # The face's view labelled as the pose is: left as it is, though the 3D nose says turn.
+    people[face] = _seen(cameras, mirrored)[face]
+    assert (order(people) == np.arange(NUM_JOINTS)).all()
+    # Views whose nose is weak say nothing, whichever way they label the person.
+    assert (order(behind) == np.arange(NUM_JOINTS)).all()

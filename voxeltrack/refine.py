@@ -49,7 +49,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
-from .sides import consistent_sides, facing_order, side_votes, unswap
+from .sides import consistent_sides, facing_order, front_against, side_votes, unswap
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
@@ -194,7 +194,8 @@ def refine(
             # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
             # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses
             # of 4 on the room set were made worse).
-            facing = facing_order(solved, solved_used)
+            against = front_against(rig, solved, [det.people for det in views], owner, config.min_score)
+            facing = facing_order(solved, solved_used, against)
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
             initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)

@@ -21,10 +21,13 @@ Pixels are each camera's full image; rays and distances world mm (camera.py's co
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+from .camera import project_views
 from .skeleton import NUM_JOINTS, J
-from .triangulation import ViewArrays, normalised
+from .triangulation import NEAR_MM, ViewArrays, normalised
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
 # right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
@@ -246,21 +249,68 @@ def _descend(
 
 # A nose nearer the neck than this (mm, across the spine) says too little about which way the person faces.
 _MIN_FACING_MM = 30.0
+# A 2D person whose nose scores at least this share of its median joint score saw the face ("a front view"). A
+# detector gives a hidden nose a fraction of a seen one's score, or none (the synthetic corruption: dropped 60%,
+# else x0.1-0.6, while a seen joint's score stays within about 0.6-1.4 of its person's median). Relative, so
+# that it holds for a detector that scores every joint low.
+FRONT_NOSE_SHARE = 0.5
 
 
-def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
+def front_against(
+    rig: ViewArrays, joints: np.ndarray, people: Sequence[np.ndarray], owner: Sequence[np.ndarray], min_score: float
+) -> np.ndarray:
+    """(P, limbs) bool: whether a front view's 2D person reported the pose's (P, J, 3) world mm shoulders, or
+    its hips, the other way round. ``people`` per view the 2D people (D, J, 3) as detected (before any
+    relabelling), ``owner`` per view the pose each went to (-1: none).
+
+    A front view is a 2D person whose nose scores at least ``FRONT_NOSE_SHARE`` of its median joint score: it
+    saw the face, where a detector labels left and right as they are; it swaps them on people seen from
+    behind, where the nose is hidden. It reports a pair the other way round where the pair's two joints, read
+    swapped, lie within half their distance as labelled from the pose's projections (px; a person seen
+    side-on, the two joints one behind the other, reports nothing)."""
+    P, V = len(joints), len(rig.cameras)
+    against = np.zeros((P, len(SIDES)), bool)
+    if P == 0:
+        return against
+    pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
+    pixels = pixels.reshape(V, P, NUM_JOINTS, 2)
+    ok = (in_fov & (depth > NEAR_MM)).reshape(V, P, NUM_JOINTS)
+    for v, (persons, mine) in enumerate(zip(people, owner, strict=True)):
+        for d in np.flatnonzero(mine >= 0):
+            person, p = persons[d], mine[d]
+            scored = person[:, 2] >= min_score
+            if not scored[J["nose"]] or person[J["nose"], 2] < FRONT_NOSE_SHARE * np.median(person[scored, 2]):
+                continue
+            for chain, (left, right) in enumerate(SIDES):
+                pair = np.array([left[0], right[0]])
+                if (scored[pair] & ok[v, p, pair]).all():
+                    seen, there = person[pair, :2], pixels[v, p, pair]
+                    kept = np.linalg.norm(seen - there, axis=-1).sum()
+                    swapped = np.linalg.norm(seen[::-1] - there, axis=-1).sum()
+                    against[p, chain] |= swapped < 0.5 * kept
+    return against
+
+
+def facing_order(joints: np.ndarray, views: np.ndarray, against: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
     about the spine and exactly one of the two contradicts the way the nose faces, or both exchanged where
-    both contradict it and the two are not twisted apart. Only where the nose, the
-    shoulders and the hips each rest on at least two views (``views`` (P, J), as the solve used them): a
-    joint ARN guessed can turn a pose as far, and relabelling would not mend it.
+    both contradict it, the two are not twisted apart, and a front view reported the shoulders or the hips
+    the other way round (``against`` (P, limbs), ``front_against``). Only where the nose, the shoulders and the
+    hips each rest on at least two views (``views`` (P, J), as the solve used them): a joint ARN guessed can
+    turn a pose as far, and relabelling would not mend it.
 
     Across the spine (neck minus the hips' midpoint) a person's right lies along forward x spine, forward the
     nose's offset from the neck: of 4974 synthetic bodies with the nose 30 mm or more off the neck (horizontal
     offsets), 2 had both pairs against it (the head turned back), none one pair alone, and shoulders and hips
     were never twisted more than 45 degrees apart. Consistent views (``consistent_sides``) still leave poses
-    turned this way where most views' detector saw a limb pair, or the whole person, the other way round."""
+    turned this way where most views' detector saw a limb pair, or the whole person, the other way round.
+
+    A whole person comes out mirrored where most views saw them from behind, and then the views that saw the
+    face were outvoted: without one of those the triangulated nose alone turned 36 such poses worse and 5
+    better on the dev sets (mostly the court's, whose cameras 15-25 m away place the nose hundreds of mm off).
+    A twisted pose needs no front view: a detector swaps one limb pair in front and back views alike, and a
+    twist past 90 degrees is wrong by itself."""
     P = len(joints)
     order = np.tile(np.arange(NUM_JOINTS), (P, 1))
     if P == 0:
@@ -278,10 +328,12 @@ def facing_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
     facing = (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (placed >= 2).all(1)
-    # Twisted: the one pair against the nose. Not twisted but both against it: the whole person (most views
-    # saw them from behind, and a detector swaps left and right there; the nose comes from the views in front).
-    turned = np.where(twisted, wrong.sum(1) == 1, wrong.sum(1) == 2)
-    for p, chain in zip(*np.nonzero(wrong & (facing & turned)[:, None]), strict=True):
+    # Twisted: the one pair against the nose. Not twisted but both against it: the whole person, where a front
+    # view says so (the docstring's last paragraph).
+    pair = twisted & (wrong.sum(1) == 1)
+    whole = ~twisted & (wrong.sum(1) == 2) & against.any(1)
+    flip = wrong & (facing & (pair | whole))[:, None]
+    for p, chain in zip(*np.nonzero(flip), strict=True):
         both, orders = _orders(chain)
         order[p, both] = orders[1]
     return order
