@@ -307,8 +307,9 @@ def facing_order(joints: np.ndarray, views: np.ndarray, against: np.ndarray) -> 
     turned this way where most views' detector saw a limb pair, or the whole person, the other way round.
 
     A whole person comes out mirrored where most views saw them from behind, and then the views that saw the
-    face were outvoted: without one of those the triangulated nose alone turned 36 such poses worse and 5
-    better on the dev sets (mostly the court's, whose cameras 15-25 m away place the nose hundreds of mm off).
+    face were outvoted: without one of those the triangulated nose alone turned 57 such poses worse and 12
+    better on the dev sets (100 frames; 26 and 2 of them the court's, whose cameras 15-25 m away place the nose
+    hundreds of mm off).
     A twisted pose needs no front view: a detector swaps one limb pair in front and back views alike, and a
     twist past 90 degrees is wrong by itself."""
     P = len(joints)
