@@ -1,5 +1,7 @@
 """Left and right across views (sides.py): views made to agree by geometry, poses turned against themselves."""
 
+from functools import partial
+
 import numpy as np
 
 from voxeltrack.camera import project_views
@@ -109,6 +111,10 @@ def test_a_person_mirrored_whole_is_turned_only_where_a_front_view_says_so():
     people = behind.copy()
     people[face] = _seen(cameras, pose)[face]  # as a detector labels a face: right
     assert np.allclose(mirrored[order(people)], pose)
+    # Asked lazily (the refinement's way), and only about the poses it could turn: the same answer.
+    ask = partial(front_against, rig, mirrored[None], [v[None] for v in people], owner, 0.1)
+    assert np.allclose(mirrored[facing_order(mirrored[None], seen, ask)[0]], pose)
+    assert not ask(np.zeros(1, bool)).any()
     # ... though another view with its nose scored (seen side-on from behind) agrees with the pose.
     people[(face + 2) % len(cameras), J["nose"], 2] = 1.0
     assert np.allclose(mirrored[order(people)], pose)

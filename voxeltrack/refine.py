@@ -41,6 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from itertools import combinations
 
 import numpy as np
@@ -206,7 +207,7 @@ def refine(
             # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
             # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses
             # of 4 on the room set were made worse).
-            against = front_against(rig, solved, [det.people for det in views], owner, config.min_score)
+            against = partial(front_against, rig, solved, [det.people for det in views], owner, config.min_score)
             facing = facing_order(solved, solved_used, against)
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)

@@ -21,7 +21,7 @@ Pixels are each camera's full image; rays and distances world mm (camera.py's co
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -257,11 +257,17 @@ FRONT_NOSE_SHARE = 0.5
 
 
 def front_against(
-    rig: ViewArrays, joints: np.ndarray, people: Sequence[np.ndarray], owner: Sequence[np.ndarray], min_score: float
+    rig: ViewArrays,
+    joints: np.ndarray,
+    people: Sequence[np.ndarray],
+    owner: Sequence[np.ndarray],
+    min_score: float,
+    only: np.ndarray | None = None,
 ) -> np.ndarray:
     """(P, limbs) bool: whether a front view's 2D person reported the pose's (P, J, 3) world mm shoulders, or
     its hips, the other way round. ``people`` per view the 2D people (D, J, 3) as detected (before any
-    relabelling), ``owner`` per view the pose each went to (-1: none).
+    relabelling), ``owner`` per view the pose each went to (-1: none); ``only`` (P,) bool, the poses to look at
+    (the rest report nothing).
 
     A front view is a 2D person whose nose scores at least ``FRONT_NOSE_SHARE`` of its median joint score: it
     saw the face, where a detector labels left and right as they are; it swaps them on people seen from
@@ -275,8 +281,9 @@ def front_against(
     pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
     pixels = pixels.reshape(V, P, NUM_JOINTS, 2)
     ok = (in_fov & (depth > NEAR_MM)).reshape(V, P, NUM_JOINTS)
+    look = np.ones(P, bool) if only is None else only
     for v, (persons, mine) in enumerate(zip(people, owner, strict=True)):
-        for d in np.flatnonzero(mine >= 0):
+        for d in np.flatnonzero((mine >= 0) & look[np.maximum(mine, 0)]):
             person, p = persons[d], mine[d]
             scored = person[:, 2] >= min_score
             if not scored[J["nose"]] or person[J["nose"], 2] < FRONT_NOSE_SHARE * np.median(person[scored, 2]):
@@ -291,12 +298,15 @@ def front_against(
     return against
 
 
-def facing_order(joints: np.ndarray, views: np.ndarray, against: np.ndarray) -> np.ndarray:
+def facing_order(
+    joints: np.ndarray, views: np.ndarray, against: np.ndarray | Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
     about the spine and exactly one of the two contradicts the way the nose faces, or both exchanged where
     both contradict it, the two are not twisted apart, and a front view reported the shoulders or the hips
-    the other way round (``against`` (P, limbs), ``front_against``). Only where the nose, the shoulders and the
+    the other way round (``against`` (P, limbs), ``front_against``; or a function of the poses (P,) bool it is
+    asked about, which then only these need). Only where the nose, the shoulders and the
     hips each rest on at least two views (``views`` (P, J), as the solve used them): a joint ARN guessed can
     turn a pose as far, and relabelling would not mend it.
 
@@ -332,7 +342,10 @@ def facing_order(joints: np.ndarray, views: np.ndarray, against: np.ndarray) -> 
     # Twisted: the one pair against the nose. Not twisted but both against it: the whole person, where a front
     # view says so (the docstring's last paragraph).
     pair = twisted & (wrong.sum(1) == 1)
-    whole = ~twisted & (wrong.sum(1) == 2) & against.any(1)
+    whole = ~twisted & (wrong.sum(1) == 2) & facing
+    if callable(against):  # asked only about the poses it could turn, the rare ones
+        against = against(whole) if whole.any() else np.zeros((P, len(SIDES)), bool)
+    whole &= against.any(1)
     flip = wrong & (facing & (pair | whole))[:, None]
     for p, chain in zip(*np.nonzero(flip), strict=True):
         both, orders = _orders(chain)
