@@ -173,6 +173,23 @@ def test_second_person_under_a_pose_between_two_is_seeded():
     assert len(_seeds(rig, views, world, None, cfg, {})[0]) == 0
 
 
+def test_a_person_hidden_from_the_hips_down_is_seeded_from_the_neck():
+    cameras = _ring()
+    world = _people([(-1000.0, 0.0), (1000.0, 0.0)])
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:3, 1, [J["l_hip"], J["r_hip"], J["mid_hip"]]] = True  # person 1's hips in two views only
+    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    rig = ViewArrays.of(cameras)
+    cfg = RefineConfig()
+    # A pose for person 0 only: lone hips seen twice seed nothing, the neck seen five times seeds person 1.
+    assert len(_seeds(rig, views, world[:1], None, cfg, {})[0]) == 0
+    seeds = _seeds(rig, views, world[:1], None, cfg, {}, np.array([0.0, 0.0, 1.0]))[0]
+    assert len(seeds) == 1
+    assert np.linalg.norm(seeds[0] - world[1, J["mid_hip"]]) < 200.0
+    # Person 1's pose kept too: its neck is taken, no seed.
+    assert len(_seeds(rig, views, world, None, cfg, {}, np.array([0.0, 0.0, 1.0]))[0]) == 0
+
+
 # A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the
 # upper body as one, the hips and legs as another.
 _LEGS = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]

@@ -357,7 +357,8 @@ class PoseEstimator:
         joint_points: dict[int, np.ndarray] = {}
         weak: list[tuple[np.ndarray, torch.Tensor, torch.Tensor]] = []  # unsupported poses: joints, roots, scores
         if views is not None and cfg.refine.enabled:
-            refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine)
+            up = rig.root_space.R_world_space[:, 2]
+            refined = refine(rig.cameras, joints, scores.numpy(), views, cfg.refine, up=up)
             weak.append((refined.weak_joints, centers[refined.weak], scores[refined.weak]))
             keep = torch.from_numpy(refined.keep)
             joints, centers, scores, support = refined.joints, centers[keep], scores[keep], refined.views

@@ -128,6 +128,11 @@ class RefineConfig:
         return Inliers(self.inlier_mm, self.inlier_px)
 
 
+# An upright body's neck above its root (mm; ``skeleton.BONE_RANGE_MM`` gives the spine 300-800): where a seed
+# from a lone neck puts ARN's 2 m cube, which then holds a crouching body too.
+_NECK_ABOVE_ROOT_MM = 500.0
+
+
 # Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
 JointPoints = dict[int, tuple[np.ndarray, np.ndarray]]
 
@@ -164,17 +169,19 @@ def refine(
     views: Sequence[FrameDetections],
     config: RefineConfig = RefineConfig(),  # noqa: B008 (frozen, so sharing the default is safe)
     joint_points: JointPoints | None = None,
+    up: np.ndarray | None = None,
 ) -> Refined:
     """Refine poses ``joints`` (P, J, 3) world mm with root ``scores`` (P,) from one frame's detections,
     one ``FrameDetections`` per camera (image pixels, paper joints). See the module doc for the steps.
-    ``joint_points``: an earlier refinement's of the same views (``Refined.joint_points``)."""
+    ``joint_points``: an earlier refinement's of the same views (``Refined.joint_points``); ``up`` (3,): the
+    capture space's up axis in world coordinates (the space's z), which seeds from lone necks need."""
     if len(views) != len(cameras):
         raise ValueError(f"{len(views)} views of detections for {len(cameras)} cameras")
     P = joints.shape[0]
     rig = ViewArrays.of(cameras)
     cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
-        seeds, seed_scores, seed_joints = _seeds(rig, views, joints, None, config, cache)
+        seeds, seed_scores, seed_joints = _seeds(rig, views, joints, None, config, cache, up)
         none = np.zeros(0, bool)
         return Refined(
             none,
@@ -220,7 +227,7 @@ def refine(
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
     weak = unsupported_apart(current, scores, keep, unsupported, config.duplicate_mm)
-    seeds, seed_scores, seed_joints = _seeds(rig, views, current[keep], owner, config, cache)
+    seeds, seed_scores, seed_joints = _seeds(rig, views, current[keep], owner, config, cache, up)
     return Refined(
         keep,
         current[keep],
@@ -250,6 +257,7 @@ def _seeds(
     owner: list[np.ndarray] | None,
     cfg: RefineConfig,
     cache: JointPoints,
+    up: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roots (S, 3) world mm, scores (S,) and triangulated poses (S, J, 3) (NaN: none) of people no kept pose
     (K, J, 3) covers, for the estimator to run ARN at: in a close group JEN's root channel can hold one peak for
@@ -287,10 +295,12 @@ def _seeds(
         scores += [f.scores for f in found]
         bodies += [f.joints for f in found]
     num_whole = sum(map(len, roots))  # seeds of whole 2D people (the rest: lone hips)
-    hips = (J["l_hip"], J["r_hip"])
-    if any(sum(len(usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in hips):
+    # Lone joints: the hips, and the neck where the space's up is known (a person the one beside them hides from
+    # the hips down in all but two views still shows the neck in more: bench groups, ungrouped seed 0).
+    lone = (J["l_hip"], J["r_hip"]) + ((J["neck"],) if up is not None else ())
+    if any(sum(len(usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in lone):
         _fill_joint_points(rig, views, cfg, cache)
-        for j in hips:
+        for j in lone:
             if j not in cache or not len(cache[j][0]):
                 continue
             points, members = cache[j]
@@ -301,10 +311,17 @@ def _seeds(
             # Two rays always meet somewhere near their epipolar line: a hip only two views agree on may be a
             # phantom of two people's hips, and the pose ARN builds there a ghost (the Pose2Sim demo's back
             # corner, seen by two of its four views, had one in a quarter of the frames).
-            seen = (members >= 0).sum(0)
-            roots.append(points[seen >= 3])
-            scores.append(score.sum(0)[seen >= 3] / V)  # mean over the views behind it x their share
-            bodies.append(np.full((int((seen >= 3).sum()), NUM_JOINTS, 3), np.nan))
+            use = (members >= 0).sum(0) >= 3
+            if j == J["neck"] and up is not None:
+                # A neck is a kept pose's where one is near it; else the root under it seeds the person.
+                if len(kept):
+                    use &= (
+                        np.linalg.norm(points[:, None] - kept[None, :, J["neck"]], axis=-1).min(1) > cfg.recover_gap_mm
+                    )
+                points = points - _NECK_ABOVE_ROOT_MM * np.asarray(up, dtype=np.float64)
+            roots.append(points[use])
+            scores.append(score.sum(0)[use] / V)  # mean over the views behind it x their share
+            bodies.append(np.full((int(use.sum()), NUM_JOINTS, 3), np.nan))
     if not roots:
         return empty
     whole = np.arange(sum(map(len, roots))) < num_whole
