@@ -50,7 +50,7 @@ from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
 from .sides import consistent_sides, facing_order, front_against, side_votes, unswap
-from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, NUM_JOINTS, ROOT, J
+from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, FLIP, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
     Inliers,
@@ -715,21 +715,75 @@ def _solve(
     good = enough & np.isfinite(moved) & (moved <= limit)
     out = np.where(good[:, None], X, X0)
     used = np.where(good, chosen.sum(0), 0)
-    # A joint no two views agree on, but one view vouches for, lies on that view's ray: the point of the ray
-    # nearest the joint as it stands fixes two of its three coordinates (the depth stays a guess).
+    # A joint no two views agree on, but one view vouches for, lies on that view's ray (``_onto_rays``).
     lone = ~good & (vouched.reshape(V, N) & has).any(0)
     if cfg.lone_ray and lone.any():
-        v = np.argmax(np.where(vouched.reshape(V, N) & has, w, -1.0), axis=0)[lone]  # the best such view
-        R, t = rig.P[v, :, :3], rig.P[v, :, 3]  # (L, 3, 3), (L, 3)
-        centre = -np.einsum("lji,lj->li", R, t)  # camera centres, world
-        ray = np.einsum("lji,lj->li", R, np.concatenate([xy[v, np.flatnonzero(lone)], np.ones((len(v), 1))], 1))
-        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-        depth = np.einsum("li,li->l", X0[lone] - centre, ray)
-        on_ray = centre + np.maximum(depth, NEAR_MM)[:, None] * ray
-        near = np.linalg.norm(on_ray - X0[lone], axis=1) <= limit[lone]
-        out[np.flatnonzero(lone)[near]] = on_ray[near]
-        used[np.flatnonzero(lone)[near]] = 1
+        _onto_rays(rig, xy, np.where(vouched.reshape(V, N) & has, w, -1.0), X0, good, lone, limit, out, used, Jn)
     return out.reshape(P, Jn, 3), used.reshape(P, Jn)
+
+
+def _onto_rays(
+    rig: ViewArrays,
+    xy: np.ndarray,
+    w: np.ndarray,
+    X0: np.ndarray,
+    good: np.ndarray,
+    lone: np.ndarray,
+    limit: np.ndarray,
+    out: np.ndarray,
+    used: np.ndarray,
+    Jn: int,
+) -> None:
+    """Each ``lone`` joint of ``X0`` (N, 3) (N = poses x ``Jn``) onto the ray of its best view (weight ``w`` (V, N),
+    -1: not vouched; normalised ``xy`` (V, N, 2)), if that moves it at most ``limit`` (N,). The ray fixes two of
+    the three coordinates; the depth along it is a guess. Where the joint's parent in ``BONES`` is placed by the
+    views (two of them agree on it, ``good``, or it is itself such a ray point), the depth is the one that keeps
+    the bone as long as it is in ``X0`` (within ``BONE_RANGE_MM``), on the side of the parent that bone points
+    to, hung from the parent as placed; elsewhere the point of the ray nearest the joint as it stands. ARN's own
+    depth left limbs seen by one view 130-1070 mm off while that view's ray was within 5 px of the truth
+    (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
+    n = np.flatnonzero(lone)
+    v = np.argmax(w[:, n], axis=0)  # the best view of each
+    R, t = rig.P[v, :, :3], rig.P[v, :, 3]  # (L, 3, 3), (L, 3)
+    centre = -np.einsum("lji,lj->li", R, t)  # camera centres, world
+    ray = np.einsum("lji,lj->li", R, np.concatenate([xy[v, n], np.ones((len(n), 1))], 1))
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    depth = np.einsum("li,li->l", X0[n] - centre, ray)  # of the joint as it stands
+    placed = good.copy()
+    joint = n % Jn
+    chained = np.zeros(len(n), bool)  # depth from the bone to a placed parent
+    # Parents first (``BONES`` lists every bone after its parent's); the mid-hip is derived from the hips later.
+    for a, b, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True):
+        if ROOT in (a, b):
+            continue
+        sel = np.flatnonzero((joint == b) & placed[n - b + a])
+        if not len(sel):
+            continue
+        k, parent = n[sel] - b + a, out[n[sel] - b + a]
+        # The bone's length: its mirror's where the views place both of that bone's ends (a body's sides match;
+        # ARN's length of a hidden bone is off by as much as the depth), else ARN's.
+        ma, mb = n[sel] - b + FLIP[a], n[sel] - b + FLIP[b]
+        length = np.where(
+            good[ma] & good[mb],
+            np.linalg.norm(out[ma] - out[mb], axis=-1),
+            np.linalg.norm(X0[n[sel]] - X0[k], axis=-1),
+        )
+        length = np.clip(length, lo, hi)
+        along = np.einsum("li,li->l", parent - centre[sel], ray[sel])  # the ray's point nearest the parent
+        half = np.sqrt(np.maximum(length**2 - (np.sum((parent - centre[sel]) ** 2, -1) - along**2), 0.0))
+        # Of the two points at that length (one, where the ray passes farther), the one nearer the depth of
+        # the bone as it stands hung from the placed parent: ARN's limb shapes are better than its positions.
+        hung = np.einsum("li,li->l", parent + X0[n[sel]] - X0[k] - centre[sel], ray[sel])
+        nearer = np.abs(along - half - hung) <= np.abs(along + half - hung)
+        at = np.where(nearer, along - half, along + half)
+        point = centre[sel] + np.maximum(at, NEAR_MM)[:, None] * ray[sel]
+        ok = np.linalg.norm(point - X0[n[sel]], axis=1) <= limit[n[sel]]
+        out[n[sel][ok]], used[n[sel][ok]] = point[ok], 1
+        placed[n[sel][ok]] = chained[sel[ok]] = True
+    rest = ~chained  # and the chained ones its bone would move too far
+    on_ray = centre[rest] + np.maximum(depth[rest], NEAR_MM)[:, None] * ray[rest]
+    near = np.linalg.norm(on_ray - X0[n[rest]], axis=1) <= limit[n[rest]]
+    out[n[rest][near]], used[n[rest][near]] = on_ray[near], 1
 
 
 def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
