@@ -325,8 +325,8 @@ def test_a_joint_repeating_a_nearer_persons_is_not_taken():
 
 def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     # A hidden ankle only one view detects lies on that view's ray; its depth along the ray is a guess. ARN's
-    # whole pose sits 300 mm off along that ray: its own ankle depth would stay 300 mm off, its shin length
-    # (the truth's) from the knee four views place finds the ankle.
+    # whole pose sits 300 mm off along that ray, its ankle 100 mm more: its own ankle depth would stay 400 mm
+    # off, its shin from the knee four views place 100 mm; the other shin, which the views place, is as long.
     cameras = _ring()
     world = _people([(0.0, 0.0)])
     j = J["l_ankle"]
@@ -335,7 +335,9 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     views = _detections(cameras, world, hidden)
     ray = world[0, j] - cameras[0].center
     ray /= np.linalg.norm(ray)
-    out = refine(cameras, world + 300.0 * ray, np.array([0.9]), views)
+    arn = world + 300.0 * ray
+    arn[0, j] += 100.0 * ray
+    out = refine(cameras, arn, np.array([0.9]), views)
     assert out.views[0, j] == 1
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     assert err[j] < 5.0 and err[J["l_knee"]] < 5.0, err
