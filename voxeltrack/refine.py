@@ -27,7 +27,8 @@ were made from are still at hand, so per frame:
    ``inlier_px`` in the image) weigh most wins (where 2D people observe the joint: the most inliers, their weight
    breaking ties; ``views_first``), and the weighted DLT of its inliers replaces the joint if it moved less than
    ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A joint one vouched
-   view sees moves onto that view's ray; a joint no view sees stays as ARN put it.
+   view sees moves onto that view's ray, as far along it as keeps its bone from a parent the views place
+   (``_onto_rays``); a joint no view sees stays as ARN put it.
 5. A refined joint that makes one of its bones implausibly long or short is put back if that mends the bone.
 6. Poses without the support of a real person (``min_support_views``, ``min_tree_joints``) are dropped as
    ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
@@ -88,7 +89,7 @@ class RefineConfig:
     # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
     person_max_shift_mm: float = 1500.0
-    lone_ray: bool = True  # a joint one vouched view sees moves onto that view's ray
+    lone_ray: bool = True  # a joint one vouched view sees moves onto that view's ray (``_onto_rays``)
     # Where 2D people observe a joint, the hypothesis with the most inlier views wins, their weight only breaks
     # ties. By weight alone, two views' confident detections of a neighbour's or the mirrored joint outvoted
     # three weak (occluded) ones of the person's own (``voxeltrack bench groups``, grouped seed 0, continuity
