@@ -771,14 +771,16 @@ def _onto_rays(
         )
         length = np.clip(length, lo, hi)
         along = np.einsum("li,li->l", parent - centre[sel], ray[sel])  # the ray's point nearest the parent
-        half = np.sqrt(np.maximum(length**2 - (np.sum((parent - centre[sel]) ** 2, -1) - along**2), 0.0))
+        perp2 = np.sum((parent - centre[sel]) ** 2, -1) - along**2  # squared distance of the ray from the parent
+        half = np.sqrt(np.maximum(length**2 - perp2, 0.0))
         # Of the two points at that length (one, where the ray passes farther), the one nearer the depth of
         # the bone as it stands hung from the placed parent: ARN's limb shapes are better than its positions.
         hung = np.einsum("li,li->l", parent + X0[n[sel]] - X0[k] - centre[sel], ray[sel])
         nearer = np.abs(along - half - hung) <= np.abs(along + half - hung)
         at = np.where(nearer, along - half, along + half)
         point = centre[sel] + np.maximum(at, NEAR_MM)[:, None] * ray[sel]
-        ok = np.linalg.norm(point - X0[n[sel]], axis=1) <= limit[n[sel]]
+        # A ray that passes farther from the parent than any such bone is long disagrees with it: no bone then.
+        ok = (np.linalg.norm(point - X0[n[sel]], axis=1) <= limit[n[sel]]) & (perp2 <= hi**2)
         out[n[sel][ok]], used[n[sel][ok]] = point[ok], 1
         placed[n[sel][ok]] = chained[sel[ok]] = True
     rest = ~chained  # and the chained ones its bone would move too far
