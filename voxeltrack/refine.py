@@ -738,11 +738,12 @@ def _onto_rays(
     """Each ``lone`` joint of ``X0`` (N, 3) (N = poses x ``Jn``) onto the ray of its best view (weight ``w`` (V, N),
     -1: not vouched; normalised ``xy`` (V, N, 2)), if that moves it at most ``limit`` (N,). The ray fixes two of
     the three coordinates; the depth along it is a guess. Where the joint's parent in ``BONES`` is placed by the
-    views (two of them agree on it, ``good``, or it is itself such a ray point), the depth is the one that keeps
-    the bone as long as it is in ``X0`` (within ``BONE_RANGE_MM``), on the side of the parent that bone points
-    to, hung from the parent as placed; elsewhere the point of the ray nearest the joint as it stands. ARN's own
-    depth left limbs seen by one view 130-1070 mm off while that view's ray was within 5 px of the truth
-    (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
+    views (two of them agree on it, ``good``, or it is itself such a ray point) and the ray passes within reach
+    of it, the depth is the one that gives the bone its mirror's length where the views place both of the
+    mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
+    that the bone points to, hung from the parent as placed; elsewhere the point of the ray nearest the joint
+    as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
+    5 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
     n = np.flatnonzero(lone)
     v = np.argmax(w[:, n], axis=0)  # the best view of each
     R, t = rig.P[v, :, :3], rig.P[v, :, 3]  # (L, 3, 3), (L, 3)
