@@ -264,7 +264,8 @@ def _seeds(
     (K, J, 3) covers, for the estimator to run ARN at: in a close group JEN's root channel can hold one peak for
     two people 0.4-0.9 m apart. The grouped 2D people are associated across views and triangulated
     (``baselines.triangulate_people``), and so are those no pose took by themselves; the ungrouped candidates give
-    their 3D hips (``triangulation.candidate_joints``). A seed's score is its mean keypoint score times the share
+    their 3D hips (``triangulation.candidate_joints``), and their necks where ``up`` is given (the root under the
+    neck; a neck near a kept pose's is that pose's). A seed's score is its mean keypoint score times the share
     of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a better seed, are
     dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands for
     the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the
@@ -313,7 +314,7 @@ def _seeds(
             # phantom of two people's hips, and the pose ARN builds there a ghost (the Pose2Sim demo's back
             # corner, seen by two of its four views, had one in a quarter of the frames).
             use = (members >= 0).sum(0) >= 3
-            if j == J["neck"] and up is not None:
+            if j == J["neck"]:  # in ``lone`` only where ``up`` is given
                 # A neck is a kept pose's where one is near it; else the root under it seeds the person.
                 if len(kept):
                     use &= (
@@ -761,7 +762,7 @@ def _onto_rays(
     mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
     that the bone points to, hung from the parent as placed; elsewhere the point of the ray nearest the joint
     as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
-    5 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
+    6 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
     n = np.flatnonzero(lone)
     v = np.argmax(w[:, n], axis=0)  # the best view of each
     R, t = rig.P[v, :, :3], rig.P[v, :, 3]  # (L, 3, 3), (L, 3)
