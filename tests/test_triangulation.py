@@ -94,6 +94,58 @@ def test_candidate_joints_give_each_person_one_joint_from_every_view():
         assert sorted(members[v]) == [0, 1]
 
 
+def _crowd(rng, num_people: int, noise_px: float, wrist_seen: float):
+    """Views of ``num_people`` necks (every view, nearly) and left wrists (each view with chance ``wrist_seen``)
+    in a 1.2 m square, their candidates off by ``noise_px`` (one standard deviation per axis)."""
+    cameras = _ring(5)
+    xy = rng.uniform(-600.0, 600.0, (num_people, 2))
+    wrists = np.concatenate([xy, rng.uniform(800.0, 1400.0, (num_people, 1))], axis=1)
+    necks = wrists + np.array([0.0, 0.0, 500.0])
+    views = []
+    for v in range(len(cameras)):
+        cands = [np.zeros((0, 3)) for _ in range(NUM_JOINTS)]
+        for j, points, seen_share in ((J["neck"], necks, 0.95), (J["l_wrist"], wrists, wrist_seen)):
+            px = project_views(cameras, points)[0][v] + rng.normal(0.0, noise_px, (num_people, 2))
+            seen = rng.random(num_people) < seen_share
+            cands[j] = np.concatenate([px[seen], np.full((int(seen.sum()), 1), 0.9)], axis=1)
+        views.append(FrameDetections(candidates=cands))
+    return cameras, views, necks, wrists
+
+
+def test_the_noise_as_a_frame_shows_it_is_its_detectors():
+    from voxeltrack.triangulation import _spread_mm
+
+    rng = np.random.default_rng(1)
+    for noise_px in (1.0, 3.0):
+        cameras, views, necks, _ = _crowd(rng, 12, noise_px, 0.5)
+        rig = ViewArrays.of(cameras)
+        found = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
+        xy = [
+            [normalised(cam, det.candidates[j][:, :2]) for cam, det in zip(cameras, views, strict=True)]
+            for j in range(NUM_JOINTS)
+        ]
+        sigma = _spread_mm(rig, xy, {J["neck"]: found[J["neck"]]})
+        # The cameras are 5 m out with a focal length of 1400 px.
+        depth = np.median(np.linalg.norm(necks[None] - np.stack([c.center for c in cameras])[:, None], axis=-1))
+        expected = noise_px * depth / 1400.0
+        assert sigma is not None and 0.75 * expected < sigma < 1.35 * expected, (noise_px, sigma, expected)
+
+
+def test_a_tight_detector_gets_a_tight_gate_and_two_view_joints_back_from_crossings():
+    # Six wrists in a 1.2 m square, each in about half the views, 1 px of noise: with the 60 mm gate, crossings of
+    # two people's rays take three views' candidates and the wrists seen twice lose theirs.
+    rng = np.random.default_rng(0)
+    found = {0.0: 0, 3.0: 0}
+    for _ in range(20):
+        cameras, views, _, wrists = _crowd(rng, 6, 1.0, 0.55)
+        rig = ViewArrays.of(cameras)
+        for sigmas in found:
+            got = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0, noise_sigmas=sigmas)
+            points = got[J["l_wrist"]][0]
+            found[sigmas] += int((np.linalg.norm(points[None] - wrists[:, None], axis=-1).min(1) < 30.0).sum())
+    assert found[3.0] >= found[0.0] + 6, found
+
+
 def test_the_masked_median_is_numpys_median_of_the_kept_entries():
     from voxeltrack.triangulation import masked_median
 

@@ -86,6 +86,10 @@ class RefineConfig:
     joint_nms_mm: float = 120.0  # two such 3D joints of one type closer than this are one
     inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this at the point
     inlier_px: float = 8.0  # ... or within this in the image, whichever is wider
+    # Ungrouped candidates are triangulated with a gate of this many standard deviations of the detector's
+    # noise as the frame shows it, where that is tighter than ``inlier_mm`` (``triangulation.candidate_joints``).
+    # 0: always ``inlier_mm``.
+    noise_gate_sigmas: float = 3.0
     max_shift_mm: float = 400.0  # a joint solved from lone candidates moves at most this far per pass
     # ... and one that a grouped 2D person or the kinematic tree vouches for this far: in a close group ARN's
     # whole pose, or a hidden limb, can sit on the neighbour (median 12 mm, yet 400-900 mm on some poses).
@@ -132,6 +136,9 @@ class RefineConfig:
 # An upright body's neck above its root (mm; ``skeleton.BONE_RANGE_MM`` gives the spine 300-800): where a seed
 # from a lone neck puts ARN's 2 m cube, which then holds a crouching body too.
 _NECK_ABOVE_ROOT_MM = 500.0
+# The noise gate's floor (``RefineConfig.noise_gate_sigmas``), mm at the point: a frame of near-perfect detections
+# would otherwise gate out a calibration's own error.
+_MIN_GATE_MM = 20.0
 
 
 # Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
@@ -637,7 +644,16 @@ def _fill_joint_points(
     """``cache`` with every joint type's ``triangulation.candidate_joints``, computed once per frame (they depend on the
     detections alone, not on the poses); key -1 marks it done, also when no type had any."""
     if -1 not in cache:
-        cache.update(candidate_joints(rig, views, cfg.inliers, min_score=cfg.min_score, nms_mm=cfg.joint_nms_mm))
+        found = candidate_joints(
+            rig,
+            views,
+            cfg.inliers,
+            min_score=cfg.min_score,
+            nms_mm=cfg.joint_nms_mm,
+            noise_sigmas=cfg.noise_gate_sigmas,
+            min_gate_mm=_MIN_GATE_MM,
+        )
+        cache.update(found)
         cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
 
 

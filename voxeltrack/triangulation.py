@@ -12,7 +12,7 @@ in the image, whichever is wider (``Inliers``), so that one setting means the sa
 - ``reprojection_error``: how far a point's projection lies from an observation, in units of the inlier gate;
 - ``epipolar_distance``: how far a point of one view lies from the epipolar line of a point of another;
 - ``candidate_joints``: the ungrouped candidates of every joint type triangulated into 3D joints, each
-  candidate serving at most one of them.
+  candidate serving at most one of them, gated by the detector's noise as the frame shows it.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 
 from .camera import Camera
 from .io.detections import FrameDetections
-from .skeleton import NUM_JOINTS
+from .skeleton import NUM_JOINTS, J
 
 NEAR_MM = 100.0  # a point nearer the camera than this projects meaninglessly
 
@@ -168,11 +168,18 @@ def candidate_joints(
     *,
     min_score: float,
     nms_mm: float,
+    noise_sigmas: float = 0.0,
+    min_gate_mm: float = 20.0,
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """``joint_points`` of every joint type from the views' ungrouped candidates scored at least ``min_score``,
     with the two-view hypotheses of all joint types triangulated together, one batch per pair of views (a loop
     per joint type and pair cost more in numpy's per-call overhead than the arithmetic). Joint types without
-    a hypothesis are left out."""
+    a hypothesis are left out.
+
+    With ``noise_sigmas``, the candidates are gated at that many standard deviations of the detector's noise as
+    the frame's necks and shoulders show it (``_spread_mm``; at least ``min_gate_mm``) wherever that is tighter
+    than ``inliers.mm``: in a close group the wide gate let a crossing of two people's rays take three views'
+    candidates, and the person's own two-view joint lost them."""
     V = len(views)
     cands = [[usable(det.candidates[j], min_score) for det in views] for j in range(NUM_JOINTS)]
     xy = [[normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
@@ -200,11 +207,56 @@ def candidate_joints(
         meet = (reprojection_error(pair, X[None], np.stack([xa, xb]), inliers)[:, 0] < 1.0).all(0)
         for j in np.unique(label[meet]):
             hyps[j].append(X[meet & (label == j)])
+    if noise_sigmas:
+        probe = {
+            j: joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), inliers, nms_mm=nms_mm)
+            for j in _PROBE
+            if hyps[j]
+        }
+        sigma = _spread_mm(rig, xy, probe)
+        if sigma is not None and noise_sigmas * sigma < inliers.mm:
+            inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
     return {
         j: joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), inliers, nms_mm=nms_mm)
         for j in range(NUM_JOINTS)
         if hyps[j]
     }
+
+
+# The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+# The joint types whose agreement gives the noise: seen by most views, rarely hidden, one per person.
+_PROBE = (J["neck"], J["l_shoulder"], J["r_shoulder"])
+
+
+def _spread_mm(
+    rig: ViewArrays,
+    xy: Sequence[Sequence[np.ndarray]],
+    found: dict[int, tuple[np.ndarray, np.ndarray]],
+    *,
+    min_views: int = 3,
+    min_offsets: int = 20,
+) -> float | None:
+    """The detector's noise, one standard deviation per image axis in mm at the point: the offsets of the
+    candidates (``xy[j][v]`` normalised) from the 3D joints ``found`` (``joint_points`` per type) that at least
+    ``min_views`` views agree on (two rays always meet, so a 2-view joint says nothing), each scaled up for the
+    fit's own pull (m views fit 3 unknowns with 2m numbers), their median taken as a Rayleigh median. None with
+    fewer than ``min_offsets`` offsets. Crossings of two people's rays count too, so it errs wide."""
+    offsets = []
+    for j, (points, members) in found.items():
+        count = (members >= 0).sum(0)  # (M,)
+        sel = count >= min_views
+        inflate = np.sqrt(2.0 * count / np.maximum(2.0 * count - 3.0, 1.0))
+        for v in range(len(xy[j])):
+            rows = sel & (members[v] >= 0)
+            if not rows.any():
+                continue
+            cam = points[rows] @ rig.P[v, :, :3].T + rig.P[v, :, 3]
+            off = np.linalg.norm(cam[:, :2] / cam[:, 2:] - xy[j][v][members[v, rows]], axis=-1)
+            offsets.append(off * cam[:, 2] * inflate[rows])
+    if sum(len(o) for o in offsets) < min_offsets:
+        return None
+    return float(np.median(np.concatenate(offsets))) / _RAYLEIGH_MEDIAN
 
 
 def joint_points(
