@@ -25,7 +25,8 @@ were made from are still at hand, so per frame:
 4. Each joint is re-solved by a consensus triangulation: the joint as it stands and the two-view triangulation
    of every pair of observing views are hypotheses; the one whose inliers (within ``inlier_mm`` at the point or
    ``inlier_px`` in the image) weigh most wins (where 2D people observe the joint: the most inliers, their weight
-   breaking ties; ``views_first``), and the weighted DLT of its inliers replaces the joint if it moved less than
+   breaking ties; ``views_first``), and the weighted DLT of its inliers, each view's rows scaled to its reprojection
+   error (``_reprojection_dlt``), replaces the joint if it moved less than
    ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A joint one vouched
    view sees moves onto that view's ray, as far along it as keeps its bone from a parent the views place
    (``_onto_rays``); a joint no view sees stays as ARN put it.
@@ -730,7 +731,7 @@ def _solve(
     best = np.argmax(rank, axis=0)  # (N,); exact ties go to ARN's own joint (index 0)
     chosen = inlier[:, best, np.arange(N)]  # (V, N)
     enough = chosen.sum(0) >= 2
-    X = dlt(rig.P, xy, (chosen * w)[:, None])[0]  # (N, 3)
+    X = _reprojection_dlt(rig.P, xy, chosen * w)  # (N, 3)
     moved = np.linalg.norm(X - X0, axis=-1)
     good = enough & np.isfinite(moved) & (moved <= limit)
     out = np.where(good[:, None], X, X0)
@@ -740,6 +741,26 @@ def _solve(
     if cfg.lone_ray and lone.any():
         _onto_rays(rig, xy, np.where(vouched.reshape(V, N) & has, w, -1.0), X0, good, lone, limit, out, used, Jn)
     return out.reshape(P, Jn, 3), used.reshape(P, Jn)
+
+
+# Reweighting passes of ``_reprojection_dlt``: one comes within 5 mm of the least-squares reprojection solution on
+# a near and far rig (tests/test_refine.py), more passes change it by under 0.1 mm.
+_DEPTH_PASSES = 1
+
+
+def _reprojection_dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted DLT (cameras P (V, 3, 4) normalised, points xy (V, N, 2), weights w (V, N)) -> (N, 3), each view's
+    rows divided by the point's depth in it, solved from the last solution: DLT's residual in a view is the
+    reprojection error times that depth, so plain DLT weighs a camera 25 m away about 17 times as much as one at 6 m
+    (squared), though the same pixel error there places the point four times worse."""
+    X = dlt(P, xy, w[:, None])[0]
+    for _ in range(_DEPTH_PASSES):
+        depth = np.einsum("vk,nk->vn", P[:, 2, :3], X) + P[:, 2, 3, None]  # (V, N) mm, NaN where X is
+        scale = np.where(np.isfinite(depth) & (depth > NEAR_MM), depth, np.nan)
+        # A point behind a view that weighs it keeps the last solution.
+        ok = (np.isfinite(scale) | (w == 0)).all(0)
+        X = np.where(ok[:, None], dlt(P, xy, np.where(w > 0, w / np.where(ok, scale, 1.0), 0.0)[:, None])[0], X)
+    return X
 
 
 def _onto_rays(
