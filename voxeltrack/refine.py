@@ -49,9 +49,9 @@ from itertools import combinations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
+from .seeds import SeedRules, seeds
 from .sides import consistent_sides, facing_order, front_against, side_votes, unswap
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, FLIP, NUM_JOINTS, ROOT, J
 from .triangulation import (
@@ -115,8 +115,8 @@ class RefineConfig:
     min_support_joints: int = 4
     min_tree_joints: int = 4
     duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
-    # People JEN gave no root, seeded from the detections (``_seeds``) for ARN and a second refinement: seeds
-    # this far from every kept pose's root (or straddled: ``_seeds``), with a score (mean keypoint score x share of
+    # People JEN gave no root, seeded from the detections (``seeds.py``) for ARN and a second refinement: seeds
+    # this far from every kept pose's root (or straddled: ``seeds.seeds``), with a score (mean keypoint score x share of
     # views) of at least this.
     recover_missed: bool = True
     recover_gap_mm: float = 300.0
@@ -129,14 +129,16 @@ class RefineConfig:
             raise ValueError(f"hidden_weight must be in [0, 1], got {self.hidden_weight}")
 
     @property
+    def seed_rules(self) -> SeedRules:
+        """The settings ``seeds.seeds`` takes."""
+        return SeedRules(self.min_score, self.min_support_joints, self.recover_gap_mm, self.recover_min_score)
+
+    @property
     def inliers(self) -> Inliers:
         """``inlier_mm`` and ``inlier_px`` as the triangulation's inlier test."""
         return Inliers(self.inlier_mm, self.inlier_px)
 
 
-# An upright body's neck above its root (mm; ``skeleton.BONE_RANGE_MM`` gives the spine 300-800): where a seed
-# from a lone neck puts ARN's 2 m cube, which then holds a crouching body too.
-_NECK_ABOVE_ROOT_MM = 500.0
 # The noise gate's floor (``RefineConfig.noise_gate_sigmas``), mm at the point: a frame of near-perfect detections
 # would otherwise gate out a calibration's own error.
 _MIN_GATE_MM = 20.0
@@ -155,7 +157,7 @@ class Refined:
     keep: np.ndarray  # (P,) bool
     joints: np.ndarray  # (P', J, 3)
     views: np.ndarray  # (P', J) int
-    seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``_seeds``)
+    seeds: np.ndarray  # (S, 3) world mm, roots for ARN of people the input poses missed (``seeds.py``)
     seed_scores: np.ndarray  # (S,)
     # (S, J, 3) world mm: each seed's triangulated 2D people, NaN for a seed from lone hips. Where ARN's pose at a
     # seed lands on a neighbour, the estimator starts the seed's refinement from this instead.
@@ -268,101 +270,11 @@ def _seeds(
     cache: JointPoints,
     up: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roots (S, 3) world mm, scores (S,) and triangulated poses (S, J, 3) (NaN: none) of people no kept pose
-    (K, J, 3) covers, for the estimator to run ARN at: in a close group JEN's root channel can hold one peak for
-    two people 0.4-0.9 m apart. The grouped 2D people are associated across views and triangulated
-    (``baselines.triangulate_people``), and so are those no pose took by themselves; the ungrouped candidates give
-    their 3D hips (``triangulation.candidate_joints``), and their necks where ``up`` is given (the root under the
-    neck; a neck near a kept pose's is that pose's). A seed's score is its mean keypoint score times the share
-    of views behind it; seeds under ``recover_min_score``, or within ``recover_gap_mm`` of a better seed, are
-    dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands for
-    the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the
-    pose each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a
-    2D person no pose took (the association costs more than the rest of the refinement), all of them, since a
-    pose straddling two people takes one of them in some views and the other elsewhere. The seeds' poses are
-    ARN's and the refinement's, not these triangulations (unless ARN's cube strays to a neighbour,
-    ``PoseEstimator.estimate``): on corrupted detections a triangulated body often breaks several bones, the
-    refinement mends them."""
-    empty = np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3))
+    """``seeds.seeds`` of people no kept pose (K, J, 3) covers, with the refinement's settings and its frame's
+    candidate joints ``cache`` (filled when first needed); none when ``recover_missed`` is off."""
     if not cfg.recover_missed:
-        return empty
-    V = len(views)
-    roots, scores, bodies = [], [], []
-    if owner is None:
-        left = sum(len(det.people) > 0 for det in views)
-    else:
-        scored = [(det.people[:, :, 2] >= cfg.min_score).sum(-1) >= cfg.min_support_joints for det in views]
-        left = sum(bool(np.any(s & (o < 0))) for s, o in zip(scored, owner, strict=True))
-    if left >= 2:
-        found = [triangulate_people(rig.cameras, views)]
-        if owner is not None:
-            # The 2D people no pose took, by themselves as well: among everyone's, the epipolar association
-            # can pair a missed person's with a neighbour's and triangulate a body between the two (bench
-            # groups, grouped seed 1: one person missed for 20 frames 0.45-0.6 m from another).
-            rest = [FrameDetections(people=det.people[o < 0]) for det, o in zip(views, owner, strict=True)]
-            found.append(triangulate_people(rig.cameras, rest))
-        roots += [f.joints[:, ROOT] for f in found]
-        scores += [f.scores for f in found]
-        bodies += [f.joints for f in found]
-    num_whole = sum(map(len, roots))  # seeds of whole 2D people (the rest: lone hips)
-    # Lone joints: the hips, and the neck where the space's up is known (a person the one beside them hides from
-    # the hips down in all but two views still shows the neck in more: bench groups, ungrouped seed 0).
-    lone = (J["l_hip"], J["r_hip"]) + ((J["neck"],) if up is not None else ())
-    if any(sum(len(usable(det.candidates[j], cfg.min_score)) > 0 for det in views) >= 2 for j in lone):
-        _fill_joint_points(rig, views, cfg, cache)
-        for j in lone:
-            if j not in cache or not len(cache[j][0]):
-                continue
-            points, members = cache[j]
-            score = np.zeros(members.shape)
-            for v, det in enumerate(views):
-                sel = members[v] >= 0
-                score[v, sel] = usable(det.candidates[j], cfg.min_score)[members[v, sel], 2]
-            # Two rays always meet somewhere near their epipolar line: a hip only two views agree on may be a
-            # phantom of two people's hips, and the pose ARN builds there a ghost (the Pose2Sim demo's back
-            # corner, seen by two of its four views, had one in a quarter of the frames).
-            use = (members >= 0).sum(0) >= 3
-            if j == J["neck"]:  # in ``lone`` only where ``up`` is given
-                # A neck is a kept pose's where one is near it; else the root under it seeds the person.
-                if len(kept):
-                    use &= (
-                        np.linalg.norm(points[:, None] - kept[None, :, J["neck"]], axis=-1).min(1) > cfg.recover_gap_mm
-                    )
-                points = points - _NECK_ABOVE_ROOT_MM * np.asarray(up, dtype=np.float64)
-            roots.append(points[use])
-            scores.append(score.sum(0)[use] / V)  # mean over the views behind it x their share
-            bodies.append(np.full((int(use.sum()), NUM_JOINTS, 3), np.nan))
-    if not roots:
-        return empty
-    whole = np.arange(sum(map(len, roots))) < num_whole
-    root, score, body = np.concatenate(roots), np.concatenate(scores), np.concatenate(bodies).reshape(-1, NUM_JOINTS, 3)
-    finite = np.isfinite(root).all(-1)
-    root = np.where(finite[:, None], root, np.inf)
-    gap = cfg.recover_gap_mm
-    to_kept = np.linalg.norm(root[:, None] - kept[None, :, ROOT], axis=-1)  # (S, K)
-    # Each kept pose stands for the whole-person seed nearest its root. Such a seed within the gap of a kept
-    # pose is a second person that pose straddles when the pose stands for another, farther than the gap from
-    # this one: JEN can put one root between two people 0.4 m apart, within the gap of both (Shelf close groups,
-    # grouped: misses 8.6% -> 6.9%). A lone hip can be a phantom of two people's hips: the rule is not for it
-    # (the court, ungrouped: MPJPE 122.7 -> 123.0 mm with it).
-    nearest = np.argmin(np.where(whole[:, None], to_kept, np.inf), axis=0) if whole.any() else None  # (K,)
-    allowed = np.ones(len(root), bool)  # far from every kept root, or a second person one straddles
-    for s in range(len(root)):
-        for k in np.flatnonzero(to_kept[s] <= gap):
-            other = -1 if nearest is None or not whole[s] else int(nearest[k])
-            allowed[s] &= other not in (-1, s) and np.linalg.norm(root[other] - root[s]) > gap
-    taken: list[np.ndarray] = []
-    out = []
-    for i in np.argsort(-score, kind="stable"):
-        if score[i] < cfg.recover_min_score:
-            break
-        if not finite[i] or not allowed[i]:
-            continue
-        if taken and np.min(np.linalg.norm(np.array(taken) - root[i], axis=-1)) <= gap:
-            continue
-        taken.append(root[i])
-        out.append(i)
-    return root[out].reshape(-1, 3), score[out], body[out]
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3))
+    return seeds(rig, views, kept, owner, cfg.seed_rules, partial(_fill_joint_points, rig, views, cfg, cache), up)
 
 
 def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray, limit_mm: float) -> np.ndarray:
@@ -641,9 +553,9 @@ def _assign_joint_points(
 
 def _fill_joint_points(
     rig: ViewArrays, views: Sequence[FrameDetections], cfg: RefineConfig, cache: JointPoints
-) -> None:
+) -> JointPoints:
     """``cache`` with every joint type's ``triangulation.candidate_joints``, computed once per frame (they depend on the
-    detections alone, not on the poses); key -1 marks it done, also when no type had any."""
+    detections alone, not on the poses); key -1 marks it done, also when no type had any. Returns ``cache``."""
     if -1 not in cache:
         found = candidate_joints(
             rig,
@@ -656,6 +568,7 @@ def _fill_joint_points(
         )
         cache.update(found)
         cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
+    return cache
 
 
 def _gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
