@@ -8,7 +8,7 @@ import pytest
 from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, _seeds, refine
-from voxeltrack.skeleton import FLIP, NUM_JOINTS, J
+from voxeltrack.skeleton import FLIP, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
@@ -358,3 +358,35 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     assert out.views[0, j] == 1
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     assert err[j] < 5.0 and err[J["l_knee"]] < 5.0, err
+
+
+def test_a_shin_no_view_sees_follows_its_knee_rather_than_holding_it_back():
+    # ARN put the left leg 350 mm off (on a neighbour's, say); every view sees the knee, none the ankle. The
+    # solved knee and ARN's ankle make the shin too long, and putting ARN's knee back would mend it (its thigh
+    # stays plausible): the unseen ankle is the one to move, hung from the knee the views place.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[:, 0, J["l_ankle"]] = True
+    arn = world.copy()
+    arn[0, [J["l_knee"], J["l_ankle"]]] += np.array([350.0, 0.0, 0.0])
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    assert out.views[0, J["l_ankle"]] == 0
+    assert err[J["l_knee"]] < 5.0 and err[J["l_ankle"]] < 5.0, err
+
+
+def test_an_elbow_no_view_sees_is_put_between_its_shoulder_and_wrist():
+    # The views place the shoulder and the wrist; ARN's elbow, which none sees, sits 400 mm off and breaks the
+    # forearm. It moves to the nearest point that gives both its bones a plausible length.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j = J["l_elbow"]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[:, 0, j] = True
+    arn = world.copy()
+    arn[0, j] += np.array([0.0, 0.0, -400.0])
+    assert not plausible_bones(arn[0]).all()
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert plausible_bones(out.joints[0]).all()
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 200.0

@@ -28,7 +28,8 @@ were made from are still at hand, so per frame:
    breaking ties; ``views_first``), and the weighted DLT of its inliers replaces the joint if it moved less than
    ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A joint one vouched
    view sees moves onto that view's ray, as far along it as keeps its bone from a parent the views place
-   (``_onto_rays``); a joint no view sees stays as ARN put it.
+   (``_onto_rays``); a joint no view sees stays as ARN put it, unless that breaks its bone to a joint the views
+   place: then it hangs from that joint by ARN's bone, or sits between two such (``_rehang_unseen``).
 5. A refined joint that makes one of its bones implausibly long or short is put back if that mends the bone.
 6. Poses without the support of a real person (``min_support_views``, ``min_tree_joints``) are dropped as
    ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
@@ -209,7 +210,7 @@ def refine(
         current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, people, config)
-        solved = _bone_prior(solved, initial[idx])
+        solved = _bone_prior(_rehang_unseen(solved, initial[idx], solved_used), initial[idx])
         if people_given:
             # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them,
             # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
@@ -807,6 +808,56 @@ def _onto_rays(
     on_ray = centre[rest] + np.maximum(depth[rest], NEAR_MM)[:, None] * ray[rest]
     near = np.linalg.norm(on_ray - X0[n[rest]], axis=1) <= limit[n[rest]]
     out[n[rest][near]], used[n[rest][near]] = on_ray[near], 1
+
+
+def _rehang_unseen(joints: np.ndarray, initial: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """Joints (P, J, 3) no view placed (``used`` (P, J) 0) whose bone to a joint the views placed is implausible,
+    moved to mend it: a child hung from its placed parent by ARN's bone (``initial`` (P, J, 3), its length
+    clipped into ``BONE_RANGE_MM``), a joint between placed ones to the nearest point that gives all its bones to
+    them a plausible length. Parents first, so an unseen chain follows its moved root. ARN's hidden shin or
+    forearm can sit 500-900 mm off on a neighbour's while its placed parent is the person's own, and then the
+    bone prior (``_bone_prior``) put the well-seen parent back to ARN's, next to it (Panoptic-like default set,
+    150 frames: knees seen by 2-4 views left 330-560 mm off)."""
+    out = joints.copy()
+    placed = used > 0
+    moved = np.zeros_like(placed)  # an unseen child of a moved joint follows it even where its bone held
+    bones = [
+        (a, b, lo, hi) for a, b, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True) if ROOT not in (a, b)
+    ]
+    for a, b, lo, hi in bones:
+        length = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+        broken = (length < lo) | (length > hi)
+        for p in np.flatnonzero((broken | moved[:, a]) & placed[:, a] & ~placed[:, b]):
+            bone = initial[p, b] - initial[p, a]
+            norm = np.linalg.norm(bone)
+            if norm > 1e-6:
+                out[p, b] = out[p, a] + bone * (np.clip(norm, lo, hi) / norm)
+                placed[p, b] = moved[p, b] = True
+        for p in np.flatnonzero(broken & ~placed[:, a] & placed[:, b]):
+            mine = [(c if d == a else d, lo_, hi_) for c, d, lo_, hi_ in bones if a in (c, d)]
+            ends = [(k, lo_, hi_) for k, lo_, hi_ in mine if placed[p, k]]
+            point = _within_shells(out[p, a], [(out[p, k], lo_, hi_) for k, lo_, hi_ in ends])
+            if point is not None:
+                out[p, a] = point
+                placed[p, a] = moved[p, a] = True
+    return out
+
+
+def _within_shells(x: np.ndarray, shells: list[tuple[np.ndarray, float, float]], steps: int = 20) -> np.ndarray | None:
+    """A point near ``x`` (3,) within every shell (centre (3,), inner and outer radius, mm) by alternating
+    projections onto them; None where none was reached."""
+    for _ in range(steps):
+        inside = True
+        for centre, lo, hi in shells:
+            d = x - centre
+            r = np.linalg.norm(d)
+            if lo <= r <= hi:
+                continue
+            inside = False
+            x = centre + d * (np.clip(r, lo, hi) / max(r, 1e-6))
+        if inside:
+            return x
+    return None
 
 
 def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
