@@ -390,3 +390,27 @@ def test_an_elbow_no_view_sees_is_put_between_its_shoulder_and_wrist():
     out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
     assert plausible_bones(out.joints[0]).all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 200.0
+
+
+def test_a_knee_one_view_sees_takes_the_place_along_its_ray_that_the_placed_ankle_allows():
+    # One view sees the knee: on its ray two places give the thigh its length from the placed hip. ARN's knee sits
+    # at the other one (its leg a neighbour's), which would make the shin to the ankle the views place too long.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j, v = J["l_knee"], 2
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[[u for u in range(5) if u != v], 0, j] = True
+    hip, centre = world[0, J["l_hip"]], cameras[v].center
+    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
+    thigh = np.linalg.norm(world[0, J["r_knee"]] - world[0, J["r_hip"]])  # the length the mirror gives
+    along = (hip - centre) @ ray
+    half = np.sqrt(thigh**2 - (np.sum((hip - centre) ** 2) - along**2))
+    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
+    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    assert np.linalg.norm(other - world[0, j]) > 200.0
+    assert np.linalg.norm(other - world[0, J["l_ankle"]]) > 600.0  # no plausible shin from there
+    arn = world.copy()
+    arn[0, j] = other
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert out.views[0, j] == 1
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0

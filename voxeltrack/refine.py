@@ -761,7 +761,8 @@ def _onto_rays(
     views (two of them agree on it, ``good``, or it is itself such a ray point) and the ray passes within reach
     of it, the depth is the one that gives the bone its mirror's length where the views place both of the
     mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
-    that the bone points to, hung from the parent as placed; elsewhere the point of the ray nearest the joint
+    that the bone points to, hung from the parent as placed, or on the side a child the views place allows
+    (``_child_says``); elsewhere the point of the ray nearest the joint
     as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
     6 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
     n = np.flatnonzero(lone)
@@ -798,6 +799,11 @@ def _onto_rays(
         # the bone as it stands hung from the placed parent: ARN's limb shapes are better than its positions.
         hung = np.einsum("li,li->l", parent + X0[n[sel]] - X0[k] - centre[sel], ray[sel])
         nearer = np.abs(along - half - hung) <= np.abs(along + half - hung)
+        # ... unless a child the views place (a knee's ankle) finds its bone plausible from one of them alone.
+        near_pt = centre[sel] + np.maximum(along - half, NEAR_MM)[:, None] * ray[sel]
+        far_pt = centre[sel] + np.maximum(along + half, NEAR_MM)[:, None] * ray[sel]
+        say = _child_says(near_pt, far_pt, n[sel] - b, b, out, good)
+        nearer = np.where(say >= 0, say == 0, nearer)
         at = np.where(nearer, along - half, along + half)
         point = centre[sel] + np.maximum(at, NEAR_MM)[:, None] * ray[sel]
         # A ray that passes farther from the parent than any such bone is long disagrees with it: no bone then.
@@ -808,6 +814,26 @@ def _onto_rays(
     on_ray = centre[rest] + np.maximum(depth[rest], NEAR_MM)[:, None] * ray[rest]
     near = np.linalg.norm(on_ray - X0[n[rest]], axis=1) <= limit[n[rest]]
     out[n[rest][near]], used[n[rest][near]] = on_ray[near], 1
+
+
+def _child_says(
+    near: np.ndarray, far: np.ndarray, base: np.ndarray, j: int, out: np.ndarray, good: np.ndarray
+) -> np.ndarray:
+    """(L,) which of two places of joint type ``j`` (``near``, ``far`` (L, 3) world mm) its children the views
+    place (``good`` (N,), at ``out`` (N, 3), pose L's joints from index ``base`` (L,)) allow: 0 the near one, 1 the
+    far one, -1 no say (no such child, or both or neither give its bone a plausible length). A bone seen end-on
+    leaves two places a bone's length apart along the ray; ARN's limb, which picks one, can be a neighbour's
+    (Panoptic-like default set, 150 frames: knees and elbows one view sees 470-800 mm off beside an ankle or a
+    wrist the views place)."""
+    say = np.full(len(base), -1)
+    for a, c, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True):
+        if a != j or c == ROOT:
+            continue
+        child = base + c
+        fits = [(lo <= d) & (d <= hi) for d in (np.linalg.norm(x - out[child], axis=-1) for x in (near, far))]
+        decided = good[child] & (fits[0] != fits[1]) & (say < 0)
+        say[decided] = np.where(fits[0][decided], 0, 1)
+    return say
 
 
 def _rehang_unseen(joints: np.ndarray, initial: np.ndarray, used: np.ndarray) -> np.ndarray:
