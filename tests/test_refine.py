@@ -414,3 +414,29 @@ def test_a_knee_one_view_sees_takes_the_place_along_its_ray_that_the_placed_ankl
     out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
     assert out.views[0, j] == 1
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
+
+
+def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
+    # One view sees the ankle: on its ray two places give the shin its length from the placed knee (from a camera
+    # above, one below the knee and one towards the camera). ARN's ankle sits at the wrong one (its leg a
+    # neighbour's); the other shin, which the views place, points the way of the right one.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j, v = J["l_ankle"], 0
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[[u for u in range(5) if u != v], 0, j] = True
+    knee, centre = world[0, J["l_knee"]], cameras[v].center
+    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
+    shin = np.linalg.norm(world[0, J["r_ankle"]] - world[0, J["r_knee"]])  # the length the mirror gives
+    along = (knee - centre) @ ray
+    half = np.sqrt(shin**2 - (np.sum((knee - centre) ** 2) - along**2))
+    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
+    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    mirror = world[0, J["r_ankle"]] - world[0, J["r_knee"]]
+    assert np.linalg.norm(other - world[0, j]) > 200.0
+    assert (other - knee) @ mirror < 0.9 * np.linalg.norm(other - knee) * np.linalg.norm(mirror)
+    arn = world.copy()
+    arn[0, j] = other
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert out.views[0, j] == 1
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0

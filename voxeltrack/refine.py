@@ -762,7 +762,8 @@ def _onto_rays(
     of it, the depth is the one that gives the bone its mirror's length where the views place both of the
     mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
     that the bone points to, hung from the parent as placed, or on the side a child the views place allows
-    (``_child_says``); elsewhere the point of the ray nearest the joint
+    (``_child_says``), or for a leg where the views place the other leg's bone, the side it points to
+    (``_mirror_says``); elsewhere the point of the ray nearest the joint
     as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
     6 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
     n = np.flatnonzero(lone)
@@ -803,6 +804,9 @@ def _onto_rays(
         near_pt = centre[sel] + np.maximum(along - half, NEAR_MM)[:, None] * ray[sel]
         far_pt = centre[sel] + np.maximum(along + half, NEAR_MM)[:, None] * ray[sel]
         say = _child_says(near_pt, far_pt, n[sel] - b, b, out, good)
+        say = np.where(
+            say >= 0, say, _mirror_says(near_pt, far_pt, parent, out[mb] - out[ma], good[ma] & good[mb] & (b in _LEGS))
+        )
         nearer = np.where(say >= 0, say == 0, nearer)
         at = np.where(nearer, along - half, along + half)
         point = centre[sel] + np.maximum(at, NEAR_MM)[:, None] * ray[sel]
@@ -834,6 +838,25 @@ def _child_says(
         decided = good[child] & (fits[0] != fits[1]) & (say < 0)
         say[decided] = np.where(fits[0][decided], 0, 1)
     return say
+
+
+# The leg joints whose place along a ray the other leg's bone decides (``_mirror_says``): arms' sides differ
+# more (one raised, one down): on the Panoptic-like default set (150 frames) AP50 97.0 with the arms too, 97.5 without.
+_LEGS = tuple(J[f"{s}_{n}"] for s in "lr" for n in ("knee", "ankle"))
+
+
+def _mirror_says(
+    near: np.ndarray, far: np.ndarray, parent: np.ndarray, mirror: np.ndarray, placed: np.ndarray
+) -> np.ndarray:
+    """(L,) which of two places (``near``, ``far`` (L, 3) world mm) of a joint hung from ``parent`` (L, 3) points
+    its bone more the way its mirror bone (``mirror`` (L, 3), child minus parent) points, where the views place
+    that bone (``placed`` (L,)): 0 the near one, 1 the far one, -1 no say. A shin seen end-on from a camera above
+    leaves its ankle below the knee or above it; the other shin says which (ARN's, on a neighbour, often did not:
+    Panoptic-like realistic set, 150 frames, ankles one view sees 400-700 mm off on the right ray)."""
+    cos = [
+        np.einsum("li,li->l", x - parent, mirror) / (np.linalg.norm(x - parent, axis=-1) + 1e-9) for x in (near, far)
+    ]
+    return np.where(placed & (cos[0] != cos[1]), np.where(cos[0] > cos[1], 0, 1), -1)
 
 
 def _rehang_unseen(joints: np.ndarray, initial: np.ndarray, used: np.ndarray) -> np.ndarray:
