@@ -440,3 +440,14 @@ def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
     out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
     assert out.views[0, j] == 1
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
+
+
+def test_legs_most_views_swap_below_the_hips_are_uncrossed():
+    # Three of five views (people seen from behind) report the knees and ankles left for right, the hips as they
+    # are: the views agree on crossed legs, which no body has; their labels are exchanged back.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    views = _detections(cameras, world)
+    views[:3] = [FrameDetections(people=_swap_sides(v.people, ("knee", "ankle"))) for v in views[:3]]
+    out = refine(cameras, world + 20.0, np.array([0.9]), views)
+    assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0

@@ -7,7 +7,7 @@ import numpy as np
 from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections
 from voxeltrack.refine import refine
-from voxeltrack.sides import consistent_sides, facing_order, front_against
+from voxeltrack.sides import consistent_sides, facing_order, front_against, uncrossed_order
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
@@ -123,3 +123,15 @@ def test_a_person_mirrored_whole_is_turned_only_where_a_front_view_says_so():
     assert (order(people) == np.arange(NUM_JOINTS)).all()
     # Views whose nose is weak say nothing, whichever way they label the person.
     assert (order(behind) == np.arange(NUM_JOINTS)).all()
+
+
+def test_crossed_knees_and_ankles_are_exchanged_and_a_body_with_one_crossed_is_not():
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    knees, ankles = [J["l_knee"], J["r_knee"]], [J["l_ankle"], J["r_ankle"]]
+    crossed = pose.copy()
+    crossed[knees + ankles] = pose[knees[::-1] + ankles[::-1]]
+    assert np.array_equal(uncrossed_order(pose[None])[0], np.arange(NUM_JOINTS))
+    assert np.allclose(np.take_along_axis(crossed, uncrossed_order(crossed[None])[0][:, None], 0), pose)
+    ankles_only = pose.copy()
+    ankles_only[ankles] = pose[ankles[::-1]]
+    assert np.array_equal(uncrossed_order(ankles_only[None])[0], np.arange(NUM_JOINTS))

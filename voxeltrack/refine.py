@@ -15,7 +15,8 @@ were made from are still at hand, so per frame:
    each arm and leg by geometry alone; where most of them have a pose's limb the other way round, the pose is
    relabelled (ARN's cube sometimes puts the legs left for right or crosses them); a limb only one view saw
    is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
-   pair that contradicts its nose relabelled, and one mirrored whole against its nose is turned back.
+   pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back, and one whose
+   knees and ankles both cross below the hips has them exchanged.
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
    kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; the lone
    candidates left go to whoever still lacks that joint in a view.
@@ -52,7 +53,7 @@ from scipy.optimize import linear_sum_assignment
 from .baselines import triangulate_people
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
-from .sides import consistent_sides, facing_order, front_against, side_votes, unswap
+from .sides import consistent_sides, facing_order, front_against, side_votes, uncrossed_order, unswap
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, FLIP, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
@@ -221,6 +222,11 @@ def refine(
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
             initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
+        # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
+        uncross = uncrossed_order(solved)
+        solved = np.take_along_axis(solved, uncross[..., None], axis=1)
+        solved_used = np.take_along_axis(solved_used, uncross, axis=1)
+        initial[idx] = np.take_along_axis(initial[idx], uncross[..., None], axis=1)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False

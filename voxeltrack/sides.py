@@ -16,6 +16,9 @@ ways, in this sequence:
 3. ``unswap``: a view's limb against the pose's projections, for the limbs step 1 could not decide (seen in
    one view only).
 
+After the solve, ``facing_order`` and ``uncrossed_order`` relabel 3D poses whose body contradicts itself (a
+twist past 90 degrees, a mirror against the nose, knees and ankles crossed below the hips).
+
 Pixels are each camera's full image; rays and distances world mm (camera.py's conventions).
 """
 
@@ -350,4 +353,28 @@ def facing_order(
     for p, chain in zip(*np.nonzero(flip), strict=True):
         both, orders = _orders(chain)
         order[p, both] = orders[1]
+    return order
+
+
+def uncrossed_order(joints: np.ndarray) -> np.ndarray:
+    """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the knees' and the ankles' left and
+    right exchanged (the shins and thighs below the hips, ``side_swaps``' distal two) where both the knees and
+    the ankles lie the other way round from the hips, across the spine (their left-minus-right along the hips'
+    left-minus-right below zero). Legs do not cross like that: of the 450 true poses of the Panoptic-like set
+    (150 frames) none had its knees or its ankles closer than 168 mm to crossing, while the refined poses that
+    had both crossed were all wrong (4 of the realistic set's, 55-175 mm): views that saw the person from
+    behind gave them the legs, not the hips, left for right."""
+    P = len(joints)
+    order = np.tile(np.arange(NUM_JOINTS), (P, 1))
+    if P == 0:
+        return order
+    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+    spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+    hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
+    hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
+    crossed = np.ones(P, bool)
+    for name in ("knee", "ankle"):
+        crossed &= np.einsum("pi,pi->p", joints[:, J["l_" + name]] - joints[:, J["r_" + name]], hips) < 0
+    both, swaps = side_swaps(1)
+    order[np.ix_(crossed, both)] = swaps[1]
     return order
