@@ -127,11 +127,25 @@ def test_a_person_mirrored_whole_is_turned_only_where_a_front_view_says_so():
 
 def test_crossed_knees_and_ankles_are_exchanged_and_a_body_with_one_crossed_is_not():
     pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    seen = np.full((1, NUM_JOINTS), 3)
     knees, ankles = [J["l_knee"], J["r_knee"]], [J["l_ankle"], J["r_ankle"]]
     crossed = pose.copy()
     crossed[knees + ankles] = pose[knees[::-1] + ankles[::-1]]
-    assert np.array_equal(uncrossed_order(pose[None])[0], np.arange(NUM_JOINTS))
-    assert np.allclose(np.take_along_axis(crossed, uncrossed_order(crossed[None])[0][:, None], 0), pose)
+    assert np.array_equal(uncrossed_order(pose[None], seen)[0], np.arange(NUM_JOINTS))
+    assert np.allclose(np.take_along_axis(crossed, uncrossed_order(crossed[None], seen)[0][:, None], 0), pose)
     ankles_only = pose.copy()
     ankles_only[ankles] = pose[ankles[::-1]]
-    assert np.array_equal(uncrossed_order(ankles_only[None])[0], np.arange(NUM_JOINTS))
+    assert np.array_equal(uncrossed_order(ankles_only[None], seen)[0], np.arange(NUM_JOINTS))
+    # A leg joint one view places may be a neighbour's: left as it is.
+    once = seen.copy()
+    once[0, J["r_ankle"]] = 1
+    assert np.array_equal(uncrossed_order(crossed[None], once)[0], np.arange(NUM_JOINTS))
+
+
+def test_hips_left_for_right_against_legs_and_shoulders_are_the_ones_exchanged():
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    hips = [J["l_hip"], J["r_hip"]]
+    swapped = pose.copy()
+    swapped[hips] = pose[hips[::-1]]
+    order = uncrossed_order(swapped[None], np.full((1, NUM_JOINTS), 3))[0]
+    assert np.allclose(np.take_along_axis(swapped, order[:, None], 0), pose)

@@ -223,7 +223,7 @@ def refine(
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
             initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
         # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
-        uncross = uncrossed_order(solved)
+        uncross = uncrossed_order(solved, solved_used)
         solved = np.take_along_axis(solved, uncross[..., None], axis=1)
         solved_used = np.take_along_axis(solved_used, uncross, axis=1)
         initial[idx] = np.take_along_axis(initial[idx], uncross[..., None], axis=1)

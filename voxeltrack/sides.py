@@ -356,14 +356,16 @@ def facing_order(
     return order
 
 
-def uncrossed_order(joints: np.ndarray) -> np.ndarray:
-    """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the knees' and the ankles' left and
-    right exchanged (the shins and thighs below the hips, ``side_swaps``' distal two) where both the knees and
-    the ankles lie the other way round from the hips, across the spine (their left-minus-right along the hips'
-    left-minus-right below zero). Legs do not cross like that: of the 450 true poses of the Panoptic-like set
-    (150 frames) none had its knees or its ankles closer than 168 mm to crossing, while the refined poses that
-    had both crossed were all wrong (4 of the realistic set's, 55-175 mm): views that saw the person from
-    behind gave them the legs, not the hips, left for right."""
+def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
+    """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the legs' left and right exchanged
+    below the hips, or the hips' alone, where both the knees and the ankles lie the other way round from the hips
+    across the spine (their left-minus-right along the hips' left-minus-right below zero) and the views place
+    all four (``views`` (P, J) at least 2, as the solve used them). The hips alone where they also disagree with
+    the shoulders, else the knees and ankles (``side_swaps``' distal two). Legs do not cross like that: of the
+    450 true poses of the Panoptic-like set (150 frames) none had its knees or its ankles closer than 168 mm to
+    crossing, nor any of the Panoptic close groups' 58; the refined poses that had both crossed were wrong (the
+    views' majority, seen from behind, gave them the legs left for right). A leg one view or none places was
+    more often a neighbour's than swapped: relabelling those cost the Panoptic close groups 4 mm of MPJPE."""
     P = len(joints)
     order = np.tile(np.arange(NUM_JOINTS), (P, 1))
     if P == 0:
@@ -372,9 +374,14 @@ def uncrossed_order(joints: np.ndarray) -> np.ndarray:
     spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
     hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
     hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
-    crossed = np.ones(P, bool)
+    legs = [J[f"{side}_{name}"] for side in "lr" for name in ("knee", "ankle")]
+    crossed = (views[:, legs] >= 2).all(1)  # a leg one view or none places may be a neighbour's, not swapped
     for name in ("knee", "ankle"):
         crossed &= np.einsum("pi,pi->p", joints[:, J["l_" + name]] - joints[:, J["r_" + name]], hips) < 0
+    # Which is wrong, the hips or the legs below them: the hips where they disagree with the shoulders.
+    shoulders = joints[:, J["l_shoulder"]] - joints[:, J["r_shoulder"]]
+    hips_wrong = np.einsum("pi,pi->p", shoulders - np.einsum("pi,pi->p", shoulders, spine)[:, None] * spine, hips) < 0
     both, swaps = side_swaps(1)
-    order[np.ix_(crossed, both)] = swaps[1]
+    order[np.ix_(crossed & ~hips_wrong, both)] = swaps[1]  # the knees and ankles
+    order[np.ix_(crossed & hips_wrong, both)] = swaps[2]  # the hips alone
     return order
