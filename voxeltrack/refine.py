@@ -768,7 +768,7 @@ def _onto_rays(
     of it, the depth is the one that gives the bone its mirror's length where the views place both of the
     mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
     that the bone points to, hung from the parent as placed, or on the side a child the views place allows
-    (``_child_says``), or for a leg where the views place the other leg's bone, the side it points to
+    (``_child_says``), or for an ankle where the views place the other shin, the side that shin points to
     (``_mirror_says``); elsewhere the point of the ray nearest the joint
     as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
     6 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
@@ -811,7 +811,9 @@ def _onto_rays(
         far_pt = centre[sel] + np.maximum(along + half, NEAR_MM)[:, None] * ray[sel]
         say = _child_says(near_pt, far_pt, n[sel] - b, b, out, good)
         say = np.where(
-            say >= 0, say, _mirror_says(near_pt, far_pt, parent, out[mb] - out[ma], good[ma] & good[mb] & (b in _LEGS))
+            say >= 0,
+            say,
+            _mirror_says(near_pt, far_pt, parent, out[mb] - out[ma], good[ma] & good[mb] & (b in _ANKLES)),
         )
         nearer = np.where(say >= 0, say == 0, nearer)
         at = np.where(nearer, along - half, along + half)
@@ -846,9 +848,10 @@ def _child_says(
     return say
 
 
-# The leg joints whose place along a ray the other leg's bone decides (``_mirror_says``): arms' sides differ
-# more (one raised, one down): on the Panoptic-like default set (150 frames) AP50 97.0 with the arms too, 97.5 without.
-_LEGS = tuple(J[f"{s}_{n}"] for s in "lr" for n in ("knee", "ankle"))
+# The joints whose place along a ray the other side's bone decides (``_mirror_says``): the ankles. Arms' sides
+# differ more (one raised, one down): on the Panoptic-like default set (150 frames) AP50 97.0 with the arms too,
+# 97.5 without; the knees too cost the Shelf close groups (20 frames, grouped) 0.5 mm of MPJPE (24.2 -> 24.7).
+_ANKLES = (J["l_ankle"], J["r_ankle"])
 
 
 def _mirror_says(
