@@ -8,7 +8,7 @@ import pytest
 from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, _seeds, refine
-from voxeltrack.skeleton import FLIP, NUM_JOINTS, J
+from voxeltrack.skeleton import FLIP, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
@@ -389,3 +389,96 @@ def test_joints_are_solved_by_reprojection_error_not_by_dlts_depth_weighted_resi
     ours = _reprojection_dlt(rig.P, xy, w)
     assert np.median(np.linalg.norm(plain - best, axis=-1)) > 30.0  # the set-up tells the two apart
     assert np.median(np.linalg.norm(ours - best, axis=-1)) < 6.0
+
+
+def test_a_shin_no_view_sees_follows_its_knee_rather_than_holding_it_back():
+    # ARN put the left leg 350 mm off (on a neighbour's, say); every view sees the knee, none the ankle. The
+    # solved knee and ARN's ankle make the shin too long, and putting ARN's knee back would mend it (its thigh
+    # stays plausible): the unseen ankle is the one to move, hung from the knee the views place.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[:, 0, J["l_ankle"]] = True
+    arn = world.copy()
+    arn[0, [J["l_knee"], J["l_ankle"]]] += np.array([350.0, 0.0, 0.0])
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    assert out.views[0, J["l_ankle"]] == 0
+    assert err[J["l_knee"]] < 5.0 and err[J["l_ankle"]] < 5.0, err
+
+
+def test_an_elbow_no_view_sees_is_put_between_its_shoulder_and_wrist():
+    # The views place the shoulder and the wrist; ARN's elbow, which none sees, sits 400 mm off and breaks the
+    # forearm. It moves to the nearest point that gives both its bones a plausible length.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j = J["l_elbow"]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[:, 0, j] = True
+    arn = world.copy()
+    arn[0, j] += np.array([0.0, 0.0, -400.0])
+    assert not plausible_bones(arn[0]).all()
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert plausible_bones(out.joints[0]).all()
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 200.0
+
+
+def test_a_knee_one_view_sees_takes_the_place_along_its_ray_that_the_placed_ankle_allows():
+    # One view sees the knee: on its ray two places give the thigh its length from the placed hip. ARN's knee sits
+    # at the other one (its leg a neighbour's), which would make the shin to the ankle the views place too long.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j, v = J["l_knee"], 2
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[[u for u in range(5) if u != v], 0, j] = True
+    hip, centre = world[0, J["l_hip"]], cameras[v].center
+    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
+    thigh = np.linalg.norm(world[0, J["r_knee"]] - world[0, J["r_hip"]])  # the length the mirror gives
+    along = (hip - centre) @ ray
+    half = np.sqrt(thigh**2 - (np.sum((hip - centre) ** 2) - along**2))
+    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
+    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    assert np.linalg.norm(other - world[0, j]) > 200.0
+    assert np.linalg.norm(other - world[0, J["l_ankle"]]) > 600.0  # no plausible shin from there
+    arn = world.copy()
+    arn[0, j] = other
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert out.views[0, j] == 1
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
+
+
+def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
+    # One view sees the ankle: on its ray two places give the shin its length from the placed knee (from a camera
+    # above, one below the knee and one towards the camera). ARN's ankle sits at the wrong one (its leg a
+    # neighbour's); the other shin, which the views place, points the way of the right one.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    j, v = J["l_ankle"], 0
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[[u for u in range(5) if u != v], 0, j] = True
+    knee, centre = world[0, J["l_knee"]], cameras[v].center
+    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
+    shin = np.linalg.norm(world[0, J["r_ankle"]] - world[0, J["r_knee"]])  # the length the mirror gives
+    along = (knee - centre) @ ray
+    half = np.sqrt(shin**2 - (np.sum((knee - centre) ** 2) - along**2))
+    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
+    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    mirror = world[0, J["r_ankle"]] - world[0, J["r_knee"]]
+    assert np.linalg.norm(other - world[0, j]) > 200.0
+    assert (other - knee) @ mirror < 0.9 * np.linalg.norm(other - knee) * np.linalg.norm(mirror)
+    arn = world.copy()
+    arn[0, j] = other
+    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    assert out.views[0, j] == 1
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
+
+
+def test_legs_most_views_swap_below_the_hips_are_uncrossed():
+    # Three of five views (people seen from behind) report the knees and ankles left for right, the hips as they
+    # are: the views agree on crossed legs, which no body has; their labels are exchanged back.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    views = _detections(cameras, world)
+    views[:3] = [FrameDetections(people=_swap_sides(v.people, ("knee", "ankle"))) for v in views[:3]]
+    out = refine(cameras, world + 20.0, np.array([0.9]), views)
+    assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0

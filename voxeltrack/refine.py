@@ -15,7 +15,8 @@ were made from are still at hand, so per frame:
    each arm and leg by geometry alone; where most of them have a pose's limb the other way round, the pose is
    relabelled (ARN's cube sometimes puts the legs left for right or crosses them); a limb only one view saw
    is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
-   pair that contradicts its nose relabelled, and one mirrored whole against its nose is turned back.
+   pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back, and one whose
+   knees and ankles both cross below the hips has them exchanged.
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
    kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; the lone
    candidates left go to whoever still lacks that joint in a view.
@@ -29,7 +30,8 @@ were made from are still at hand, so per frame:
    error (``_reprojection_dlt``), replaces the joint if it moved less than
    ``max_shift_mm`` (``person_max_shift_mm`` where a 2D person or the tree vouches for it). A joint one vouched
    view sees moves onto that view's ray, as far along it as keeps its bone from a parent the views place
-   (``_onto_rays``); a joint no view sees stays as ARN put it.
+   (``_onto_rays``); a joint no view sees stays as ARN put it, unless that breaks its bone to a joint the views
+   place: then it hangs from that joint by ARN's bone, or sits between two such (``_rehang_unseen``).
 5. A refined joint that makes one of its bones implausibly long or short is put back if that mends the bone.
 6. Poses without the support of a real person (``min_support_views``, ``min_tree_joints``) are dropped as
    ghosts, after each pass; duplicates are suppressed again on the refined joints at the end.
@@ -52,7 +54,7 @@ from scipy.optimize import linear_sum_assignment
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
 from .seeds import SeedRules, seeds
-from .sides import consistent_sides, facing_order, front_against, side_votes, unswap
+from .sides import consistent_sides, facing_order, front_against, side_votes, uncrossed_order, unswap
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, BONE_RANGE_MM, FLIP, NUM_JOINTS, ROOT, J
 from .triangulation import (
     NEAR_MM,
@@ -219,7 +221,7 @@ def refine(
         current[idx] = np.take_along_axis(current[idx], order[..., None], axis=1)
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = _solve(rig, current[idx], obs, weight, vouched, people, config)
-        solved = _bone_prior(solved, initial[idx])
+        solved = _bone_prior(_rehang_unseen(solved, initial[idx], solved_used), initial[idx])
         if people_given:
             # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them,
             # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
@@ -230,6 +232,11 @@ def refine(
             solved = np.take_along_axis(solved, facing[..., None], axis=1)
             solved_used = np.take_along_axis(solved_used, facing, axis=1)
             initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
+        # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
+        uncross = uncrossed_order(solved, solved_used)
+        solved = np.take_along_axis(solved, uncross[..., None], axis=1)
+        solved_used = np.take_along_axis(solved_used, uncross, axis=1)
+        initial[idx] = np.take_along_axis(initial[idx], uncross[..., None], axis=1)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False
@@ -710,7 +717,9 @@ def _onto_rays(
     views (two of them agree on it, ``good``, or it is itself such a ray point) and the ray passes within reach
     of it, the depth is the one that gives the bone its mirror's length where the views place both of the
     mirror's ends, else its length in ``X0`` (within ``BONE_RANGE_MM`` either way), on the side of the parent
-    that the bone points to, hung from the parent as placed; elsewhere the point of the ray nearest the joint
+    that the bone points to, hung from the parent as placed, or on the side a child the views place allows
+    (``_child_says``), or for an ankle where the views place the other shin, the side that shin points to
+    (``_mirror_says``); elsewhere the point of the ray nearest the joint
     as it stands. ARN's own depth left limbs seen by one view 130-1070 mm off while that view's ray was within
     6 px of the truth (Panoptic-like default set, 150 frames). In place on ``out`` (N, 3) and ``used`` (N,)."""
     n = np.flatnonzero(lone)
@@ -747,6 +756,16 @@ def _onto_rays(
         # the bone as it stands hung from the placed parent: ARN's limb shapes are better than its positions.
         hung = np.einsum("li,li->l", parent + X0[n[sel]] - X0[k] - centre[sel], ray[sel])
         nearer = np.abs(along - half - hung) <= np.abs(along + half - hung)
+        # ... unless a child the views place (a knee's ankle) finds its bone plausible from one of them alone.
+        near_pt = centre[sel] + np.maximum(along - half, NEAR_MM)[:, None] * ray[sel]
+        far_pt = centre[sel] + np.maximum(along + half, NEAR_MM)[:, None] * ray[sel]
+        say = _child_says(near_pt, far_pt, n[sel] - b, b, out, good)
+        say = np.where(
+            say >= 0,
+            say,
+            _mirror_says(near_pt, far_pt, parent, out[mb] - out[ma], good[ma] & good[mb] & (b in _ANKLES)),
+        )
+        nearer = np.where(say >= 0, say == 0, nearer)
         at = np.where(nearer, along - half, along + half)
         point = centre[sel] + np.maximum(at, NEAR_MM)[:, None] * ray[sel]
         # A ray that passes farther from the parent than any such bone is long disagrees with it: no bone then.
@@ -757,6 +776,96 @@ def _onto_rays(
     on_ray = centre[rest] + np.maximum(depth[rest], NEAR_MM)[:, None] * ray[rest]
     near = np.linalg.norm(on_ray - X0[n[rest]], axis=1) <= limit[n[rest]]
     out[n[rest][near]], used[n[rest][near]] = on_ray[near], 1
+
+
+def _child_says(
+    near: np.ndarray, far: np.ndarray, base: np.ndarray, j: int, out: np.ndarray, good: np.ndarray
+) -> np.ndarray:
+    """(L,) which of two places of joint type ``j`` (``near``, ``far`` (L, 3) world mm) its children the views
+    place (``good`` (N,), at ``out`` (N, 3), pose L's joints from index ``base`` (L,)) allow: 0 the near one, 1 the
+    far one, -1 no say (no such child, or both or neither give its bone a plausible length). A bone seen end-on
+    leaves two places a bone's length apart along the ray; ARN's limb, which picks one, can be a neighbour's
+    (Panoptic-like default set, 150 frames: knees and elbows one view sees 470-800 mm off beside an ankle or a
+    wrist the views place)."""
+    say = np.full(len(base), -1)
+    for a, c, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True):
+        if a != j or c == ROOT:
+            continue
+        child = base + c
+        fits = [(lo <= d) & (d <= hi) for d in (np.linalg.norm(x - out[child], axis=-1) for x in (near, far))]
+        decided = good[child] & (fits[0] != fits[1]) & (say < 0)
+        say[decided] = np.where(fits[0][decided], 0, 1)
+    return say
+
+
+# The joints whose place along a ray the other side's bone decides (``_mirror_says``): the ankles. Arms' sides
+# differ more (one raised, one down): on the Panoptic-like default set (150 frames) AP50 97.0 with the arms too,
+# 97.5 without; the knees too cost the Shelf close groups (20 frames, grouped) 0.5 mm of MPJPE (24.2 -> 24.7).
+_ANKLES = (J["l_ankle"], J["r_ankle"])
+
+
+def _mirror_says(
+    near: np.ndarray, far: np.ndarray, parent: np.ndarray, mirror: np.ndarray, placed: np.ndarray
+) -> np.ndarray:
+    """(L,) which of two places (``near``, ``far`` (L, 3) world mm) of a joint hung from ``parent`` (L, 3) points
+    its bone more the way its mirror bone (``mirror`` (L, 3), child minus parent) points, where the views place
+    that bone (``placed`` (L,)): 0 the near one, 1 the far one, -1 no say. A shin seen end-on from a camera above
+    leaves its ankle below the knee or above it; the other shin says which (ARN's, on a neighbour, often did not:
+    Panoptic-like realistic set, 150 frames, ankles one view sees 400-700 mm off on the right ray)."""
+    cos = [
+        np.einsum("li,li->l", x - parent, mirror) / (np.linalg.norm(x - parent, axis=-1) + 1e-9) for x in (near, far)
+    ]
+    return np.where(placed & (cos[0] != cos[1]), np.where(cos[0] > cos[1], 0, 1), -1)
+
+
+def _rehang_unseen(joints: np.ndarray, initial: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """Joints (P, J, 3) no view placed (``used`` (P, J) 0) whose bone to a joint the views placed is implausible,
+    moved to mend it: a child hung from its placed parent by ARN's bone (``initial`` (P, J, 3), its length
+    clipped into ``BONE_RANGE_MM``), a joint between placed ones to the nearest point that gives all its bones to
+    them a plausible length. Parents first, so an unseen chain follows its moved root. ARN's hidden shin or
+    forearm can sit 500-900 mm off on a neighbour's while its placed parent is the person's own, and then the
+    bone prior (``_bone_prior``) put the well-seen parent back to ARN's, next to it (Panoptic-like default set,
+    150 frames: knees seen by 2-4 views left 330-560 mm off)."""
+    out = joints.copy()
+    placed = used > 0
+    moved = np.zeros_like(placed)  # an unseen child of a moved joint follows it even where its bone held
+    bones = [
+        (a, b, lo, hi) for a, b, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True) if ROOT not in (a, b)
+    ]
+    for a, b, lo, hi in bones:
+        length = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+        broken = (length < lo) | (length > hi)
+        for p in np.flatnonzero((broken | moved[:, a]) & placed[:, a] & ~placed[:, b]):
+            bone = initial[p, b] - initial[p, a]
+            norm = np.linalg.norm(bone)
+            if norm > 1e-6:
+                out[p, b] = out[p, a] + bone * (np.clip(norm, lo, hi) / norm)
+                placed[p, b] = moved[p, b] = True
+        for p in np.flatnonzero(broken & ~placed[:, a] & placed[:, b]):
+            mine = [(c if d == a else d, lo_, hi_) for c, d, lo_, hi_ in bones if a in (c, d)]
+            ends = [(k, lo_, hi_) for k, lo_, hi_ in mine if placed[p, k]]
+            point = _within_shells(out[p, a], [(out[p, k], lo_, hi_) for k, lo_, hi_ in ends])
+            if point is not None:
+                out[p, a] = point
+                placed[p, a] = moved[p, a] = True
+    return out
+
+
+def _within_shells(x: np.ndarray, shells: list[tuple[np.ndarray, float, float]], steps: int = 20) -> np.ndarray | None:
+    """A point near ``x`` (3,) within every shell (centre (3,), inner and outer radius, mm) by alternating
+    projections onto them; None where none was reached."""
+    for _ in range(steps):
+        inside = True
+        for centre, lo, hi in shells:
+            d = x - centre
+            r = np.linalg.norm(d)
+            if lo <= r <= hi:
+                continue
+            inside = False
+            x = centre + d * (np.clip(r, lo, hi) / max(r, 1e-6))
+        if inside:
+            return x
+    return None
 
 
 def _bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:

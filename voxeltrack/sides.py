@@ -16,6 +16,9 @@ ways, in this sequence:
 3. ``unswap``: a view's limb against the pose's projections, for the limbs step 1 could not decide (seen in
    one view only).
 
+After the solve, ``facing_order`` and ``uncrossed_order`` relabel 3D poses whose body contradicts itself (a
+twist past 90 degrees, a mirror against the nose, knees and ankles crossed below the hips).
+
 Pixels are each camera's full image; rays and distances world mm (camera.py's conventions).
 """
 
@@ -350,4 +353,35 @@ def facing_order(
     for p, chain in zip(*np.nonzero(flip), strict=True):
         both, orders = _orders(chain)
         order[p, both] = orders[1]
+    return order
+
+
+def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
+    """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the legs' left and right exchanged
+    below the hips, or the hips' alone, where both the knees and the ankles lie the other way round from the hips
+    across the spine (their left-minus-right along the hips' left-minus-right below zero) and the views place
+    all four (``views`` (P, J) at least 2, as the solve used them). The hips alone where they also disagree with
+    the shoulders, else the knees and ankles (``side_swaps``' distal two). Legs do not cross like that: of the
+    450 true poses of the Panoptic-like set (150 frames) none had its knees or its ankles closer than 168 mm to
+    crossing, nor any of the Panoptic close groups' 58; the refined poses that had both crossed were wrong (the
+    views' majority, seen from behind, gave them the legs left for right). A leg one view or none places was
+    more often a neighbour's than swapped: relabelling those cost the Panoptic close groups 4 mm of MPJPE."""
+    P = len(joints)
+    order = np.tile(np.arange(NUM_JOINTS), (P, 1))
+    if P == 0:
+        return order
+    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+    spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+    hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
+    hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
+    legs = [J[f"{side}_{name}"] for side in "lr" for name in ("knee", "ankle")]
+    crossed = (views[:, legs] >= 2).all(1)  # a leg one view or none places may be a neighbour's, not swapped
+    for name in ("knee", "ankle"):
+        crossed &= np.einsum("pi,pi->p", joints[:, J["l_" + name]] - joints[:, J["r_" + name]], hips) < 0
+    # Which is wrong, the hips or the legs below them: the hips where they disagree with the shoulders.
+    shoulders = joints[:, J["l_shoulder"]] - joints[:, J["r_shoulder"]]
+    hips_wrong = np.einsum("pi,pi->p", shoulders - np.einsum("pi,pi->p", shoulders, spine)[:, None] * spine, hips) < 0
+    both, swaps = side_swaps(1)
+    order[np.ix_(crossed & ~hips_wrong, both)] = swaps[1]  # the knees and ankles
+    order[np.ix_(crossed & hips_wrong, both)] = swaps[2]  # the hips alone
     return order
