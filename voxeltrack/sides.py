@@ -329,8 +329,7 @@ def facing_order(
     order = np.tile(np.arange(NUM_JOINTS), (P, 1))
     if P == 0:
         return order
-    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
-    spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+    spine = _spine(joints)
 
     def across(v: np.ndarray) -> np.ndarray:
         return v - np.einsum("pi,pi->p", v, spine)[:, None] * spine
@@ -356,6 +355,12 @@ def facing_order(
     return order
 
 
+def _spine(joints: np.ndarray) -> np.ndarray:
+    """(P, 3) unit vectors from each pose's (P, J, 3) mid-hip (between the hips) up to its neck."""
+    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+    return spine / np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+
+
 def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the legs' left and right exchanged
     below the hips, or the hips' alone, where both the knees and the ankles lie the other way round from the hips
@@ -370,8 +375,7 @@ def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     order = np.tile(np.arange(NUM_JOINTS), (P, 1))
     if P == 0:
         return order
-    spine = joints[:, J["neck"]] - 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
-    spine /= np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+    spine = _spine(joints)
     hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
     hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
     legs = [J[f"{side}_{name}"] for side in "lr" for name in ("knee", "ankle")]
