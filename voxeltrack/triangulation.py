@@ -207,20 +207,18 @@ def candidate_joints(
         meet = (reprojection_error(pair, X[None], np.stack([xa, xb]), inliers)[:, 0] < 1.0).all(0)
         for j in np.unique(label[meet]):
             hyps[j].append(X[meet & (label == j)])
+
+    def solve(j: int, gate: Inliers) -> tuple[np.ndarray, np.ndarray]:
+        return joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
+
+    found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if noise_sigmas:
-        probe = {
-            j: joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), inliers, nms_mm=nms_mm)
-            for j in _PROBE
-            if hyps[j]
-        }
-        sigma = _spread_mm(rig, xy, probe)
+        found = {j: solve(j, inliers) for j in _PROBE if hyps[j]}
+        sigma = _spread_mm(rig, xy, found)
         if sigma is not None and noise_sigmas * sigma < inliers.mm:
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
-    return {
-        j: joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), inliers, nms_mm=nms_mm)
-        for j in range(NUM_JOINTS)
-        if hyps[j]
-    }
+            found = {}  # the probe's joints were solved with the wide gate
+    return {j: found[j] if j in found else solve(j, inliers) for j in range(NUM_JOINTS) if hyps[j]}
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
