@@ -228,15 +228,13 @@ def refine(
             # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses
             # of 4 on the room set were made worse).
             against = partial(front_against, rig, solved, [det.people for det in views], owner, config.min_score)
-            facing = facing_order(solved, solved_used, against)
-            solved = np.take_along_axis(solved, facing[..., None], axis=1)
-            solved_used = np.take_along_axis(solved_used, facing, axis=1)
-            initial[idx] = np.take_along_axis(initial[idx], facing[..., None], axis=1)
+            solved, solved_used, initial[idx] = _relabelled(
+                facing_order(solved, solved_used, against), solved, solved_used, initial[idx]
+            )
         # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
-        uncross = uncrossed_order(solved, solved_used)
-        solved = np.take_along_axis(solved, uncross[..., None], axis=1)
-        solved_used = np.take_along_axis(solved_used, uncross, axis=1)
-        initial[idx] = np.take_along_axis(initial[idx], uncross[..., None], axis=1)
+        solved, solved_used, initial[idx] = _relabelled(
+            uncrossed_order(solved, solved_used), solved, solved_used, initial[idx]
+        )
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False
@@ -256,6 +254,18 @@ def refine(
         weak=weak,
         weak_joints=current[weak],
         joint_points=cache,
+    )
+
+
+def _relabelled(
+    order: np.ndarray, solved: np.ndarray, used: np.ndarray, initial: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The refined joints (P, J, 3), their views (P, J) and ARN's joints (P, J, 3) in joint ``order`` (P, J)
+    (``sides``' relabellings): the bone prior's fallback must stay the same side's."""
+    return (
+        np.take_along_axis(solved, order[..., None], axis=1),
+        np.take_along_axis(used, order, axis=1),
+        np.take_along_axis(initial, order[..., None], axis=1),
     )
 
 
