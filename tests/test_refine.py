@@ -423,21 +423,28 @@ def test_an_elbow_no_view_sees_is_put_between_its_shoulder_and_wrist():
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 200.0
 
 
+def _seen_once_at_the_other_place(cameras, world, joint: str, parent: str, view: int):
+    """One person's ``joint`` hidden in every view but ``view`` (the mask (V, 1, J)), and the other of the two
+    places on that view's ray that give the bone from ``parent`` its mirror bone's length (the wrong one)."""
+    j, k = J[joint], J[parent]
+    hidden = np.zeros((len(cameras), 1, NUM_JOINTS), bool)
+    hidden[[u for u in range(len(cameras)) if u != view], 0, j] = True
+    start, centre = world[0, k], cameras[view].center
+    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
+    length = np.linalg.norm(world[0, FLIP[j]] - world[0, FLIP[k]])  # the length the mirror gives
+    along = (start - centre) @ ray
+    half = np.sqrt(length**2 - (np.sum((start - centre) ** 2) - along**2))
+    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
+    return hidden, max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+
+
 def test_a_knee_one_view_sees_takes_the_place_along_its_ray_that_the_placed_ankle_allows():
     # One view sees the knee: on its ray two places give the thigh its length from the placed hip. ARN's knee sits
     # at the other one (its leg a neighbour's), which would make the shin to the ankle the views place too long.
     cameras = _ring()
     world = _people([(0.0, 0.0)])
-    j, v = J["l_knee"], 2
-    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
-    hidden[[u for u in range(5) if u != v], 0, j] = True
-    hip, centre = world[0, J["l_hip"]], cameras[v].center
-    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
-    thigh = np.linalg.norm(world[0, J["r_knee"]] - world[0, J["r_hip"]])  # the length the mirror gives
-    along = (hip - centre) @ ray
-    half = np.sqrt(thigh**2 - (np.sum((hip - centre) ** 2) - along**2))
-    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
-    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    j = J["l_knee"]
+    hidden, other = _seen_once_at_the_other_place(cameras, world, "l_knee", "l_hip", 2)
     assert np.linalg.norm(other - world[0, j]) > 200.0
     assert np.linalg.norm(other - world[0, J["l_ankle"]]) > 600.0  # no plausible shin from there
     arn = world.copy()
@@ -453,16 +460,8 @@ def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
     # neighbour's); the other shin, which the views place, points the way of the right one.
     cameras = _ring()
     world = _people([(0.0, 0.0)])
-    j, v = J["l_ankle"], 0
-    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
-    hidden[[u for u in range(5) if u != v], 0, j] = True
-    knee, centre = world[0, J["l_knee"]], cameras[v].center
-    ray = (world[0, j] - centre) / np.linalg.norm(world[0, j] - centre)
-    shin = np.linalg.norm(world[0, J["r_ankle"]] - world[0, J["r_knee"]])  # the length the mirror gives
-    along = (knee - centre) @ ray
-    half = np.sqrt(shin**2 - (np.sum((knee - centre) ** 2) - along**2))
-    places = [centre + (along + s * half) * ray for s in (-1.0, 1.0)]
-    other = max(places, key=lambda x: np.linalg.norm(x - world[0, j]))
+    j, knee = J["l_ankle"], world[0, J["l_knee"]]
+    hidden, other = _seen_once_at_the_other_place(cameras, world, "l_ankle", "l_knee", 0)
     mirror = world[0, J["r_ankle"]] - world[0, J["r_knee"]]
     assert np.linalg.norm(other - world[0, j]) > 200.0
     assert (other - knee) @ mirror < 0.9 * np.linalg.norm(other - knee) * np.linalg.norm(mirror)
