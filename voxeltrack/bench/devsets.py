@@ -20,6 +20,11 @@ gives) and ungrouped (the paper's bottom-up input, ``io.detections.ungrouped``):
 either way and gets the views as ``PoseEstimator.estimate(views=...)``; the triangulation reference
 (``baselines.triangulate_people``) needs the grouping and runs on grouped input only. True poses are all the
 placed people (each has its root in view of two or more cameras, occluded or not).
+
+Ours is the estimator at its own defaults: root peaks from score 0.3, the poses the refinement found no support
+for dropped. Those are the poses a track can start from. ``voxeltrack run`` (``pipeline.load_estimator``) also
+reports weaker roots and the unsupported poses, which the tracker lets continue a track and drops otherwise;
+scored per frame with the rest, they would count as ghosts that no track output holds.
 """
 
 from __future__ import annotations
@@ -288,6 +293,10 @@ def table(rows: Sequence[tuple[str, str, str, DevResult]]) -> str:
         "MPJPE, med(ian), p90: mm over matched joints (MPJPE by the Panoptic protocol); >100: % of matched joints "
         "over 100 mm; conf: % of matched joints nearer another person's same joint; dup / ghost / miss: % of true "
         "poses; PCP3D: every true pose an actor; ms: median per frame (ours: estimate(), without rendering)"
+    )
+    lines.append(
+        "ours: the estimator at its own defaults (roots from score 0.3, poses without support dropped), the poses "
+        "a track can start from; voxeltrack run also hands the tracker weaker poses, which only continue a track"
     )
     short = [n.replace("_", "")[:6] for n in JOINTS]
     head = f"{'per-joint mean, mm':<34} {'input':<9} {'method':<13} " + " ".join(f"{s:>6}" for s in short)
