@@ -5,7 +5,7 @@ import numpy as np
 from voxeltrack.occlusion import occlusion
 from voxeltrack.pipeline import FrameEstimate, PipelineConfig, Serial, flush_frames, track_frame
 from voxeltrack.poses import Poses3D
-from voxeltrack.skeleton import NUM_JOINTS
+from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.sequences import template_pose
 from voxeltrack.training.synthetic import random_rig
 
@@ -54,7 +54,9 @@ def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_fram
     records = []
     for t, xs in scene.items():
         got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras), cfg)
-        assert [r.frame for r in got] == ([t - 1] if t else [])  # each frame's record comes a frame late
+        # Each frame's record comes two frames late: the spike filter's half window, more than confirm_frames - 1.
+        assert serial.lag == 2
+        assert [r.frame for r in got] == ([t - 2] if t >= 2 else [])
         records += got
     records += flush_frames(serial)
     assert [r.frame for r in records] == list(range(8))
@@ -66,3 +68,23 @@ def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_fram
     assert walk_in.linking["backfilled"] == [1] and walk_in.linking["tentative"] == [2]
     assert records[4].linking["confirmed"] == [2] and records[4].linking["backfilled"] == []
     assert records[5].linking["tentative"] == [3] and records[6].linking["retired"] == [3]
+
+
+def test_a_joint_that_jumps_to_a_neighbour_for_a_frame_is_recorded_where_its_track_had_it():
+    cameras = random_rig(np.random.default_rng(0), num_cameras=4)
+    cfg = PipelineConfig()
+    serial = Serial.start(cfg, 25.0)
+    wrist = J["l_wrist"]
+    records = []
+    for t in range(7):
+        est = _estimate(t, [0.0, 1500.0], [True, True], cameras)
+        if t == 3:  # the first person's wrist on the second person's for one frame (all views agreeing)
+            est.poses.joints[0, wrist] = est.poses.joints[1, wrist]
+        records += track_frame(serial, est, cfg)
+    records += flush_frames(serial)
+    assert [r.frame for r in records] == list(range(7))
+    spiked = records[3]
+    np.testing.assert_allclose(spiked.poses.joints[0], template_pose())
+    assert spiked.linking["despiked"] == [[wrist], []]
+    np.testing.assert_allclose(spiked.linking["despiked_from"][0][0], template_pose()[wrist] + [1500.0, 0.0, 0.0])
+    assert all(r.linking["despiked"] == [[], []] for r in records if r.frame != 3)

@@ -1,18 +1,20 @@
 """The whole method over a session: 2D evidence -> 3D poses -> occlusion -> tracking -> results store.
 
 Data flows one way: ``run_session`` pulls per-frame heatmaps (rendered from detections, or computed by the 2D
-front end from images/videos), hands them to ``estimate.PoseEstimator``, reasons about occlusion per view,
-samples and fuses appearance where the front end gives feature maps, links poses with ``tracking.Tracker``,
-keeps each track's weakly seen joints continuous (``continuity.Continuity``), and streams one ``FrameRecord``
-per frame into a ``ResultsWriter`` that publishes DIR/tracks.json and the store atomically at the end (a
-killed or cancelled run leaves the previous results as they were).
+front end from images/videos), hands them to ``estimate.PoseEstimator``, reasons about occlusion per view, samples
+and fuses appearance where the front end gives feature maps, links poses with ``tracking.Tracker``, keeps each
+track's weakly seen joints continuous (``continuity.Continuity``), takes out the spikes the frames after show
+(``despike.py``), and streams one ``FrameRecord`` per frame into a ``ResultsWriter`` that publishes
+DIR/tracks.json and the store atomically at the end (a killed or cancelled run leaves the previous results as
+they were).
 
 Two parts: ``estimate_frame`` (heatmaps -> ``FrameEstimate``: poses, peaks, voxels, occlusion, appearance)
 depends on its frame alone and runs wherever ``executor.py`` puts it, in chunks of frames (``chunks.py``);
 ``track_frame`` links the estimates in frame order, here, once over the run (``Serial`` is what it keeps). It
 hands a frame's record on ``TrackerConfig.confirm_frames - 1`` frames after the frame itself: a track that
 starts tentative is recorded from its first frame once a later frame confirms it (``tracking.py``), so the
-frames it may still claim are held back, and ``flush_frames`` gives the last ones at the end of the run.
+frames it may still claim are held back, and ``flush_frames`` gives the last ones at the end of the run; the
+spike filter needs ``DespikeConfig.half_window`` frames after a frame, so a record waits for the larger of the two.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .appearance import sample_features
 from .camera import Camera
 from .checkpoint import load_weights
 from .continuity import Continuity, ContinuityConfig
+from .despike import DespikeConfig, despike
 from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule, root_space
 from .executor import Cancelled, ExecutorConfig, open_executor
 from .frontend2d.frontend import FrontEnd, find_peaks_2d, heatmap_size
@@ -69,6 +72,7 @@ class PipelineConfig:
     estimator: EstimatorConfig = field(default_factory=_estimator_config)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
+    despike: DespikeConfig = field(default_factory=DespikeConfig)
     weights: Path | None = None  # default: the shipped models
     min_score: float = 0.3
     continue_score: float = CONTINUE_SCORE
@@ -195,6 +199,7 @@ def run_session(
             "estimator": asdict(cfg.estimator),
             "tracker": asdict(cfg.tracker),
             "continuity": asdict(cfg.continuity),
+            "despike": asdict(cfg.despike),
             "min_score": cfg.min_score,
             "continue_score": cfg.continue_score,
             "capture_space": {
@@ -294,27 +299,39 @@ class _Pending:
 
 @dataclass
 class Serial:
-    """What the serial part keeps from frame to frame: the tracker, the continuity stage's memory, and the frames
-    tracked but not yet recorded, by frame number (``track_frame``)."""
+    """What the serial part keeps from frame to frame: the tracker, the continuity stage's memory, the frames
+    tracked but not yet recorded, by frame number (``track_frame``), and the last ones recorded, as the
+    continuity stage left them, for the spike filter's window."""
 
     tracker: Tracker
     continuity: Continuity
+    despike: DespikeConfig = field(default_factory=DespikeConfig)
     pending: dict[int, _Pending] = field(default_factory=dict)
+    recorded: list[_Pending] = field(default_factory=list)
 
     @classmethod
     def start(cls, cfg: PipelineConfig, frame_rate: float) -> Serial:
-        return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate))
+        return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate), cfg.despike)
+
+    @property
+    def lag(self) -> int:
+        """Frames a record waits after its frame: until no tentative track can claim its poses, and until the
+        spike filter has the frames after it."""
+        lag = self.tracker.config.confirm_frames - 1
+        return max(lag, self.despike.half_window) if self.despike.enabled else lag
 
 
 def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> list[FrameRecord]:
     """The serial part: link one frame's poses to the tracks (frames in order), keep the tracks' weakly seen
-    joints continuous, and return the records of the frames now complete, in frame order.
+    joints continuous, take out the spikes the frames after show (``despike.py``), and return the records of the
+    frames now complete, in frame order.
 
     A track started after the first frame gets no id until ``confirm_frames`` frames running confirm it
     (``tracking.py``: a ghost or a duplicate lives a frame or two); when one does, its poses in the frames before
     are recorded too, under its id, and pass the continuity stage as a track's first frames. So a frame is
     complete, and its record returned, only once no tentative track can claim its poses: ``confirm_frames - 1``
-    frames later (``flush_frames`` returns the rest at the end)."""
+    frames later (``flush_frames`` returns the rest at the end), or ``DespikeConfig.half_window`` frames when the
+    spike filter is on and that is later (``Serial.lag``)."""
     poses = est.poses
     strong = (poses.scores >= cfg.min_score) & est.supported
     links = serial.tracker.update(
@@ -332,14 +349,13 @@ def track_frame(serial: Serial, est: FrameEstimate, cfg: PipelineConfig) -> list
         item.backfilled |= new
         item.links = replace(item.links, ids=ids)
     pending[est.frame] = _continued(serial, est, links)
-    last_claimable = est.frame - (serial.tracker.config.confirm_frames - 1)
-    return [_record(pending.pop(f)) for f in sorted(pending) if f <= last_claimable]
+    return [_recorded(serial, f) for f in sorted(pending) if f <= est.frame - serial.lag]
 
 
 def flush_frames(serial: Serial) -> list[FrameRecord]:
     """The records of the frames ``track_frame`` still holds, in frame order: the run is over, no track can be
     confirmed any more."""
-    return [_record(serial.pending.pop(f)) for f in sorted(serial.pending)]
+    return [_recorded(serial, f) for f in sorted(serial.pending)]
 
 
 def _continued(serial: Serial, est: FrameEstimate, links: Links) -> _Pending:
@@ -356,15 +372,40 @@ def _continued(serial: Serial, est: FrameEstimate, links: Links) -> _Pending:
     return _Pending(est, links, joints, held, snapped, backfilled=np.zeros(P, bool))
 
 
-def _record(item: _Pending) -> FrameRecord:
+def _recorded(serial: Serial, frame: int) -> FrameRecord:
+    """``frame``'s record, taken from the pending frames, with the spike filter's reading of its tracked poses
+    against the same tracks' joints in the frames recorded before it and pending after it."""
+    item = serial.pending.pop(frame)
+    joints, spikes = item.joints, np.zeros(item.joints.shape[:2], bool)
+    cfg = serial.despike
+    if cfg.enabled:
+        joints = joints.copy()
+        before = [r for r in serial.recorded if r.est.frame >= frame - cfg.half_window]
+        after = [serial.pending[f] for f in sorted(serial.pending) if f <= frame + cfg.half_window]
+        for p in np.flatnonzero(item.links.ids != NO_TRACK):
+            track = item.links.ids[p]
+            spikes[p] = despike(joints[p], _track_joints(before, track), _track_joints(after, track), cfg)
+        serial.recorded = [*before, item]
+    return _record(item, joints, spikes)
+
+
+def _track_joints(items: Sequence[_Pending], track: int) -> np.ndarray:
+    """(n, J, 3) the joints of ``track``'s pose in each of ``items`` that has one, as the continuity stage left
+    them."""
+    rows = [it.joints[it.links.ids == track][0] for it in items if (it.links.ids == track).any()]
+    return np.stack(rows) if rows else np.zeros((0, *items[0].joints.shape[1:]) if items else (0, 0, 3))
+
+
+def _record(item: _Pending, joints: np.ndarray, spikes: np.ndarray) -> FrameRecord:
     """A complete frame's record: its tracked poses only (weak poses no track took and tentative tracks that
-    died are left out of everything)."""
+    died are left out of everything), with ``joints`` (P, J, 3) as the spike filter left them; the joints it
+    moved (``spikes`` (P, J)) keep their place before it in the linking record."""
     est = item.est
     tracked = item.links.ids != NO_TRACK
     occ, links = est.occlusion.select(tracked), item.links.select(tracked)
     return FrameRecord(
         frame=est.frame,
-        poses=Poses3D(joints=item.joints[tracked], scores=est.poses.scores[tracked]),
+        poses=Poses3D(joints=joints[tracked], scores=est.poses.scores[tracked]),
         track_ids=links.ids,
         root_peaks=est.root_peaks,
         root_scores=est.root_scores,
@@ -379,6 +420,10 @@ def _record(item: _Pending) -> FrameRecord:
             "held": [np.flatnonzero(h).tolist() for h in item.held[tracked]],
             "snapped": [np.flatnonzero(s).tolist() for s in item.snapped[tracked]],
             "backfilled": np.flatnonzero(item.backfilled[tracked]).tolist(),
+            "despiked": [np.flatnonzero(s).tolist() for s in spikes[tracked]],
+            "despiked_from": [
+                np.round(j[s], 1).tolist() for j, s in zip(item.joints[tracked], spikes[tracked], strict=True)
+            ],
             "timings_ms": {k: round(v, 2) for k, v in est.timings_ms.items()},
         },
     )

@@ -525,7 +525,8 @@ function drawPerson(g, person, view, scale) {
     g.lineTo(...px(qb));
     g.stroke();
   }
-  // Joints the track kept continuous this frame (held or snapped, voxeltrack/continuity.py): hollow rings.
+  // Joints the track kept continuous this frame (held or snapped, voxeltrack/continuity.py; or a spike taken
+  // out, voxeltrack/despike.py): hollow rings.
   g.lineWidth = 1.5;
   for (const j of person.continued || []) {
     const q = view.joints[j];

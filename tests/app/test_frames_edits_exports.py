@@ -35,8 +35,8 @@ def test_frame_json_holds_poses_ids_projections_and_occlusion(
 def test_the_joints_a_track_kept_continuous_are_named_per_person(client, session_with_results):
     from app.frame_view import continued_joints
 
-    linking = {"held": [[3], []], "snapped": [[5, 3], [1]]}  # per record row, as pipeline.track_frame writes
-    assert continued_joints(linking, 0) == [3, 5] and continued_joints(linking, 1) == [1]
+    linking = {"held": [[3], []], "snapped": [[5, 3], [1]], "despiked": [[], [7]]}  # per row, as track_frame writes
+    assert continued_joints(linking, 0) == [3, 5] and continued_joints(linking, 1) == [1, 7]
     assert continued_joints(linking, -1) == [] and continued_joints({"matched": {}}, 0) == []  # no row; older run
     body = client.get("/api/sessions/demo/frames/2?voxels=0").json()
     assert all(p["continued"] == [] for p in body["people"])  # the synthetic run held nothing
