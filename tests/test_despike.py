@@ -70,3 +70,9 @@ def test_settings_are_checked():
         DespikeConfig(half_window=0)
     with pytest.raises(ValueError, match="jump_mm"):
         DespikeConfig(jump_mm=0.0)
+
+
+def test_the_window_is_cut_to_a_quarter_second_each_side_at_low_frame_rates():
+    assert CFG.at_frame_rate(25.0).half_window == 2 and CFG.at_frame_rate(25.0).enabled
+    assert CFG.at_frame_rate(7.5).half_window == 1 and CFG.at_frame_rate(7.5).enabled
+    assert not CFG.at_frame_rate(3.0).enabled

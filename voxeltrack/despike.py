@@ -11,14 +11,16 @@ Per tracked pose and joint, over the track's frames within ``half_window`` of th
 joint further than ``jump_mm`` from the per-coordinate median of the window takes that median. The median of a
 window is its middle sample wherever each coordinate moves one way through it (walking, a kick, a fall: any motion
 that does not turn back within the window), so only what turns back (a spike of up to ``half_window`` frames) is
-moved, and a joint within ``jump_mm`` of it (the detector's noise, small motions) is never touched. It needs
+moved, and a joint within ``jump_mm`` of it (the detector's noise, small motions) is never touched. The window
+spans at most ``max_half_window_s`` each side, so that at a low frame rate a limb that swings and comes back
+(a wave, a step) is not taken for a spike: 2 frames at 25 fps, 1 at 7.5 fps, none below 4 fps. It needs
 frames on both sides: at a track's ends, or with fewer than three frames, nothing moves. The mid-hip is put back
 between the hips after (``skeleton.py``'s root). Distances in world mm, windows in frames.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,6 +33,7 @@ class DespikeConfig:
 
     enabled: bool = True
     half_window: int = 2  # frames each side: spikes of up to this many frames are taken out
+    max_half_window_s: float = 0.25  # ... and at most this long each side
     jump_mm: float = 100.0  # a joint further than this from its window's median is a spike
 
     def __post_init__(self) -> None:
@@ -38,6 +41,12 @@ class DespikeConfig:
             raise ValueError(f"half_window must be >= 1, got {self.half_window}")
         if self.jump_mm <= 0:
             raise ValueError(f"jump_mm must be > 0, got {self.jump_mm}")
+
+    def at_frame_rate(self, frame_rate: float) -> DespikeConfig:
+        """The settings for a session at ``frame_rate`` (frames/s): the half window cut to ``max_half_window_s``,
+        the filter off where not one frame fits."""
+        frames = min(self.half_window, int(self.max_half_window_s * frame_rate + 1e-9))
+        return replace(self, half_window=max(frames, 1), enabled=self.enabled and frames >= 1)
 
 
 def despike(joints: np.ndarray, before: np.ndarray, after: np.ndarray, config: DespikeConfig) -> np.ndarray:

@@ -311,7 +311,7 @@ class Serial:
 
     @classmethod
     def start(cls, cfg: PipelineConfig, frame_rate: float) -> Serial:
-        return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate), cfg.despike)
+        return cls(Tracker(cfg.tracker), Continuity(cfg.continuity, frame_rate), cfg.despike.at_frame_rate(frame_rate))
 
     @property
     def lag(self) -> int:
