@@ -25,6 +25,7 @@ import torch
 from ..camera import Camera
 from ..continuity import ContinuityConfig
 from ..coverage import fit_space
+from ..despike import DespikeConfig
 from ..estimate import PoseEstimator
 from ..failures import FailureScores, failure_scores, match_poses, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
@@ -236,6 +237,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shared", type=Path, default=None, help="the shared folder (default: ../shared)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--no-continuity", action="store_true", help="without the continuity stage (continuity.py)")
+    parser.add_argument("--no-despike", action="store_true", help="without the spike filter (despike.py)")
 
 
 def run(args: argparse.Namespace) -> str:
@@ -244,7 +246,11 @@ def run(args: argparse.Namespace) -> str:
     cameras = shelf_cameras(shared if shared.is_dir() else None)
     if cameras is None:
         return "no Shelf calibration at hand"
-    config = PipelineConfig(threads=args.threads, continuity=ContinuityConfig(enabled=not args.no_continuity))
+    config = PipelineConfig(
+        threads=args.threads,
+        continuity=ContinuityConfig(enabled=not args.no_continuity),
+        despike=DespikeConfig(enabled=not args.no_despike),
+    )
     estimator = load_estimator(config)  # the weights once for all sequences
     rows = []
     for seed in range(args.seeds):
