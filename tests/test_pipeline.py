@@ -47,14 +47,14 @@ def test_a_pose_without_support_continues_a_track_but_never_starts_one():
 
 def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_frame_ghost_nowhere():
     cameras = random_rig(np.random.default_rng(0), num_cameras=4)
-    cfg = PipelineConfig()  # confirm_frames 2: a track started after frame 0 is tentative for a frame
+    cfg = PipelineConfig()  # confirm_frames 3: a track started after frame 0 is tentative for two frames
     serial = Serial.start(cfg, 25.0)
     # A in every frame; B walks in at frame 3 and stays; a ghost 3 m away in frame 5 only.
     scene = {t: [0.0] + [3000.0] * (t >= 3) + [-3000.0] * (t == 5) for t in range(8)}
     records = []
     for t, xs in scene.items():
         got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras), cfg)
-        # Each frame's record comes two frames late: the spike filter's half window, more than confirm_frames - 1.
+        # Each frame's record comes two frames late: confirm_frames - 1, and the spike filter's half window.
         assert serial.lag == 2
         assert [r.frame for r in got] == ([t - 2] if t >= 2 else [])
         records += got
@@ -66,7 +66,8 @@ def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_fram
     np.testing.assert_allclose(walk_in.poses.joints[1], template_pose() + [3000.0, 0.0, 0.0])  # as estimated
     assert walk_in.occlusion_weights.shape == (2, 4) and walk_in.linking["ids"] == [1, 2]
     assert walk_in.linking["backfilled"] == [1] and walk_in.linking["tentative"] == [2]
-    assert records[4].linking["confirmed"] == [2] and records[4].linking["backfilled"] == []
+    assert records[4].linking["backfilled"] == [1]  # its second frame, also named by frame 5
+    assert records[5].linking["confirmed"] == [2] and records[5].linking["backfilled"] == []
     assert records[5].linking["tentative"] == [3] and records[6].linking["retired"] == [3]
 
 

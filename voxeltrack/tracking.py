@@ -89,9 +89,11 @@ class TrackerConfig:
     use_location: bool = True
     location_norm: str = "gate"
     weak_streak: int = 5
-    # 2, not 3: the same tracks on 25 fps group sequences, and on a capture sampled sparsely in time (frames
-    # 0.4 s apart) a person's track breaks more often and each restart costs confirm_frames - 1 frames.
-    confirm_frames: int = 2
+    # 3: a ghost or a duplicate that lives two frames is never recorded (``voxeltrack bench groups``: 5 track ids
+    # for 4 people -> 4 on both sequences that had one, ungrouped seed 1's duplicates 1.0% -> 0). It costs no
+    # delay while the spike filter holds records two frames anyway (``pipeline.Serial.lag``), and a track that
+    # starts is still recorded from its first frame (``Links.backfill``).
+    confirm_frames: int = 3
 
     def __post_init__(self) -> None:
         if self.location_norm not in LOCATION_NORMS:
