@@ -31,20 +31,27 @@ def test_a_short_sequence_is_tracked_and_the_table_prints_its_scores():
     assert f"{100 * result.tracking.mota:.1f}" in line.split() and f"{100 * result.pcp:.1f}" in line.split()
 
 
-def test_the_continuity_stage_cuts_the_tails_and_switches_of_ungrouped_close_groups():
+def test_the_continuity_stage_and_the_spike_filter_cut_the_tails_and_switches_of_ungrouped_close_groups():
     from voxeltrack.continuity import ContinuityConfig
+    from voxeltrack.despike import DespikeConfig
     from voxeltrack.pipeline import PipelineConfig, load_estimator
 
     seq = group_sequence(shelf_cameras(None), grouped=False, seed=0, num_frames=40)
     estimator = load_estimator(PipelineConfig())
-    on, off = (
-        evaluate(seq, PipelineConfig(continuity=ContinuityConfig(enabled=enabled)), estimator)
-        for enabled in (True, False)
-    )
-    # Measured: joints over 100 mm 11.5% -> 9.2%, p90 143 -> 79 mm, ID switches summed over joints 101 -> 51.
-    assert on.failures.over_100 < 0.9 * off.failures.over_100
-    assert on.failures.p90 < 0.75 * off.failures.p90
-    assert on.tracking.id_switches < 0.7 * off.tracking.id_switches
+
+    def run(continuity: bool, despike: bool):
+        cfg = PipelineConfig(continuity=ContinuityConfig(enabled=continuity), despike=DespikeConfig(enabled=despike))
+        return evaluate(seq, cfg, estimator)
+
+    off, continued, despiked = run(False, False), run(True, False), run(True, True)
+    # Measured (December 24), continuity alone: joints over 100 mm 9.1% -> 5.4%, p90 65 -> 31 mm, ID switches
+    # summed over joints 64 -> 40.
+    assert continued.failures.over_100 < 0.9 * off.failures.over_100
+    assert continued.failures.p90 < 0.75 * off.failures.p90
+    assert continued.tracking.id_switches < 0.7 * off.tracking.id_switches
+    # ... and the spike filter on top: 5.4% -> 3.0%, p90 31 -> 27 mm, switches 40 -> 2.
+    assert despiked.failures.over_100 < 0.8 * continued.failures.over_100
+    assert despiked.tracking.id_switches < 0.7 * continued.tracking.id_switches
 
 
 def test_the_loss_breakdown_names_missed_extra_and_far_joints_and_id_changes():
