@@ -252,10 +252,13 @@ def grid_coordinates(cameras: Sequence[Camera], points_world: torch.Tensor) -> t
     and the bounds tests, about 2.5x less than ``project_rig`` and the conversion.
     """
     V, N = len(cameras), points_world.shape[0]
-    grid = torch.empty(V, N, 2, dtype=torch.float32)
-    seen = torch.empty(V, N, dtype=torch.bool)
     plain = [v for v, c in enumerate(cameras) if not c.dist.any()]
     distorted = [v for v, c in enumerate(cameras) if c.dist.any()]
+    if not distorted:
+        # UNSEEN already in place: copying the views' rows into a new grid and masking it again cost 40%.
+        return _undistorted_grid(cameras, points_world)
+    grid = torch.empty(V, N, 2, dtype=torch.float32)
+    seen = torch.empty(V, N, dtype=torch.bool)
     if plain:
         grid[plain], seen[plain] = _undistorted_grid([cameras[v] for v in plain], points_world)
     if distorted:
@@ -281,7 +284,13 @@ def _undistorted_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> 
     inv = 1.0 / depth.clamp(min=1.0)
     gx, gy = hom[:, 0] * inv, hom[:, 1] * inv
     seen = (depth > 1.0) & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
-    return torch.stack([gx, gy], dim=-1).to(torch.float32), seen
+    # Written straight into the (V, N, 2) grid with UNSEEN where not seen: a masked fill of the interleaved
+    # grid through a broadcast mask was slower than the projection itself.
+    grid = torch.empty(*seen.shape, 2, dtype=torch.float32)
+    unseen = torch.tensor(UNSEEN, dtype=torch.float32)  # ``where`` with ``out`` takes no Python scalar
+    torch.where(seen, gx.to(torch.float32), unseen, out=grid[..., 0])
+    torch.where(seen, gy.to(torch.float32), unseen, out=grid[..., 1])
+    return grid, seen
 
 
 def triangulate(cameras: Sequence[Camera], pixels: np.ndarray, used: np.ndarray) -> np.ndarray:
