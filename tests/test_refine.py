@@ -190,6 +190,28 @@ def test_a_person_hidden_from_the_hips_down_is_seeded_from_the_neck():
     assert len(_seeds(rig, views, world, None, cfg, {}, np.array([0.0, 0.0, 1.0]))[0]) == 0
 
 
+# ARN's failure in a close group: a pose whose neck, head and one arm sit on the neighbour's (its root, JEN's peak, on
+# its own person's hips).
+_UPPER = [J[n] for n in ("neck", "nose", "l_shoulder", "r_shoulder", "l_elbow", "l_wrist")]
+
+
+@pytest.mark.parametrize("gap_mm", [400.0, 900.0])
+def test_a_pose_whose_upper_body_sits_on_the_neighbour_takes_its_own_persons_neck(gap_mm):
+    # Both poses' necks on person 1's neck. 900 mm apart it is beyond a spine's length from pose 0's root; 400 mm
+    # apart it is within, and the pose whose root holds it at the shorter spine takes it. Before, pose 0 took it
+    # and pose 1 the neck left over, by distance alone: each pose's upper body on the other person.
+    cameras = _ring()
+    world = _people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
+    views = [ungrouped(v) for v in _detections(cameras, world)]
+    arn = world.copy()
+    arn[0, _UPPER] = world[1, _UPPER]
+    arn[1, [J["l_knee"], J["r_knee"]]] += 40.0  # not a duplicate of pose 0
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert _cross_person(out.joints, world) == 0
+    assert np.linalg.norm(out.joints[:, J["neck"]] - world[:, J["neck"]], axis=-1).max() < 5.0
+
+
 # A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the
 # upper body as one, the hips and legs as another.
 _LEGS = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]

@@ -18,8 +18,8 @@ were made from are still at hand, so per frame:
    pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back, and one whose
    knees and ankles both cross below the hips has them exchanged.
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
-   kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; the lone
-   candidates left go to whoever still lacks that joint in a view.
+   kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed, the neck a spine's
+   length from the pose's root; the lone candidates left go to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
    the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint). One
    that the 2D person of a pose nearer the camera repeats in the same view is dropped (``drop_repeated``).
@@ -485,9 +485,16 @@ def _join_pieces(
 
 # Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
 # joints stay one person's: a child joint must sit a plausible bone length from its parent's (already decided)
-# position. The anchor (the neck, no parent) goes by distance to the pose's own joint alone; the hips hang from the
+# position. The anchor (the neck, no parent) goes by distance to the pose's own joint; the hips hang from the
 # neck and from each other, since in a close group ARN's hips sit between two people while its neck and shoulders
 # are its own (Shelf-rig sequences of people 0.4-0.65 m apart, ungrouped: hips as anchors took a neighbour's).
+# Yet the anchor must be a spine's length (``BONE_RANGE_MM``) from the pose's root, JEN's peak and so the person
+# the pose stands for: where two poses' necks sit on one person (one pose straddling two people, its upper body
+# on the neighbour), the second round gave the straddling one the other person's neck, however far (bench groups,
+# ungrouped seed 1: a bent-over person's pose with the neighbour's upper body, its spine 1.3 m), and a ghost far
+# off took a missed person's neck, the one that would have seeded them. Between two poses whose necks are near
+# one point, the one whose root holds it at the shorter spine takes it (``_ANCHOR_SPINE_WEIGHT`` per mm of spine,
+# against the distance to the pose's neck): the other is the one that straddles.
 _TREE: tuple[tuple[str, str | None], ...] = (
     ("neck", None),
     ("l_hip", "neck"),
@@ -507,6 +514,10 @@ _TREE: tuple[tuple[str, str | None], ...] = (
 # The tree's hip bones (the mid-hip is derived): neck to left hip, the torso's range widened by a hip; left to
 # right hip, twice the mid-hip's range to a hip.
 _TREE_RANGE_MM = {**BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", "r_hip"): (100.0, 440.0)}
+# Small: ARN's neck decides, the spine only between near equals. Bench groups, ungrouped, per-joint MOTA of seeds
+# 1 / 0: 80.0 / 82.6 without the spine; with its range alone 82.6 / 81.3; weight 0.1 83.9 / 81.9, 0.5 83.9 / 81.8,
+# 1.0 82.8 / 81.8.
+_ANCHOR_SPINE_WEIGHT = 0.1
 
 
 def _assign_joint_points(
@@ -522,7 +533,8 @@ def _assign_joint_points(
 ) -> np.ndarray:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
     (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
-    (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint; the
+    (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint (the
+    anchor's: a spine's length from the pose's root, the shorter spine breaking near ties; see ``_TREE``); the
     candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
     the 3D joints of each type between passes. In place; returns (P, J) whether each pose joint got a 3D joint."""
     V, P, Jn = weight.shape
@@ -541,9 +553,14 @@ def _assign_joint_points(
         if not len(points):
             continue
         near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
-        plausible = np.ones_like(near)
         expected = joints[:, j]
-        if parent is not None:
+        prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
+        if parent is None:
+            lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
+            spine = np.linalg.norm(joints[:, ROOT][:, None] - points[None], axis=-1)  # (P, M)
+            plausible = (spine >= lo) & (spine <= hi)
+            prior = _ANCHOR_SPINE_WEIGHT * spine
+        else:
             # A child is expected where the pose's own bone vector puts it from the parent as placed: ARN's
             # limb shapes are better than its absolute positions when a whole pose sits off its person.
             k = J[parent]
@@ -551,14 +568,14 @@ def _assign_joint_points(
             lo, hi = _TREE_RANGE_MM[(parent, name)]
             bone = np.linalg.norm(placed[:, k][:, None] - points[None], axis=-1)
             plausible = (bone >= lo) & (bone <= hi)
-        cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M)
+        cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
         taken = np.zeros(len(points), bool)
         for allowed, gate in ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm)):
-            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None]
-            for p, m in _gated_match(np.where(allowed, cost, np.inf), gate):
+            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None] & (cost <= gate)
+            for p, m in _gated_match(np.where(allowed, cost + prior, np.inf), np.inf):
                 taken[m] = True
                 placed[p, j] = points[m]
                 found[p, j] = True
