@@ -261,13 +261,12 @@ def grid_coordinates(cameras: Sequence[Camera], points_world: torch.Tensor) -> t
     seen = torch.empty(V, N, dtype=torch.bool)
     if plain:
         grid[plain], seen[plain] = _undistorted_grid([cameras[v] for v in plain], points_world)
-    if distorted:
-        cams = [cameras[v] for v in distorted]
-        pixels, _, seen_d = project_rig(cams, points_world)
-        size = torch.as_tensor([c.image_size for c in cams], dtype=pixels.dtype)[:, None]  # (V', 1, 2)
-        grid[distorted] = ((pixels + 0.5) * (2.0 / size) - 1.0).to(torch.float32)
-        seen[distorted] = seen_d
-    grid.masked_fill_(~seen[..., None], UNSEEN)
+    cams = [cameras[v] for v in distorted]
+    pixels, _, seen_d = project_rig(cams, points_world)
+    size = torch.as_tensor([c.image_size for c in cams], dtype=pixels.dtype)[:, None]  # (V', 1, 2)
+    normalised = ((pixels + 0.5) * (2.0 / size) - 1.0).to(torch.float32)
+    grid[distorted] = normalised.masked_fill(~seen_d[..., None], UNSEEN)  # the plain rows have theirs
+    seen[distorted] = seen_d
     return grid, seen
 
 

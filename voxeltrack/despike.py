@@ -20,6 +20,7 @@ between the hips after (``skeleton.py``'s root). Distances in world mm, windows 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -49,15 +50,16 @@ class DespikeConfig:
         return replace(self, half_window=max(frames, 1), enabled=self.enabled and frames >= 1)
 
 
-def despike(joints: np.ndarray, before: np.ndarray, after: np.ndarray, config: DespikeConfig) -> np.ndarray:
-    """One pose's ``joints`` (J, 3) against its track's joints in the window's frames before (B, J, 3) and after
-    (A, J, 3) it -> (J,) which joints are spikes; ``joints`` is corrected in place. A joint NaN in any frame of
-    the window is left as it is."""
+def despike(
+    joints: np.ndarray, before: Sequence[np.ndarray], after: Sequence[np.ndarray], config: DespikeConfig
+) -> np.ndarray:
+    """One pose's ``joints`` (J, 3) against its track's joints (J, 3) in the window's frames before and after it
+    -> (J,) which joints are spikes; ``joints`` is corrected in place. A joint NaN in any frame of the window is
+    left as it is."""
     spikes = np.zeros(len(joints), bool)
-    if not len(before) or not len(after) or len(before) + len(after) < 2:
+    if not len(before) or not len(after):
         return spikes
-    window = np.concatenate([before, joints[None], after])
-    median = np.median(window, axis=0)  # (J, 3)
+    median = np.median(np.stack([*before, joints, *after]), axis=0)  # (J, 3)
     with np.errstate(invalid="ignore"):
         spikes = np.linalg.norm(joints - median, axis=-1) > config.jump_mm  # NaN: False
     joints[spikes] = median[spikes]

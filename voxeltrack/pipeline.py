@@ -389,11 +389,9 @@ def _recorded(serial: Serial, frame: int) -> FrameRecord:
     return _record(item, joints, spikes)
 
 
-def _track_joints(items: Sequence[_Pending], track: int) -> np.ndarray:
-    """(n, J, 3) the joints of ``track``'s pose in each of ``items`` that has one, as the continuity stage left
-    them."""
-    rows = [it.joints[it.links.ids == track][0] for it in items if (it.links.ids == track).any()]
-    return np.stack(rows) if rows else np.zeros((0, *items[0].joints.shape[1:]) if items else (0, 0, 3))
+def _track_joints(items: Sequence[_Pending], track: int) -> list[np.ndarray]:
+    """The joints (J, 3) of ``track``'s pose in each of ``items`` that has one, as the continuity stage left them."""
+    return [it.joints[it.links.ids == track][0] for it in items if (it.links.ids == track).any()]
 
 
 def _record(item: _Pending, joints: np.ndarray, spikes: np.ndarray) -> FrameRecord:

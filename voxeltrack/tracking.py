@@ -89,10 +89,10 @@ class TrackerConfig:
     use_location: bool = True
     location_norm: str = "gate"
     weak_streak: int = 5
-    # 3: a ghost or a duplicate that lives two frames is never recorded (``voxeltrack bench groups``: 5 track ids
-    # for 4 people -> 4 on both sequences that had one, ungrouped seed 1's duplicates 1.0% -> 0). It costs no
-    # delay while the spike filter holds records two frames anyway (``pipeline.Serial.lag``), and a track that
-    # starts is still recorded from its first frame (``Links.backfill``).
+    # 3: a ghost or a duplicate that lives two frames is never recorded (``voxeltrack bench groups``, before the
+    # ungrouped tree's neck rule: 5 track ids for 4 people -> 4 on both sequences that had one, ungrouped seed
+    # 1's duplicates 1.0% -> 0). It costs no delay while the spike filter holds records two frames anyway
+    # (``pipeline.Serial.lag``), and a track that starts is still recorded from its first frame (``Links.backfill``).
     confirm_frames: int = 3
 
     def __post_init__(self) -> None:
