@@ -171,7 +171,7 @@ def frame_json(view: FrameView, meta, *, max_voxels: int) -> FrameOut:
 
 def continued_joints(linking, row: int) -> list[int]:
     """The joints of record row ``row`` the continuity stage held or snapped, or the spike filter moved
-    (``pipeline.track_frame`` records them per row; runs from before those stages lack the lists)."""
+    (``serial.track_frame`` records them per row; runs from before those stages lack the lists)."""
     if row < 0:
         return []
     joints: set[int] = set()

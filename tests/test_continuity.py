@@ -69,7 +69,7 @@ def test_a_weak_jumped_joint_snaps_to_the_candidate_joint_near_its_prediction_un
 
 
 def test_poses_given_as_others_claim_candidates_too():
-    # A frame's pose given an id later passes the stage alone (``pipeline.track_frame``); the frame's other
+    # A frame's pose given an id later passes the stage alone (``serial.track_frame``); the frame's other
     # tracked poses still claim the candidates their joints sit on.
     body, seen = _body(), _body()
     seen[WRIST] += np.array([0.0, 450.0, 0.0])

@@ -1,10 +1,11 @@
-"""The serial part of the pipeline (``pipeline.track_frame``): who may start a track, and what the record keeps."""
+"""The serial part of the pipeline (``serial.track_frame``): who may start a track, and what the record keeps."""
 
 import numpy as np
 
 from voxeltrack.occlusion import occlusion
-from voxeltrack.pipeline import FrameEstimate, PipelineConfig, Serial, flush_frames, track_frame
+from voxeltrack.pipeline import PipelineConfig
 from voxeltrack.poses import Poses3D
+from voxeltrack.serial import FrameEstimate, Serial, flush_frames, track_frame
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.sequences import template_pose
 from voxeltrack.training.synthetic import random_rig
@@ -36,9 +37,9 @@ def test_a_pose_without_support_continues_a_track_but_never_starts_one():
     serial = Serial.start(cfg, 25.0)
     records = []
     for t in range(6):  # a person tracked for six frames, and an unsupported pose 3 m away all along
-        records += track_frame(serial, _estimate(t, [0.0, 3000.0], [True, False], cameras), cfg)
+        records += track_frame(serial, _estimate(t, [0.0, 3000.0], [True, False], cameras))
     # The person's support fails for a frame: their track goes on.
-    records += track_frame(serial, _estimate(6, [20.0], [False], cameras), cfg)
+    records += track_frame(serial, _estimate(6, [20.0], [False], cameras))
     records += flush_frames(serial)
     assert [r.frame for r in records] == list(range(7))
     # The unsupported pose starts nothing and is never recorded.
@@ -53,7 +54,7 @@ def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_fram
     scene = {t: [0.0] + [3000.0] * (t >= 3) + [-3000.0] * (t == 5) for t in range(8)}
     records = []
     for t, xs in scene.items():
-        got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras), cfg)
+        got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras))
         # Each frame's record comes two frames late: confirm_frames - 1, and the spike filter's half window.
         assert serial.lag == 2
         assert [r.frame for r in got] == ([t - 2] if t >= 2 else [])
@@ -81,7 +82,7 @@ def test_a_joint_that_jumps_to_a_neighbour_for_a_frame_is_recorded_where_its_tra
         est = _estimate(t, [0.0, 1500.0], [True, True], cameras)
         if t == 3:  # the first person's wrist on the second person's for one frame (all views agreeing)
             est.poses.joints[0, wrist] = est.poses.joints[1, wrist]
-        records += track_frame(serial, est, cfg)
+        records += track_frame(serial, est)
     records += flush_frames(serial)
     assert [r.frame for r in records] == list(range(7))
     spiked = records[3]

@@ -30,7 +30,6 @@ from .frontend2d.frontend import FrontEnd
 from .io.detections import Detections
 from .io.session import Session
 from .pipeline import (
-    FrameEstimate,
     FrameInput,
     PipelineConfig,
     detection_heatmaps,
@@ -39,6 +38,7 @@ from .pipeline import (
     load_estimator,
     session_sources,
 )
+from .serial import FrameEstimate
 from .volume import Space
 
 # Jobs a worker keeps the state of; older ones are dropped (a worker may serve several sessions' runs).

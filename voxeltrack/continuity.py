@@ -108,7 +108,7 @@ class Continuity:
         """Tracked poses ``joints`` (P, J, 3) with track ``ids`` (P,) and ``support`` (P, J) views per joint;
         ``joint_points``: per joint type the frame's 3D joints triangulated from candidates (M, 3). ``others``
         (Q, J, 3): more tracked poses of the frame, as estimated, whose tracks this call leaves alone (a frame's
-        poses given an id later, ``pipeline.track_frame``): their joints claim candidates too."""
+        poses given an id later, ``serial.track_frame``): their joints claim candidates too."""
         cfg = self.config
         out, sup = joints.astype(np.float64, copy=True), support.astype(np.int64, copy=True)
         held = np.zeros(joints.shape[:2], bool)

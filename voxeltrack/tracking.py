@@ -92,7 +92,7 @@ class TrackerConfig:
     # 3: a ghost or a duplicate that lives two frames is never recorded (``voxeltrack bench groups``, before the
     # ungrouped tree's neck rule: 5 track ids for 4 people -> 4 on both sequences that had one, ungrouped seed
     # 1's duplicates 1.0% -> 0). It costs no delay while the spike filter holds records two frames anyway
-    # (``pipeline.Serial.lag``), and a track that starts is still recorded from its first frame (``Links.backfill``).
+    # (``serial.Serial.lag``), and a track that starts is still recorded from its first frame (``Links.backfill``).
     confirm_frames: int = 3
 
     def __post_init__(self) -> None:
@@ -196,7 +196,7 @@ class Links:
             "retired": list(self.retired),
             "tentative": list(self.tentative),
             # Only the ids: the pose indices are another frame's, before its record dropped the untracked poses
-            # (that record names the rows it got this way: ``pipeline.track_frame``'s "backfilled").
+            # (that record names the rows it got this way: ``serial.track_frame``'s "backfilled").
             "confirmed": sorted({t for t, _, _ in self.backfill}),
             "view_weights": arr(self.view_weights),
             "has_feature": arr(self.has_feature),

@@ -1,7 +1,7 @@
 """Frames per second in this process, on 1 and on 2 local Dask workers, and what a chunk costs beyond its compute.
 
 One synthetic detections session (``demo.write_synthetic_session``) is run three ways with the pipeline's own
-pieces (``chunks.py``, ``executor.py``, ``pipeline.track_frame``), writing a real results store each time:
+pieces (``chunks.py``, ``executor.py``, ``serial.track_frame``), writing a real results store each time:
 
 - in-process: every stage timed on its own (heatmaps from detections, 3D estimate with occlusion and
   appearance, tracking, writing the store);
@@ -34,15 +34,8 @@ from ..estimate import root_space
 from ..executor import DaskExecutor, local_cluster
 from ..io.results import ResultsWriter, RunMeta
 from ..io.session import Session, load_session
-from ..pipeline import (
-    PipelineConfig,
-    Serial,
-    default_frontend,
-    estimate_frame,
-    flush_frames,
-    load_estimator,
-    track_frame,
-)
+from ..pipeline import PipelineConfig, default_frontend, estimate_frame, load_estimator
+from ..serial import Serial, flush_frames, track_frame
 
 
 @dataclass(frozen=True)
@@ -83,7 +76,7 @@ def in_process(session: Session, out: Path, cfg: PipelineConfig) -> Row:
             rig = rig or estimator.rig(session.cameras, session.space, size)
             est = estimate_frame(estimator, rig, item, cfg)
             t2 = time.perf_counter()
-            records = track_frame(serial, est, cfg)
+            records = track_frame(serial, est)
             t3 = time.perf_counter()
             for record in records:
                 writer.write(record)
@@ -112,7 +105,7 @@ def on_cluster(client, session: Session, out: Path, cfg: PipelineConfig, chunk_f
             compute += result.compute_s
             t = time.perf_counter()
             for est in result:
-                for record in track_frame(serial, est, cfg):
+                for record in track_frame(serial, est):
                     writer.write(record)
             client_s += time.perf_counter() - t
         for record in flush_frames(serial):

@@ -31,15 +31,8 @@ from ..failures import FailureScores, failure_scores, match_poses, pcp_all
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
-from ..pipeline import (
-    PipelineConfig,
-    Serial,
-    detection_heatmaps,
-    estimate_frame,
-    flush_frames,
-    load_estimator,
-    track_frame,
-)
+from ..pipeline import PipelineConfig, detection_heatmaps, estimate_frame, load_estimator
+from ..serial import Serial, flush_frames, track_frame
 from ..training.sequences import SequenceConfig, make_sequence, place_bodies
 from ..training.synthetic import Corruption, corrupt, frame_detections, sample_motions
 from ..training.synthetic.cameras import RigArrays
@@ -173,7 +166,7 @@ def evaluate(
         if rig is None:
             rig = estimator.rig(sequence.cameras, sequence.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
         start = time.perf_counter()
-        records = track_frame(serial, estimate_frame(estimator, rig, item, cfg), cfg)
+        records = track_frame(serial, estimate_frame(estimator, rig, item, cfg))
         elapsed += time.perf_counter() - start
         predicted += [r.poses.joints for r in records]
         ids += [r.track_ids for r in records]
