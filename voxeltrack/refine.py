@@ -19,7 +19,9 @@ were made from are still at hand, so per frame:
    knees and ankles both cross below the hips has them exchanged.
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
    kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed, the neck a spine's
-   length from the pose's root; the lone candidates left go to whoever still lacks that joint in a view.
+   length from the pose's root; a joint whose parent is placed but that no two views place takes one view's
+   candidate whose ray passes near where the pose's bone puts it (``_lone_view``); the lone candidates left go
+   to whoever still lacks that joint in a view.
 3. An observation whose joint projects inside the box of a nearer pose is down-weighted (``hidden_weight``):
    the detector may have reported the occluder's joint there (the paper's occlusion reasoning, per joint). One
    that the 2D person of a pose nearer the camera repeats in the same view is dropped (``drop_repeated``).
@@ -62,6 +64,7 @@ from .triangulation import (
     ViewArrays,
     candidate_joints,
     masked_median,
+    normalised,
     usable,
 )
 
@@ -83,6 +86,9 @@ class RefineConfig:
     candidate_gate_mm: float = 250.0  # an ungrouped candidate is assigned to a pose's joint within this
     joint_gate_mm: float = 300.0  # a 3D joint triangulated from candidates goes to a pose's joint within this
     joint_nms_mm: float = 120.0  # two such 3D joints of one type closer than this are one
+    # A joint of the tree no two views place may take one view's candidate whose ray passes this close to where
+    # the pose's own bone puts it from its parent (``_lone_view``); 0: off.
+    lone_view_gate_mm: float = 150.0
     inlier_mm: float = 60.0  # an observation agrees with a 3D point if it reprojects within this at the point
     inlier_px: float = 8.0  # ... or within this in the image, whichever is wider
     # Ungrouped candidates are triangulated with a gate of this many standard deviations of the detector's
@@ -405,13 +411,13 @@ def _assign(
         # The 2D person is still the pose's: it counts for its support (``min_support_views``), not its joint.
         obs[repeated] = np.nan
         weight[repeated] = 0.0
-    found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
+    found, lone = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
     for v, det in enumerate(views):
         for j, cand in enumerate(det.candidates):
             cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
             # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate
             # near the projection may be a neighbour's, and would only vote against them.
-            free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j]  # (P,)
+            free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j] & ~lone[:, :, j].any(0)  # (P,)
             if len(cand) and free.any():
                 # ... nor one another pose already holds in this view.
                 held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
@@ -430,7 +436,7 @@ def _assign(
     real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
-    return obs, weight, grouped | found[None], grouped, real, owner, order
+    return obs, weight, grouped | found[None] | lone, grouped, real, owner, order
 
 
 # A grouping detector splits a person in two where its part affinities break (OpenPose on a partly occluded
@@ -530,16 +536,19 @@ def _assign_joint_points(
     ok: np.ndarray,
     cfg: RefineConfig,
     cache: JointPoints,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
-    (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
-    (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint (the
-    anchor's: a spine's length from the pose's root, the shorter spine breaking near ties; see ``_TREE``); the
-    candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
-    the 3D joints of each type between passes. In place; returns (P, J) whether each pose joint got a 3D joint."""
+        (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
+        (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint (the
+        anchor's: a spine's length from the pose's root, the shorter spine breaking near ties; see ``_TREE``); the
+        candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
+        the 3D joints of each type between passes. A joint whose parent was placed but that no 3D joint places may
+    take one view's candidate (``_lone_view``). In place; returns (P, J) whether each pose joint got a 3D joint, and
+    (V, P, J) the lone views' observations."""
     V, P, Jn = weight.shape
     placed = joints.copy()
     found = np.zeros((P, Jn), bool)
+    lone = np.zeros((V, P, Jn), bool)
     for name, parent in _TREE:
         j = J[name]
         cands = [usable(det.candidates[j], cfg.min_score) for det in views]
@@ -583,7 +592,91 @@ def _assign_joint_points(
                     c = cands[v][members[v, m]]
                     obs[v, p, j] = c[:2]
                     weight[v, p, j] = c[2]
-    return found
+        if parent is not None and cfg.lone_view_gate_mm > 0:
+            # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
+            open_near = (near & ~taken[None]).any(1)
+            wanted = need & ~found[:, j] & ~open_near & (found[:, J[parent]] | lone[:, :, J[parent]].any(0))
+            if wanted.any():
+                used = [members[v, taken][members[v, taken] >= 0] for v in range(V)]
+                _lone_view(
+                    rig, cands, used, wanted, placed, expected, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
+                )
+    return found, lone
+
+
+def _lone_view(
+    rig: ViewArrays,
+    cands: Sequence[np.ndarray],
+    used: Sequence[np.ndarray],
+    wanted: np.ndarray,
+    placed: np.ndarray,
+    expected: np.ndarray,
+    bone_range: tuple[float, float],
+    k: int,
+    j: int,
+    ok: np.ndarray,
+    obs: np.ndarray,
+    weight: np.ndarray,
+    lone: np.ndarray,
+    cfg: RefineConfig,
+) -> None:
+    """Joint ``j`` of the ``wanted`` poses (P,) whose parent ``k`` the tree placed but that no two views' candidates
+    place: one view's candidate whose ray passes within ``lone_view_gate_mm`` of where the pose's own bone puts
+    the joint from the parent as placed (``expected`` (P, 3)), a plausible bone length (``bone_range``) from it,
+    each candidate to one pose (Hungarian on that distance). Candidates ``used`` by a placed 3D joint, or that a
+    pose already holds, are left out. The joint goes onto the ray nearest ``expected`` in ``placed``, the view's
+    candidate becomes its observation, and ``lone`` (V, P, J) vouches for it, so the solve keeps it on that ray
+    (``solve._onto_rays``). In place.
+
+    Without it, a joint that occlusion left to one view kept ARN's position: a lone candidate near ARN's
+    projection counts only where a second view agrees, and ARN's limb was often on a neighbour's or on a false
+    blob (Panoptic-like set, ungrouped: 21 of 45 joints over 50 mm had one view with the person's own candidate)."""
+    rows: list[tuple[int, int, np.ndarray]] = []  # (view, candidate, ray point) per column
+    cost: list[np.ndarray] = []
+    for v, cand in enumerate(cands):
+        if not len(cand):
+            continue
+        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]
+        free = np.ones(len(cand), bool)
+        free[used[v]] = False
+        if len(held):
+            free &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+        for c in np.flatnonzero(free):
+            R, t = rig.P[v, :, :3], rig.P[v, :, 3]
+            centre = -R.T @ t
+            ray = R.T @ np.append(normalised(rig.cameras[v], cand[c : c + 1, :2])[0], 1.0)
+            ray /= np.linalg.norm(ray)
+            # The ray's points nearest each expected joint at a plausible bone length from the parent.
+            depth, reach = _along_ray_within(centre, ray, placed[:, k], (expected - centre) @ ray, bone_range)
+            X = centre + np.maximum(depth, NEAR_MM)[:, None] * ray  # (P, 3)
+            gap = np.linalg.norm(X - expected, axis=-1)
+            allowed = wanted & reach & ok[v, :, j] & np.isnan(obs[v, :, j, 0])
+            rows.append((v, c, X))
+            cost.append(np.where(allowed, gap, np.inf))
+    if not rows:
+        return
+    for p, m in _gated_match(np.stack(cost, axis=1), cfg.lone_view_gate_mm):
+        view, c, X = rows[m]
+        placed[p, j] = X[p]
+        obs[view, p, j] = cands[view][c, :2]
+        weight[view, p, j] = cands[view][c, 2]
+        lone[view, p, j] = True
+
+
+def _along_ray_within(
+    centre: np.ndarray, ray: np.ndarray, parent: np.ndarray, want: np.ndarray, bone_range: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Depths (P,) along the unit ``ray`` from ``centre`` (3,) nearest ``want`` (P,) among those at a distance within
+    ``bone_range`` of ``parent`` (P, 3), and (P,) whether the ray reaches that shell at all."""
+    lo, hi = bone_range
+    along = (parent - centre) @ ray  # (P,) the depth nearest each parent
+    perp2 = np.sum((parent - centre) ** 2, -1) - along**2
+    inner = np.sqrt(np.maximum(lo**2 - perp2, 0.0))
+    outer = np.sqrt(np.maximum(hi**2 - perp2, 0.0))
+    # Two intervals of depth, [along - outer, along - inner] and [along + inner, along + outer]: the nearer clamp.
+    near = np.clip(want, along - outer, along - inner)
+    far = np.clip(want, along + inner, along + outer)
+    return np.where(np.abs(near - want) <= np.abs(far - want), near, far), perp2 <= hi**2
 
 
 def _fill_joint_points(
