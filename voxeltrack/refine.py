@@ -641,7 +641,7 @@ def _lone_view(
         free[used[v]] = False
         if len(held):
             free &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
-        for c in np.flatnonzero(free):
+        for c in np.flatnonzero(free).tolist():
             R, t = rig.P[v, :, :3], rig.P[v, :, 3]
             centre = -R.T @ t
             ray = R.T @ np.append(normalised(rig.cameras[v], cand[c : c + 1, :2])[0], 1.0)
