@@ -382,26 +382,30 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     assert err[j] < 5.0 and err[J["l_knee"]] < 5.0, err
 
 
-def test_an_ungrouped_ankle_one_view_sees_takes_that_views_candidate_from_the_knee_the_views_place():
+@pytest.mark.parametrize("people", [1, 2])
+def test_an_ungrouped_ankle_one_view_sees_takes_that_views_candidate_from_the_knee_the_views_place(people):
     # From ungrouped candidates a joint one view sees makes no 3D joint, and its lone candidate counted only where a
     # second view agreed: the ankle kept ARN's depth along the ray, 250 mm off. The knee, which every view sees,
     # is placed; the pose's shin from it points at the view's candidate, which then holds the ankle to its ray.
+    # Alone, the person's ankle is the only one of its type (no 3D joint of that type at all); beside a
+    # neighbour, the neighbour's ankle is one, taken by the neighbour's pose.
     cameras = _ring()
-    world = _people([(-450.0, 0.0), (450.0, 0.0)])
+    world = _people([(-450.0, 0.0), (450.0, 0.0)][:people])
     j = J["l_ankle"]
-    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden = np.zeros((5, people, NUM_JOINTS), bool)
     hidden[1:, 0, j] = True
     views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
     ray = world[0, j] - cameras[0].center
     ray /= np.linalg.norm(ray)
     arn = world.copy()
     arn[0, j] += 250.0 * ray
-    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    scores = np.array([0.9, 0.8][:people])
+    out = refine(cameras, arn, scores, views)
     assert out.keep.all() and out.views[0, j] == 1
     err = np.linalg.norm(out.joints - world, axis=-1)
     assert err[0, j] < 20.0, err[0, j]
     # Off, the same scene leaves the ankle where ARN put it.
-    off = refine(cameras, arn, np.array([0.9, 0.8]), views, replace(RefineConfig(), lone_view_gate_mm=0.0))
+    off = refine(cameras, arn, scores, views, replace(RefineConfig(), lone_view_gate_mm=0.0))
     assert np.linalg.norm(off.joints[0, j] - world[0, j]) > 200.0
 
 

@@ -553,14 +553,11 @@ def _assign_joint_points(
         j = J[name]
         cands = [usable(det.candidates[j], cfg.min_score) for det in views]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
-        if sum(len(c) > 0 for c in cands) < 2 or not need.any():
+        # One view's candidates make no 3D joint, but may still give a joint one view sees (``_lone_view``).
+        if not need.any() or not any(len(c) for c in cands):
             continue
         _fill_joint_points(rig, views, cfg, cache)
-        if j not in cache:
-            continue
-        points, members = cache[j]
-        if not len(points):
-            continue
+        points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
         near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
         expected = joints[:, j]
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
