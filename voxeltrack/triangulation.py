@@ -182,19 +182,22 @@ def candidate_joints(
     candidates, and the person's own two-view joint lost them."""
     V = len(views)
     cands = [[usable(det.candidates[j], min_score) for det in views] for j in range(NUM_JOINTS)]
-    xy = [[normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
+    # Per view, all joint types' candidates at once: one undistortion call, and each pair of views' hypotheses
+    # as the same-type entries of one cross table (a repeat and a tile per type and pair were most of the cost).
+    label_v = [np.repeat(np.arange(NUM_JOINTS), [len(cands[j][v]) for j in range(NUM_JOINTS)]) for v in range(V)]
+    xy_v = [
+        normalised(rig.cameras[v], np.concatenate([cands[j][v][:, :2] for j in range(NUM_JOINTS)])) for v in range(V)
+    ]
+    bounds = [np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)]
+    xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
     hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
     for a, b in combinations(range(V), 2):
-        xa_parts, xb_parts, labels = [], [], []
-        for j in range(NUM_JOINTS):
-            na, nb = len(cands[j][a]), len(cands[j][b])
-            if na and nb:
-                xa_parts.append(np.repeat(xy[j][a], nb, axis=0))
-                xb_parts.append(np.tile(xy[j][b], (na, 1)))
-                labels.append(np.full(na * nb, j))
-        if not labels:
+        # Row-major over (candidate of a, candidate of b) of one type: the pairs type by type, each view a's
+        # candidate with every one of view b's in turn.
+        ia, ib = np.nonzero(label_v[a][:, None] == label_v[b][None])
+        if not len(ia):
             continue
-        xa, xb, label = np.concatenate(xa_parts), np.concatenate(xb_parts), np.concatenate(labels)
+        xa, xb, label = xy_v[a][ia], xy_v[b][ib], label_v[a][ia]
         # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
         # the gate of a point 1 m from the camera); the inlier test below decides.
         near = epipolar_distance(rig, a, b, xa, xb) < max(2 * inliers.px / rig.focal[b], 0.06)
@@ -273,24 +276,32 @@ def joint_points(
     DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
     V = len(cands)
     K = len(H)
-    members = np.full((V, K), -1)
-    gain = np.zeros((V, K))
-    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units
+    # All views at once, their candidates padded to one length with points at infinity (never nearest).
+    sizes = [len(c) for c in cands]
+    xy_pad = np.full((V, max(max(sizes), 1), 2), np.inf)
     for v in range(V):
-        if not len(cands[v]):
-            continue
-        cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
-        z = cam[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1)  # (K, N) normalised
-            d = d / inliers.gate(rig.focal[v], z)[:, None]
-        d = np.where((z > NEAR_MM)[:, None], d, np.inf)
-        near = d.argmin(1)
-        nearest = d[np.arange(K), near]  # (K,) in gate units
-        hit = nearest < 1.0
-        members[v, hit] = near[hit]
-        gain[v, hit] = cands[v][near[hit], 2]
-        residual[hit] += nearest[hit]
+        xy_pad[v, : sizes[v]] = xy[v]
+    cam = np.matmul(H[None], rig.P[:, :, :3].transpose(0, 2, 1)) + rig.P[:, None, :, 3]  # (V, K, 3)
+    z = cam[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        diff = cam[:, :, None, :2] / z[..., None, None] - xy_pad[:, None]  # (V, K, N, 2) normalised
+        # np.linalg.norm's own arithmetic, without its per-call overhead
+        d = (
+            np.sqrt(np.add.reduce(diff * diff, axis=-1))
+            / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
+        )
+    d = np.where((z > NEAR_MM)[..., None], d, np.inf)
+    near = d.argmin(-1)  # (V, K)
+    nearest = np.take_along_axis(d, near[..., None], axis=-1)[..., 0]  # (V, K) in gate units
+    hit = nearest < 1.0
+    members = np.where(hit, near, -1)
+    scores = np.zeros((V, xy_pad.shape[1]))
+    for v in range(V):
+        scores[v, : sizes[v]] = cands[v][:, 2]
+    gain = np.where(hit, np.take_along_axis(scores, near, axis=1), 0.0)
+    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units, view by view
+    for v in range(V):
+        residual[hit[v]] += nearest[v, hit[v]]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
@@ -317,7 +328,8 @@ def joint_points(
         for v, m in enumerate(mine):
             if m >= 0:
                 taken[v].add(m)
-        suppressed |= np.linalg.norm(H - H[k], axis=-1) < nms_mm
+        step = H - H[k]
+        suppressed |= np.sqrt(np.add.reduce(step * step, axis=-1)) < nms_mm  # np.linalg.norm's arithmetic
         kept_members.append(mine)
     if not kept_members:
         return np.zeros((0, 3)), np.zeros((V, 0), int)
