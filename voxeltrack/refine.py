@@ -406,24 +406,27 @@ def _assign(
         obs[repeated] = np.nan
         weight[repeated] = 0.0
     found = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
-    for v, det in enumerate(views):
-        for j, cand in enumerate(det.candidates):
-            cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
-            # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate
-            # near the projection may be a neighbour's, and would only vote against them.
-            free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j]  # (P,)
-            if len(cand) and free.any():
-                # ... nor one another pose already holds in this view.
-                held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
-                if len(held):
-                    cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
-            if not len(cand) or not free.any():
-                continue
-            cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
-            cost = np.where(free[:, None], cost, np.inf)
-            for p, c in _gated_match(cost, cfg.candidate_gate_mm):
-                obs[v, p, j] = cand[c, :2]
-                weight[v, p, j] = cand[c, 2]
+    # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate near the
+    # projection may be a neighbour's, and would only vote against them. Decided for every view and joint at
+    # once (each one's matching below changes its own observations alone), so that only those with a pose
+    # free to take a candidate are visited.
+    free_at = ok & np.isnan(obs[..., 0]) & ~found[None]  # (V, P, J)
+    for v, j in zip(*np.nonzero(free_at.any(1)), strict=True):
+        cand = views[v].candidates[j]
+        cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
+        if len(cand):
+            # ... nor one another pose already holds in this view.
+            held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
+            if len(held):
+                cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
+        if not len(cand):
+            continue
+        free = free_at[v, :, j]  # (P,)
+        cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
+        cost = np.where(free[:, None], cost, np.inf)
+        for p, c in _gated_match(cost, cfg.candidate_gate_mm):
+            obs[v, p, j] = cand[c, :2]
+            weight[v, p, j] = cand[c, 2]
     # Support: views whose 2D person gave the pose ``min_support_joints`` joints, and the joints the tree
     # placed from candidates. A lone candidate near a projection is no support: a ghost finds those too.
     views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
