@@ -545,9 +545,11 @@ def _assign_joint_points(
     found = np.zeros((P, Jn), bool)
     for name, parent in _TREE:
         j = J[name]
-        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
-        if sum(len(c) > 0 for c in cands) < 2 or not need.any():
+        if not need.any():
+            continue
+        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
+        if sum(len(c) > 0 for c in cands) < 2:
             continue
         _fill_joint_points(rig, views, cfg, cache)
         if j not in cache:

@@ -58,10 +58,20 @@ def side_swaps(chain: int) -> tuple[np.ndarray, np.ndarray]:
     return both, np.stack([whole, distal, proximal])
 
 
-def _orders(chain: int) -> tuple[np.ndarray, np.ndarray]:
-    """The chain's joints (6,) and all four orders (4, 6), the identity first."""
+def _all_orders(chain: int) -> tuple[np.ndarray, np.ndarray]:
     both, swaps = side_swaps(chain)
-    return both, np.vstack([both, swaps])
+    orders = np.vstack([both, swaps])
+    both.flags.writeable = orders.flags.writeable = False  # shared by every caller
+    return both, orders
+
+
+# Built once: the refinement asks for them thousands of times a session, and building them was numpy call overhead.
+_ORDERS = tuple(_all_orders(chain) for chain in range(len(SIDES)))
+
+
+def _orders(chain: int) -> tuple[np.ndarray, np.ndarray]:
+    """The chain's joints (6,) and all four orders (4, 6), the identity first (read-only)."""
+    return _ORDERS[chain]
 
 
 def limb_costs(
