@@ -62,6 +62,7 @@ from .triangulation import (
     ViewArrays,
     candidate_joints,
     masked_median,
+    row_norm,
     usable,
 )
 
@@ -299,7 +300,7 @@ def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray
     """``alive`` less every pose whose median joint distance to a higher-ranked live pose is under the limit."""
     alive = alive.copy()
     order = np.argsort(-rank, kind="stable")
-    d = np.median(np.linalg.norm(joints[:, None] - joints[None], axis=-1), axis=-1)  # (P, P)
+    d = np.median(row_norm(joints[:, None] - joints[None]), axis=-1)  # (P, P)
     for i, p in enumerate(order):
         if not alive[p]:
             continue
@@ -347,7 +348,7 @@ def _assign(
             continue
         kp = people[:, :, :2]  # (D, J, 2)
         valid = people[:, :, 2] >= cfg.min_score  # (D, J)
-        dist = np.linalg.norm(pixels[v][:, None] - kp[None], axis=-1) * mm_per_px[v][:, None]  # (P, D, J)
+        dist = row_norm(pixels[v][:, None] - kp[None]) * mm_per_px[v][:, None]  # (P, D, J)
         both = valid[None] & ok[v][:, None]
         dist = np.where(both, dist, np.nan)
         enough = both.sum(-1) >= cfg.person_min_joints
@@ -422,7 +423,7 @@ def _assign(
         if not len(cand):
             continue
         free = free_at[v, :, j]  # (P,)
-        cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
+        cost = row_norm(pixels[v, :, j][:, None] - cand[None, :, :2]) * mm_per_px[v, :, j, None]
         cost = np.where(free[:, None], cost, np.inf)
         for p, c in _gated_match(cost, cfg.candidate_gate_mm):
             obs[v, p, j] = cand[c, :2]
@@ -475,7 +476,7 @@ def _join_pieces(
             continue
         p = int(np.argmin(np.where(eligible, cost[:, d], np.inf)))
         person = unswap(people[d][None], pixels[p][None], ok[p][None], cfg.min_score)[0]
-        near = np.linalg.norm(person[:, :2] - pixels[p], axis=-1) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
+        near = row_norm(person[:, :2] - pixels[p]) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
         take = (person[:, 2] >= cfg.min_score) & ok[p] & ~claimed[p] & near
         if not take.any():
             continue
@@ -557,12 +558,12 @@ def _assign_joint_points(
         points, members = cache[j]
         if not len(points):
             continue
-        near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
+        near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
         expected = joints[:, j]
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
         if parent is None:
             lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
-            spine = np.linalg.norm(joints[:, ROOT][:, None] - points[None], axis=-1)  # (P, M)
+            spine = row_norm(joints[:, ROOT][:, None] - points[None])  # (P, M)
             plausible = (spine >= lo) & (spine <= hi)
             prior = _ANCHOR_SPINE_WEIGHT * spine
         else:
@@ -571,9 +572,9 @@ def _assign_joint_points(
             k = J[parent]
             expected = placed[:, k] + (joints[:, j] - joints[:, k])
             lo, hi = _TREE_RANGE_MM[(parent, name)]
-            bone = np.linalg.norm(placed[:, k][:, None] - points[None], axis=-1)
+            bone = row_norm(placed[:, k][:, None] - points[None])
             plausible = (bone >= lo) & (bone <= hi)
-        cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M) mm, what the gates judge
+        cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
@@ -626,7 +627,7 @@ def _repeated_by_nearer(obs: np.ndarray, depth: np.ndarray, ok: np.ndarray, cfg:
     (V, P, J) of the joints ``ok`` sees): a grouping detector hands a hidden joint the occluder's."""
     body = _body_depth(depth, ok)  # (V, P)
     with np.errstate(invalid="ignore"):
-        same = np.linalg.norm(obs[:, :, None] - obs[:, None], axis=-1) < cfg.inlier_px  # (V, P, Q, J), NaN: False
+        same = row_norm(obs[:, :, None] - obs[:, None]) < cfg.inlier_px  # (V, P, Q, J), NaN: False
     nearer = body[:, None, :] + cfg.occluder_margin_mm < body[:, :, None]  # (V, P, Q): Q nearer than P
     return np.any(same & nearer[..., None], axis=2)
 

@@ -16,7 +16,7 @@ import numpy as np
 from .baselines import triangulate_people
 from .io.detections import FrameDetections
 from .skeleton import NUM_JOINTS, ROOT, J
-from .triangulation import ViewArrays, usable
+from .triangulation import ViewArrays, row_norm, usable
 
 # An upright body's neck above its root (mm; ``skeleton.BONE_RANGE_MM`` gives the spine 300-800): where a seed
 # from a lone neck puts ARN's 2 m cube, which then holds a crouching body too.
@@ -98,7 +98,7 @@ def seeds(
             if j == J["neck"]:  # in ``lone`` only where ``up`` is given
                 # A neck is a kept pose's where one is near it; else the root under it seeds the person.
                 if len(kept):
-                    use &= np.linalg.norm(points[:, None] - kept[None, :, J["neck"]], axis=-1).min(1) > rules.gap_mm
+                    use &= row_norm(points[:, None] - kept[None, :, J["neck"]]).min(1) > rules.gap_mm
                 points = points - NECK_ABOVE_ROOT_MM * np.asarray(up, dtype=np.float64)
             roots.append(points[use])
             scores.append(score.sum(0)[use] / V)  # mean over the views behind it x their share
@@ -110,7 +110,7 @@ def seeds(
     finite = np.isfinite(root).all(-1)
     root = np.where(finite[:, None], root, np.inf)
     gap = rules.gap_mm
-    to_kept = np.linalg.norm(root[:, None] - kept[None, :, ROOT], axis=-1)  # (S, K)
+    to_kept = row_norm(root[:, None] - kept[None, :, ROOT])  # (S, K)
     # Each kept pose stands for the whole-person seed nearest its root. Such a seed within the gap of a kept
     # pose is a second person that pose straddles when the pose stands for another, farther than the gap from
     # this one: JEN can put one root between two people 0.4 m apart, within the gap of both (Shelf close groups,
@@ -129,7 +129,7 @@ def seeds(
             break
         if not finite[i] or not allowed[i]:
             continue
-        if taken and np.min(np.linalg.norm(np.array(taken) - root[i], axis=-1)) <= gap:
+        if taken and np.min(row_norm(np.array(taken) - root[i])) <= gap:
             continue
         taken.append(root[i])
         out.append(i)

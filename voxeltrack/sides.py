@@ -30,7 +30,7 @@ import numpy as np
 
 from .camera import project_views
 from .skeleton import NUM_JOINTS, J
-from .triangulation import NEAR_MM, ViewArrays, normalised
+from .triangulation import NEAR_MM, ViewArrays, normalised, row_norm
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
 # right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
@@ -86,7 +86,7 @@ def limb_costs(
     for chain in range(len(SIDES)):
         both, orders = _orders(chain)
         seen = (persons[:, both, 2] >= min_score) & ok[:, both]  # (K, 6)
-        d = np.linalg.norm(persons[:, orders, :2] - projected[:, None, both], axis=-1)  # (K, 4, 6)
+        d = row_norm(persons[:, orders, :2] - projected[:, None, both])  # (K, 4, 6)
         costs[:, chain] = np.where(seen[:, None], d, 0.0).sum(-1)
         seen_count[:, chain] = seen.sum(-1)
     return costs, seen_count
@@ -206,7 +206,7 @@ def _pair_costs(
     da = rays[a][:, None, both]  # (M, 1, 6, 3): a's joints as read
     db = rays[b][:, orders]  # (M, 4, 6, 3): b's in each order
     cross = np.cross(da, db)
-    norm = np.linalg.norm(cross, axis=-1)
+    norm = row_norm(cross)
     common = seen[a][:, None, both] & seen[b][:, orders] & (norm > 1e-9)  # (M, 4, 6)
     w0 = (origin[a] - origin[b])[:, None, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -305,8 +305,8 @@ def front_against(
                 pair = np.array([left[0], right[0]])
                 if (scored[pair] & ok[v, p, pair]).all():
                     seen, there = person[pair, :2], pixels[v, p, pair]
-                    kept = np.linalg.norm(seen - there, axis=-1).sum()
-                    swapped = np.linalg.norm(seen[::-1] - there, axis=-1).sum()
+                    kept = row_norm(seen - there).sum()
+                    swapped = row_norm(seen[::-1] - there).sum()
                     against[p, chain] |= swapped < 0.5 * kept
     return against
 
@@ -350,7 +350,7 @@ def facing_order(
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
-    facing = (np.linalg.norm(forward, axis=-1) >= _MIN_FACING_MM) & (placed >= 2).all(1)
+    facing = (row_norm(forward) >= _MIN_FACING_MM) & (placed >= 2).all(1)
     # Twisted: the one pair against the nose. Not twisted but both against it: the whole person, where a front
     # view says so (the docstring's last paragraph).
     pair = twisted & (wrong.sum(1) == 1)

@@ -21,7 +21,7 @@ from itertools import combinations
 import numpy as np
 
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, FLIP, ROOT, J
-from .triangulation import NEAR_MM, Inliers, ViewArrays, dlt, normalised, reprojection_error, two_view
+from .triangulation import NEAR_MM, Inliers, ViewArrays, dlt, normalised, reprojection_error, row_norm, two_view
 
 _BONE_LO, _BONE_HI = BONE_LIMITS_MM
 _BONE_A, _BONE_B = BONE_ENDS
@@ -75,7 +75,7 @@ def solve(
     inlier = (err < 1.0) & has[:, None]
     score = (inlier * w[:, None]).sum(0)  # (1 + pairs, N)
     limit = np.where(vouched.reshape(V, N).any(0), cfg.person_max_shift_mm, cfg.max_shift_mm)  # (N,)
-    shift = np.linalg.norm(H - X0[None], axis=-1)  # (1 + pairs, N)
+    shift = row_norm(H - X0[None])  # (1 + pairs, N)
     score = np.where(np.isnan(H[..., 0]) | (shift > limit), -1.0, score)
     n_in = inlier.sum(0)
     rank = score + 1e-3 * n_in  # ties by weight go to the hypothesis with more inlier views
@@ -87,7 +87,7 @@ def solve(
     chosen = inlier[:, best, np.arange(N)]  # (V, N)
     enough = chosen.sum(0) >= 2
     X = reprojection_dlt(rig.P, xy, chosen * w)  # (N, 3)
-    moved = np.linalg.norm(X - X0, axis=-1)
+    moved = row_norm(X - X0)
     good = enough & np.isfinite(moved) & (moved <= limit)
     out = np.where(good[:, None], X, X0)
     used = np.where(good, chosen.sum(0), 0)
@@ -164,8 +164,8 @@ def _onto_rays(
         ma, mb = n[sel] - b + FLIP[a], n[sel] - b + FLIP[b]
         length = np.where(
             good[ma] & good[mb],
-            np.linalg.norm(out[ma] - out[mb], axis=-1),
-            np.linalg.norm(X0[n[sel]] - X0[k], axis=-1),
+            row_norm(out[ma] - out[mb]),
+            row_norm(X0[n[sel]] - X0[k]),
         )
         length = np.clip(length, lo, hi)
         along = np.einsum("li,li->l", parent - centre[sel], ray[sel])  # the ray's point nearest the parent
@@ -211,7 +211,7 @@ def _child_says(
         if a != j or c == ROOT:
             continue
         child = base + c
-        fits = [(lo <= d) & (d <= hi) for d in (np.linalg.norm(x - out[child], axis=-1) for x in (near, far))]
+        fits = [(lo <= d) & (d <= hi) for d in (row_norm(x - out[child]) for x in (near, far))]
         decided = good[child] & (fits[0] != fits[1]) & (say < 0)
         say[decided] = np.where(fits[0][decided], 0, 1)
     return say
@@ -231,9 +231,7 @@ def _mirror_says(
     that bone (``placed`` (L,)): 0 the near one, 1 the far one, -1 no say. A shin seen end-on from a camera above
     leaves its ankle below the knee or above it; the other shin says which (ARN's, on a neighbour, often did not:
     Panoptic-like realistic set, 150 frames, ankles one view sees 400-700 mm off on the right ray)."""
-    cos = [
-        np.einsum("li,li->l", x - parent, mirror) / (np.linalg.norm(x - parent, axis=-1) + 1e-9) for x in (near, far)
-    ]
+    cos = [np.einsum("li,li->l", x - parent, mirror) / (row_norm(x - parent) + 1e-9) for x in (near, far)]
     return np.where(placed & (cos[0] != cos[1]), np.where(cos[0] > cos[1], 0, 1), -1)
 
 
@@ -252,7 +250,7 @@ def rehang_unseen(joints: np.ndarray, initial: np.ndarray, used: np.ndarray) -> 
         (a, b, lo, hi) for a, b, lo, hi in zip(_BONE_A, _BONE_B, _BONE_LO, _BONE_HI, strict=True) if ROOT not in (a, b)
     ]
     for a, b, lo, hi in bones:
-        length = np.linalg.norm(out[:, a] - out[:, b], axis=-1)
+        length = row_norm(out[:, a] - out[:, b])
         broken = (length < lo) | (length > hi)
         for p in np.flatnonzero((broken | moved[:, a]) & placed[:, a] & ~placed[:, b]):
             bone = initial[p, b] - initial[p, a]
@@ -292,9 +290,9 @@ def bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
     that makes every bone of that joint plausible (the end that moved more first); otherwise leave the pose.
     A refined joint next to a bad ARN joint is kept: the bad neighbour, not the refinement, breaks the bone."""
     out = joints.copy()
-    length = np.linalg.norm(out[:, _BONE_A] - out[:, _BONE_B], axis=-1)  # (P, B)
+    length = row_norm(out[:, _BONE_A] - out[:, _BONE_B])  # (P, B)
     bad = (length < _BONE_LO) | (length > _BONE_HI)
-    moved = np.linalg.norm(out - initial, axis=-1)  # (P, J)
+    moved = row_norm(out - initial)  # (P, J)
     for p, b in zip(*np.nonzero(bad), strict=True):
         ends = (_BONE_A[b], _BONE_B[b])
         for j in sorted(ends, key=lambda k: -moved[p, k]):
@@ -303,7 +301,7 @@ def bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
             trial = out[p].copy()
             trial[j] = initial[p, j]
             mine = (j == _BONE_A) | (j == _BONE_B)
-            lengths = np.linalg.norm(trial[_BONE_A[mine]] - trial[_BONE_B[mine]], axis=-1)
+            lengths = row_norm(trial[_BONE_A[mine]] - trial[_BONE_B[mine]])
             if np.all((lengths >= _BONE_LO[mine]) & (lengths <= _BONE_HI[mine])):
                 out[p] = trial
                 moved[p, j] = 0.0

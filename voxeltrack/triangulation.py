@@ -31,6 +31,13 @@ from .skeleton import NUM_JOINTS, J
 NEAR_MM = 100.0  # a point nearer the camera than this projects meaninglessly
 
 
+def row_norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean length along the last axis of a float array: ``np.linalg.norm(x, axis=-1)``'s own arithmetic
+    (the same bits), without its argument handling, which cost more than the arithmetic on the refinement's
+    small arrays (tens of thousands of calls a session)."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 @dataclass(frozen=True)
 class Inliers:
     """When an observation agrees with a 3D point: it reprojects within ``mm`` at the point's depth or within
@@ -139,7 +146,7 @@ def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inli
     cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        offset = np.linalg.norm(cam[..., :2] / z[..., None] - xy[:, None], axis=-1)  # normalised units
+        offset = row_norm(cam[..., :2] / z[..., None] - xy[:, None])  # normalised units
         err = offset / inliers.gate(rig.focal[:, None, None], z)
     return np.where(z > NEAR_MM, err, np.inf)
 
@@ -253,7 +260,7 @@ def _spread_mm(
             if not rows.any():
                 continue
             cam = points[rows] @ rig.P[v, :, :3].T + rig.P[v, :, 3]
-            off = np.linalg.norm(cam[:, :2] / cam[:, 2:] - xy[j][v][members[v, rows]], axis=-1)
+            off = row_norm(cam[:, :2] / cam[:, 2:] - xy[j][v][members[v, rows]])
             offsets.append(off * cam[:, 2] * inflate[rows])
     if sum(len(o) for o in offsets) < min_offsets:
         return None
@@ -285,11 +292,7 @@ def joint_points(
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         diff = cam[:, :, None, :2] / z[..., None, None] - xy_pad[:, None]  # (V, K, N, 2) normalised
-        # np.linalg.norm's own arithmetic, without its per-call overhead
-        d = (
-            np.sqrt(np.add.reduce(diff * diff, axis=-1))
-            / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
-        )
+        d = row_norm(diff) / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
     d = np.where((z > NEAR_MM)[..., None], d, np.inf)
     near = d.argmin(-1)  # (V, K)
     nearest = np.take_along_axis(d, near[..., None], axis=-1)[..., 0]  # (V, K) in gate units
@@ -328,8 +331,7 @@ def joint_points(
         for v, m in enumerate(mine):
             if m >= 0:
                 taken[v].add(m)
-        step = H - H[k]
-        suppressed |= np.sqrt(np.add.reduce(step * step, axis=-1)) < nms_mm  # np.linalg.norm's arithmetic
+        suppressed |= row_norm(H - H[k]) < nms_mm
         kept_members.append(mine)
     if not kept_members:
         return np.zeros((0, 3)), np.zeros((V, 0), int)
