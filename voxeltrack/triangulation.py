@@ -218,17 +218,23 @@ def candidate_joints(
         for j in np.unique(label[meet]):
             hyps[j].append(X[meet & (label == j)])
 
-    def solve(j: int, gate: Inliers) -> tuple[np.ndarray, np.ndarray]:
-        return joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
+    def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        members = {
+            j: joint_members(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
+            for j in types
+            if hyps[j]
+        }
+        return refit(rig, cands, xy, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if noise_sigmas:
-        found = {j: solve(j, inliers) for j in _PROBE if hyps[j]}
+        found = solve(_PROBE, inliers)
         sigma = _spread_mm(rig, xy, found)
         if sigma is not None and noise_sigmas * sigma < inliers.mm:
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
             found = {}  # the probe's joints were solved with the wide gate
-    return {j: found[j] if j in found else solve(j, inliers) for j in range(NUM_JOINTS) if hyps[j]}
+    rest = solve([j for j in range(NUM_JOINTS) if j not in found], inliers)
+    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if hyps[j]}
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
@@ -267,7 +273,7 @@ def _spread_mm(
     return float(np.median(np.concatenate(offsets))) / _RAYLEIGH_MEDIAN
 
 
-def joint_points(
+def joint_members(
     rig: ViewArrays,
     cands: Sequence[np.ndarray],
     xy: Sequence[np.ndarray],
@@ -275,12 +281,12 @@ def joint_points(
     inliers: Inliers,
     *,
     nms_mm: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> np.ndarray:
     """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same in
     normalised coordinates) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
     nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
-    joints within ``nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
-    DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
+    joints within ``nms_mm`` of a kept one are dropped. Returns the members (V, M) of each 3D joint: the
+    candidate index of each view (-1: none); ``refit`` solves their points."""
     V = len(cands)
     K = len(H)
     # All views at once, their candidates padded to one length with points at infinity (never nearest).
@@ -334,15 +340,32 @@ def joint_points(
         suppressed |= row_norm(H - H[k]) < nms_mm
         kept_members.append(mine)
     if not kept_members:
-        return np.zeros((0, 3)), np.zeros((V, 0), int)
-    members = np.array(kept_members).T  # (V, M)
-    pts = np.zeros((V, members.shape[1], 2))
-    w = np.zeros((V, 1, members.shape[1]))
-    for v in range(V):
-        sel = members[v] >= 0
-        pts[v, sel] = xy[v][members[v, sel]]
-        w[v, 0, sel] = cands[v][members[v, sel], 2]
-    return dlt(rig.P, pts, w)[0], members
+        return np.zeros((V, 0), int)
+    return np.array(kept_members).T  # (V, M)
+
+
+def refit(
+    rig: ViewArrays,
+    cands: Sequence[Sequence[np.ndarray]],
+    xy: Sequence[Sequence[np.ndarray]],
+    members: dict[int, np.ndarray],
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type
+    (``cands[j][v]`` px and score, ``xy[j][v]`` normalised), each by weighted DLT on its candidates, all types in
+    one batch (each point's solve is its own; one call per type was mostly numpy call overhead)."""
+    types = list(members)
+    V = len(rig.cameras)
+    sizes = [members[j].shape[1] for j in types]
+    pts = np.zeros((V, sum(sizes), 2))
+    w = np.zeros((V, 1, sum(sizes)))
+    start = np.cumsum([0, *sizes])
+    for j, lo, hi in zip(types, start[:-1], start[1:], strict=True):
+        for v in range(V):
+            sel = members[j][v] >= 0
+            pts[v, lo:hi][sel] = xy[j][v][members[j][v, sel]]
+            w[v, 0, lo:hi][sel] = cands[j][v][members[j][v, sel], 2]
+    points = dlt(rig.P, pts, w)[0] if sum(sizes) else np.zeros((0, 3))
+    return {j: (points[lo:hi], members[j]) for j, lo, hi in zip(types, start[:-1], start[1:], strict=True)}
 
 
 def masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
