@@ -178,10 +178,10 @@ def candidate_joints(
     noise_sigmas: float = 0.0,
     min_gate_mm: float = 20.0,
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """``joint_points`` of every joint type from the views' ungrouped candidates scored at least ``min_score``,
-    with the two-view hypotheses of all joint types triangulated together, one batch per pair of views (a loop
-    per joint type and pair cost more in numpy's per-call overhead than the arithmetic). Joint types without
-    a hypothesis are left out.
+    """The 3D joints (``joint_members``, ``refit``) of every joint type from the views' ungrouped candidates
+    scored at least ``min_score``, with the two-view hypotheses of all joint types triangulated together, one
+    batch per pair of views (a loop per joint type and pair cost more in numpy's per-call overhead than the
+    arithmetic). Joint types without a hypothesis are left out.
 
     With ``noise_sigmas``, the candidates are gated at that many standard deviations of the detector's noise as
     the frame's necks and shoulders show it (``_spread_mm``; at least ``min_gate_mm``) wherever that is tighter
@@ -252,7 +252,7 @@ def _spread_mm(
     min_offsets: int = 20,
 ) -> float | None:
     """The detector's noise, one standard deviation per image axis in mm at the point: the offsets of the
-    candidates (``xy[j][v]`` normalised) from the 3D joints ``found`` (``joint_points`` per type) that at least
+    candidates (``xy[j][v]`` normalised) from the 3D joints ``found`` (``refit``'s, per type) that at least
     ``min_views`` views agree on (two rays always meet, so a 2-view joint says nothing), each scaled up for the
     fit's own pull (m views fit 3 unknowns with 2m numbers), their median taken as a Rayleigh median. None with
     fewer than ``min_offsets`` offsets. Crossings of two people's rays count too, so it errs wide."""
