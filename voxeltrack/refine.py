@@ -65,6 +65,7 @@ from .triangulation import (
     candidate_joints,
     masked_median,
     normalised,
+    row_norm,
     usable,
 )
 
@@ -305,7 +306,7 @@ def _suppress_duplicates(joints: np.ndarray, rank: np.ndarray, alive: np.ndarray
     """``alive`` less every pose whose median joint distance to a higher-ranked live pose is under the limit."""
     alive = alive.copy()
     order = np.argsort(-rank, kind="stable")
-    d = np.median(np.linalg.norm(joints[:, None] - joints[None], axis=-1), axis=-1)  # (P, P)
+    d = np.median(row_norm(joints[:, None] - joints[None]), axis=-1)  # (P, P)
     for i, p in enumerate(order):
         if not alive[p]:
             continue
@@ -353,7 +354,7 @@ def _assign(
             continue
         kp = people[:, :, :2]  # (D, J, 2)
         valid = people[:, :, 2] >= cfg.min_score  # (D, J)
-        dist = np.linalg.norm(pixels[v][:, None] - kp[None], axis=-1) * mm_per_px[v][:, None]  # (P, D, J)
+        dist = row_norm(pixels[v][:, None] - kp[None]) * mm_per_px[v][:, None]  # (P, D, J)
         both = valid[None] & ok[v][:, None]
         dist = np.where(both, dist, np.nan)
         enough = both.sum(-1) >= cfg.person_min_joints
@@ -412,24 +413,28 @@ def _assign(
         obs[repeated] = np.nan
         weight[repeated] = 0.0
     found, lone = _assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg, cache)
-    for v, det in enumerate(views):
-        for j, cand in enumerate(det.candidates):
-            cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
-            # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate
-            # near the projection may be a neighbour's, and would only vote against them.
-            free = ok[v, :, j] & np.isnan(obs[v, :, j, 0]) & ~found[:, j] & ~lone[:, :, j].any(0)  # (P,)
-            if len(cand) and free.any():
-                # ... nor one another pose already holds in this view.
-                held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
-                if len(held):
-                    cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
-            if not len(cand) or not free.any():
-                continue
-            cost = np.linalg.norm(pixels[v, :, j][:, None] - cand[None, :, :2], axis=-1) * mm_per_px[v, :, j, None]
-            cost = np.where(free[:, None], cost, np.inf)
-            for p, c in _gated_match(cost, cfg.candidate_gate_mm):
-                obs[v, p, j] = cand[c, :2]
-                weight[v, p, j] = cand[c, 2]
+    # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate near the
+    # projection may be a neighbour's, and would only vote against them; nor where one view vouches for the joint
+    # (``_lone_view``): others' candidates near ARN's projection outvoted it. Decided for every view and joint at
+    # once (each one's matching below changes its own observations alone), so that only those with a pose
+    # free to take a candidate are visited.
+    free_at = ok & np.isnan(obs[..., 0]) & ~(found | np.any(lone, axis=0))[None]  # (V, P, J)
+    for v, j in zip(*np.nonzero(free_at.any(1)), strict=True):
+        cand = views[v].candidates[j]
+        cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
+        if len(cand):
+            # ... nor one another pose already holds in this view.
+            held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
+            if len(held):
+                cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
+        if not len(cand):
+            continue
+        free = free_at[v, :, j]  # (P,)
+        cost = row_norm(pixels[v, :, j][:, None] - cand[None, :, :2]) * mm_per_px[v, :, j, None]
+        cost = np.where(free[:, None], cost, np.inf)
+        for p, c in _gated_match(cost, cfg.candidate_gate_mm):
+            obs[v, p, j] = cand[c, :2]
+            weight[v, p, j] = cand[c, 2]
     # Support: views whose 2D person gave the pose ``min_support_joints`` joints, and the joints the tree
     # placed from candidates. A lone candidate near a projection is no support: a ghost finds those too.
     views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
@@ -478,7 +483,7 @@ def _join_pieces(
             continue
         p = int(np.argmin(np.where(eligible, cost[:, d], np.inf)))
         person = unswap(people[d][None], pixels[p][None], ok[p][None], cfg.min_score)[0]
-        near = np.linalg.norm(person[:, :2] - pixels[p], axis=-1) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
+        near = row_norm(person[:, :2] - pixels[p]) * mm_per_px[p] <= cfg.person_gate_mm  # NaN: False
         take = (person[:, 2] >= cfg.min_score) & ok[p] & ~claimed[p] & near
         if not take.any():
             continue
@@ -551,19 +556,21 @@ def _assign_joint_points(
     lone = np.zeros((V, P, Jn), bool)
     for name, parent in _TREE:
         j = J[name]
-        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
+        if not need.any():
+            continue
+        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
         # One view's candidates make no 3D joint, but may still give a joint one view sees (``_lone_view``).
-        if not need.any() or not any(len(c) for c in cands):
+        if not any(len(c) for c in cands):
             continue
         _fill_joint_points(rig, views, cfg, cache)
         points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
-        near = np.linalg.norm(joints[:, j][:, None] - points[None], axis=-1) <= cfg.joint_gate_mm  # (P, M)
+        near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
         expected = joints[:, j]
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
         if parent is None:
             lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
-            spine = np.linalg.norm(joints[:, ROOT][:, None] - points[None], axis=-1)  # (P, M)
+            spine = row_norm(joints[:, ROOT][:, None] - points[None])  # (P, M)
             plausible = (spine >= lo) & (spine <= hi)
             prior = _ANCHOR_SPINE_WEIGHT * spine
         else:
@@ -572,9 +579,9 @@ def _assign_joint_points(
             k = J[parent]
             expected = placed[:, k] + (joints[:, j] - joints[:, k])
             lo, hi = _TREE_RANGE_MM[(parent, name)]
-            bone = np.linalg.norm(placed[:, k][:, None] - points[None], axis=-1)
+            bone = row_norm(placed[:, k][:, None] - points[None])
             plausible = (bone >= lo) & (bone <= hi)
-        cost = np.linalg.norm(expected[:, None] - points[None], axis=-1)  # (P, M) mm, what the gates judge
+        cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
@@ -646,7 +653,7 @@ def _lone_view(
             # The ray's points nearest each expected joint at a plausible bone length from the parent.
             depth, reach = _along_ray_within(centre, ray, placed[:, k], (expected - centre) @ ray, bone_range)
             X = centre + np.maximum(depth, NEAR_MM)[:, None] * ray  # (P, 3)
-            gap = np.linalg.norm(X - expected, axis=-1)
+            gap = row_norm(X - expected)
             allowed = wanted & reach & ok[v, :, j] & np.isnan(obs[v, :, j, 0])
             rows.append((v, c, X))
             cost.append(np.where(allowed, gap, np.inf))
@@ -711,7 +718,7 @@ def _repeated_by_nearer(obs: np.ndarray, depth: np.ndarray, ok: np.ndarray, cfg:
     (V, P, J) of the joints ``ok`` sees): a grouping detector hands a hidden joint the occluder's."""
     body = _body_depth(depth, ok)  # (V, P)
     with np.errstate(invalid="ignore"):
-        same = np.linalg.norm(obs[:, :, None] - obs[:, None], axis=-1) < cfg.inlier_px  # (V, P, Q, J), NaN: False
+        same = row_norm(obs[:, :, None] - obs[:, None]) < cfg.inlier_px  # (V, P, Q, J), NaN: False
     nearer = body[:, None, :] + cfg.occluder_margin_mm < body[:, :, None]  # (V, P, Q): Q nearer than P
     return np.any(same & nearer[..., None], axis=2)
 

@@ -31,6 +31,13 @@ from .skeleton import NUM_JOINTS, J
 NEAR_MM = 100.0  # a point nearer the camera than this projects meaninglessly
 
 
+def row_norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean length along the last axis of a float array: ``np.linalg.norm(x, axis=-1)``'s own arithmetic
+    (the same bits), without its argument handling, which cost more than the arithmetic on the refinement's
+    small arrays (tens of thousands of calls a session)."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 @dataclass(frozen=True)
 class Inliers:
     """When an observation agrees with a 3D point: it reprojects within ``mm`` at the point's depth or within
@@ -139,7 +146,7 @@ def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inli
     cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        offset = np.linalg.norm(cam[..., :2] / z[..., None] - xy[:, None], axis=-1)  # normalised units
+        offset = row_norm(cam[..., :2] / z[..., None] - xy[:, None])  # normalised units
         err = offset / inliers.gate(rig.focal[:, None, None], z)
     return np.where(z > NEAR_MM, err, np.inf)
 
@@ -171,10 +178,10 @@ def candidate_joints(
     noise_sigmas: float = 0.0,
     min_gate_mm: float = 20.0,
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """``joint_points`` of every joint type from the views' ungrouped candidates scored at least ``min_score``,
-    with the two-view hypotheses of all joint types triangulated together, one batch per pair of views (a loop
-    per joint type and pair cost more in numpy's per-call overhead than the arithmetic). Joint types without
-    a hypothesis are left out.
+    """The 3D joints (``joint_members``, ``refit``) of every joint type from the views' ungrouped candidates
+    scored at least ``min_score``, with the two-view hypotheses of all joint types triangulated together, one
+    batch per pair of views (a loop per joint type and pair cost more in numpy's per-call overhead than the
+    arithmetic). Joint types without a hypothesis are left out.
 
     With ``noise_sigmas``, the candidates are gated at that many standard deviations of the detector's noise as
     the frame's necks and shoulders show it (``_spread_mm``; at least ``min_gate_mm``) wherever that is tighter
@@ -182,19 +189,22 @@ def candidate_joints(
     candidates, and the person's own two-view joint lost them."""
     V = len(views)
     cands = [[usable(det.candidates[j], min_score) for det in views] for j in range(NUM_JOINTS)]
-    xy = [[normalised(rig.cameras[v], c[:, :2]) for v, c in enumerate(per_view)] for per_view in cands]
+    # Per view, all joint types' candidates at once: one undistortion call, and each pair of views' hypotheses
+    # as the same-type entries of one cross table (a repeat and a tile per type and pair were most of the cost).
+    label_v = [np.repeat(np.arange(NUM_JOINTS), [len(cands[j][v]) for j in range(NUM_JOINTS)]) for v in range(V)]
+    xy_v = [
+        normalised(rig.cameras[v], np.concatenate([cands[j][v][:, :2] for j in range(NUM_JOINTS)])) for v in range(V)
+    ]
+    bounds = [np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)]
+    xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
     hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
     for a, b in combinations(range(V), 2):
-        xa_parts, xb_parts, labels = [], [], []
-        for j in range(NUM_JOINTS):
-            na, nb = len(cands[j][a]), len(cands[j][b])
-            if na and nb:
-                xa_parts.append(np.repeat(xy[j][a], nb, axis=0))
-                xb_parts.append(np.tile(xy[j][b], (na, 1)))
-                labels.append(np.full(na * nb, j))
-        if not labels:
+        # Row-major over (candidate of a, candidate of b) of one type: the pairs type by type, each view a's
+        # candidate with every one of view b's in turn.
+        ia, ib = np.nonzero(label_v[a][:, None] == label_v[b][None])
+        if not len(ia):
             continue
-        xa, xb, label = np.concatenate(xa_parts), np.concatenate(xb_parts), np.concatenate(labels)
+        xa, xb, label = xy_v[a][ia], xy_v[b][ib], label_v[a][ia]
         # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
         # the gate of a point 1 m from the camera); the inlier test below decides.
         near = epipolar_distance(rig, a, b, xa, xb) < max(2 * inliers.px / rig.focal[b], 0.06)
@@ -208,17 +218,23 @@ def candidate_joints(
         for j in np.unique(label[meet]):
             hyps[j].append(X[meet & (label == j)])
 
-    def solve(j: int, gate: Inliers) -> tuple[np.ndarray, np.ndarray]:
-        return joint_points(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
+    def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        members = {
+            j: joint_members(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
+            for j in types
+            if hyps[j]
+        }
+        return refit(rig, cands, xy, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if noise_sigmas:
-        found = {j: solve(j, inliers) for j in _PROBE if hyps[j]}
+        found = solve(_PROBE, inliers)
         sigma = _spread_mm(rig, xy, found)
         if sigma is not None and noise_sigmas * sigma < inliers.mm:
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
             found = {}  # the probe's joints were solved with the wide gate
-    return {j: found[j] if j in found else solve(j, inliers) for j in range(NUM_JOINTS) if hyps[j]}
+    rest = solve([j for j in range(NUM_JOINTS) if j not in found], inliers)
+    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if hyps[j]}
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
@@ -236,7 +252,7 @@ def _spread_mm(
     min_offsets: int = 20,
 ) -> float | None:
     """The detector's noise, one standard deviation per image axis in mm at the point: the offsets of the
-    candidates (``xy[j][v]`` normalised) from the 3D joints ``found`` (``joint_points`` per type) that at least
+    candidates (``xy[j][v]`` normalised) from the 3D joints ``found`` (``refit``'s, per type) that at least
     ``min_views`` views agree on (two rays always meet, so a 2-view joint says nothing), each scaled up for the
     fit's own pull (m views fit 3 unknowns with 2m numbers), their median taken as a Rayleigh median. None with
     fewer than ``min_offsets`` offsets. Crossings of two people's rays count too, so it errs wide."""
@@ -250,14 +266,14 @@ def _spread_mm(
             if not rows.any():
                 continue
             cam = points[rows] @ rig.P[v, :, :3].T + rig.P[v, :, 3]
-            off = np.linalg.norm(cam[:, :2] / cam[:, 2:] - xy[j][v][members[v, rows]], axis=-1)
+            off = row_norm(cam[:, :2] / cam[:, 2:] - xy[j][v][members[v, rows]])
             offsets.append(off * cam[:, 2] * inflate[rows])
     if sum(len(o) for o in offsets) < min_offsets:
         return None
     return float(np.median(np.concatenate(offsets))) / _RAYLEIGH_MEDIAN
 
 
-def joint_points(
+def joint_members(
     rig: ViewArrays,
     cands: Sequence[np.ndarray],
     xy: Sequence[np.ndarray],
@@ -265,32 +281,36 @@ def joint_points(
     inliers: Inliers,
     *,
     nms_mm: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> np.ndarray:
     """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same in
     normalised coordinates) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
     nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
-    joints within ``nms_mm`` of a kept one are dropped. Returns points (M, 3) world mm, refitted by weighted
-    DLT on their candidates, and members (V, M): the candidate index of each view (-1: none)."""
+    joints within ``nms_mm`` of a kept one are dropped. Returns the members (V, M) of each 3D joint: the
+    candidate index of each view (-1: none); ``refit`` solves their points."""
     V = len(cands)
     K = len(H)
-    members = np.full((V, K), -1)
-    gain = np.zeros((V, K))
-    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units
+    # All views at once, their candidates padded to one length with points at infinity (never nearest).
+    sizes = [len(c) for c in cands]
+    xy_pad = np.full((V, max(max(sizes), 1), 2), np.inf)
     for v in range(V):
-        if not len(cands[v]):
-            continue
-        cam = H @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (K, 3)
-        z = cam[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            d = np.linalg.norm(cam[:, None, :2] / z[:, None, None] - xy[v][None], axis=-1)  # (K, N) normalised
-            d = d / inliers.gate(rig.focal[v], z)[:, None]
-        d = np.where((z > NEAR_MM)[:, None], d, np.inf)
-        near = d.argmin(1)
-        nearest = d[np.arange(K), near]  # (K,) in gate units
-        hit = nearest < 1.0
-        members[v, hit] = near[hit]
-        gain[v, hit] = cands[v][near[hit], 2]
-        residual[hit] += nearest[hit]
+        xy_pad[v, : sizes[v]] = xy[v]
+    cam = np.matmul(H[None], rig.P[:, :, :3].transpose(0, 2, 1)) + rig.P[:, None, :, 3]  # (V, K, 3)
+    z = cam[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        diff = cam[:, :, None, :2] / z[..., None, None] - xy_pad[:, None]  # (V, K, N, 2) normalised
+        d = row_norm(diff) / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
+    d = np.where((z > NEAR_MM)[..., None], d, np.inf)
+    near = d.argmin(-1)  # (V, K)
+    nearest = np.take_along_axis(d, near[..., None], axis=-1)[..., 0]  # (V, K) in gate units
+    hit = nearest < 1.0
+    members = np.where(hit, near, -1)
+    scores = np.zeros((V, xy_pad.shape[1]))
+    for v in range(V):
+        scores[v, : sizes[v]] = cands[v][:, 2]
+    gain = np.where(hit, np.take_along_axis(scores, near, axis=1), 0.0)
+    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units, view by view
+    for v in range(V):
+        residual[hit[v]] += nearest[v, hit[v]]
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
@@ -317,18 +337,35 @@ def joint_points(
         for v, m in enumerate(mine):
             if m >= 0:
                 taken[v].add(m)
-        suppressed |= np.linalg.norm(H - H[k], axis=-1) < nms_mm
+        suppressed |= row_norm(H - H[k]) < nms_mm
         kept_members.append(mine)
     if not kept_members:
-        return np.zeros((0, 3)), np.zeros((V, 0), int)
-    members = np.array(kept_members).T  # (V, M)
-    pts = np.zeros((V, members.shape[1], 2))
-    w = np.zeros((V, 1, members.shape[1]))
-    for v in range(V):
-        sel = members[v] >= 0
-        pts[v, sel] = xy[v][members[v, sel]]
-        w[v, 0, sel] = cands[v][members[v, sel], 2]
-    return dlt(rig.P, pts, w)[0], members
+        return np.zeros((V, 0), int)
+    return np.array(kept_members).T  # (V, M)
+
+
+def refit(
+    rig: ViewArrays,
+    cands: Sequence[Sequence[np.ndarray]],
+    xy: Sequence[Sequence[np.ndarray]],
+    members: dict[int, np.ndarray],
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type
+    (``cands[j][v]`` px and score, ``xy[j][v]`` normalised), each by weighted DLT on its candidates, all types in
+    one batch (each point's solve is its own; one call per type was mostly numpy call overhead)."""
+    types = list(members)
+    V = len(rig.cameras)
+    sizes = [members[j].shape[1] for j in types]
+    pts = np.zeros((V, sum(sizes), 2))
+    w = np.zeros((V, 1, sum(sizes)))
+    start = np.cumsum([0, *sizes])
+    for j, lo, hi in zip(types, start[:-1], start[1:], strict=True):
+        for v in range(V):
+            sel = members[j][v] >= 0
+            pts[v, lo:hi][sel] = xy[j][v][members[j][v, sel]]
+            w[v, 0, lo:hi][sel] = cands[j][v][members[j][v, sel], 2]
+    points = dlt(rig.P, pts, w)[0] if sum(sizes) else np.zeros((0, 3))
+    return {j: (points[lo:hi], members[j]) for j, lo, hi in zip(types, start[:-1], start[1:], strict=True)}
 
 
 def masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
