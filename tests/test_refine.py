@@ -7,8 +7,9 @@ import pytest
 
 from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
-from voxeltrack.refine import RefineConfig, _seeds, refine
-from voxeltrack.skeleton import FLIP, NUM_JOINTS, J, plausible_bones
+from voxeltrack.refine import RefineConfig, _seeds, join_halves, refine
+from voxeltrack.seeds import NECK_ABOVE_ROOT_MM
+from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
@@ -188,6 +189,71 @@ def test_a_person_hidden_from_the_hips_down_is_seeded_from_the_neck():
     assert np.linalg.norm(seeds[0] - world[1, J["mid_hip"]]) < 200.0
     # Person 1's pose kept too: its neck is taken, no seed.
     assert len(_seeds(rig, views, world, None, cfg, {}, np.array([0.0, 0.0, 1.0]))[0]) == 0
+
+
+def _bent_over_and_neighbour():
+    """A deeply bent person (neck 0.49 m ahead of the hips) and an upright one 0.8 m away, and their ungrouped
+    detections in five views."""
+    cameras = _ring()
+    bent = sample_poses(np.random.default_rng(3), 4, activities={"bending": 1.0})[:1]
+    upright = _people([(0.0, 0.0)])[0] + np.array([0.0, -800.0, 0.0])
+    world = np.concatenate([bent, upright[None]])
+    return cameras, world, [ungrouped(v) for v in _detections(cameras, world)]
+
+
+def test_a_bent_over_persons_neck_seed_and_hip_seed_are_paired_as_halves():
+    # The root an upright body would have under the neck is beyond the seeds' gap from the hips, so both seed,
+    # and ARN's poses there are the person's upper half and its legs: two tracks for one person (bench groups,
+    # ungrouped seed 1). The neck's seed names the hip's, for the estimator to join the two.
+    cameras, world, views = _bent_over_and_neighbour()
+    under = world[0, J["neck"]] - np.array([0.0, 0.0, NECK_ABOVE_ROOT_MM])
+    hips = world[0, [J["l_hip"], J["r_hip"]]]
+    assert np.linalg.norm(under - hips, axis=-1).min() > RefineConfig().recover_gap_mm
+    rig = ViewArrays.of(cameras)
+    seeds, _, _, halves = _seeds(rig, views, world[1:], None, RefineConfig(), {}, np.array([0.0, 0.0, 1.0]))
+    assert len(seeds) == 2
+    neck = int(np.argmin(np.linalg.norm(seeds - under, axis=-1)))
+    assert np.linalg.norm(seeds[neck] - under) < 50.0
+    assert halves[neck] == 1 - neck and halves[1 - neck] == -1
+    assert np.linalg.norm(seeds[1 - neck] - world[0, J["mid_hip"]]) < 200.0
+    # Its neck seen by two views only: the hips alone seed it, nothing to pair.
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:3, 0, J["neck"]] = True
+    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    seeds, _, _, halves = _seeds(rig, views, world[1:], None, RefineConfig(), {}, np.array([0.0, 0.0, 1.0]))
+    assert len(seeds) == 1 and halves.tolist() == [-1]
+
+
+def test_halves_of_one_person_are_joined_into_one_pose():
+    _, world, _ = _bent_over_and_neighbour()
+    legs = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "l_ankle", "r_knee", "r_ankle")]
+    upper, lower = world[0].copy(), world[0].copy()
+    upper[legs] += np.array([-400.0, 0.0, -350.0])  # ARN's legs under the neck seed's root
+    lower[[j for j in range(NUM_JOINTS) if j not in legs]] += np.array([-450.0, 0.0, 350.0])
+    views = np.array([[3] * NUM_JOINTS, [4] * NUM_JOINTS, [5] * NUM_JOINTS])
+    joints, used, remain = join_halves(np.stack([world[1], upper, lower]), views, np.array([1]), np.array([2]))
+    assert remain.tolist() == [True, True, False]
+    assert np.allclose(joints[remain], world[[1, 0]], atol=1.0)
+    assert used[1, J["neck"]] == 4 and used[1, J["l_ankle"]] == 5
+
+
+@pytest.mark.parametrize("gap_mm", [400.0, 450.0])
+def test_a_neck_beside_a_neighbours_hips_still_seeds_its_own_person(gap_mm):
+    # Neither of two close people has a pose; person 1 is hidden from the hips down. Their neck is within a
+    # spine's length of person 0's hips, but person 0's own neck, straight above them, is nearer: the hips seed
+    # person 0, the neck person 1, and the two are no halves of one person.
+    cameras = _ring()
+    world = _people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:3, 1, [J["l_hip"], J["r_hip"], J["mid_hip"]]] = True  # person 1's hips in two views only
+    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    hips = world[0, [J["l_hip"], J["r_hip"]]]
+    assert np.linalg.norm(world[1, J["neck"]] - hips, axis=-1).min() < BONE_RANGE_MM[("neck", "mid_hip")][1]
+    up = np.array([0.0, 0.0, 1.0])
+    seeds, _, _, halves = _seeds(ViewArrays.of(cameras), views, world[:0], None, RefineConfig(), {}, up)
+    assert len(seeds) == 2 and halves.tolist() == [-1, -1]
+    near = np.linalg.norm(seeds[:, None] - world[None, :, J["mid_hip"]], axis=-1)  # (seeds, people)
+    assert np.sort(near.argmin(0)).tolist() == [0, 1] and near.min(0).max() < 200.0
 
 
 # ARN's failure in a close group: a pose whose neck, head and one arm sit on the neighbour's (its root, JEN's peak, on

@@ -36,7 +36,7 @@ from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
 from .precision import Precision, compute_dtype
-from .refine import RefineConfig, refine, unsupported_apart
+from .refine import RefineConfig, join_halves, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -386,6 +386,19 @@ class PoseEstimator:
                 weak.append((again.weak_joints, centers[again.weak], scores[again.weak]))
                 keep = torch.from_numpy(again.keep)
                 joints, centers, scores, support = again.joints, centers[keep], scores[keep], again.views
+                # A bent-over person seeded at the neck and at the hips: the two poses are its halves.
+                at = np.cumsum(again.keep) - 1  # input pose -> its index among the kept
+                K = len(refined.joints)
+                pairs = {
+                    (int(at[K + s]), int(at[K + h]))
+                    for s, h in enumerate(refined.seed_halves)
+                    if h >= 0 and again.keep[K + s] and again.keep[K + h]
+                }
+                if pairs:
+                    upper, lower = (np.array(side, int) for side in zip(*sorted(pairs), strict=True))
+                    joints, support, remain = join_halves(joints, support, upper, lower)
+                    joints, support = joints[remain], support[remain]
+                    centers, scores = centers[torch.from_numpy(remain)], scores[torch.from_numpy(remain)]
             joint_points = {j: pts for j, (pts, _) in refined.joint_points.items() if j >= 0 and len(pts)}
             mark("refine")
         supported = np.ones(len(joints), bool)

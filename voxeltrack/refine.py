@@ -165,6 +165,9 @@ class Refined:
     # (S, J, 3) world mm: each seed's triangulated 2D people, NaN for a seed from lone hips. Where ARN's pose at a
     # seed lands on a neighbour, the estimator starts the seed's refinement from this instead.
     seed_joints: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_JOINTS, 3)))
+    # (S,) for a seed from a lone neck, the seed from its person's hip (-1: none): a bent-over body's neck is half
+    # a metre ahead of its hips, so ARN's poses at the two are its upper half and its legs (``join_halves``).
+    seed_halves: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     # Poses dropped as ghosts (no support, ``min_support_views`` / ``min_tree_joints``) that duplicate no kept
     # pose nor each other: ``weak`` (P,) bool, disjoint from ``keep``, and their joints (W, J, 3) as refined up to
     # the pass that dropped them. A tracker may let them continue a track (a faint person seen at the edge of
@@ -195,7 +198,7 @@ def refine(
     rig = ViewArrays.of(cameras)
     cache: JointPoints = {} if joint_points is None else joint_points  # filled when first needed
     if P == 0:
-        seeds, seed_scores, seed_joints = _seeds(rig, views, joints, None, config, cache, up)
+        seeds, seed_scores, seed_joints, seed_halves = _seeds(rig, views, joints, None, config, cache, up)
         none = np.zeros(0, bool)
         return Refined(
             none,
@@ -204,6 +207,7 @@ def refine(
             seeds,
             seed_scores,
             seed_joints=seed_joints,
+            seed_halves=seed_halves,
             joint_points=cache,
         )
     keep = _suppress_duplicates(joints, scores, np.ones(P, bool), config.duplicate_mm)
@@ -244,7 +248,7 @@ def refine(
     # detections. The higher score survives.
     keep = _suppress_duplicates(current, scores, keep, config.duplicate_mm)
     weak = unsupported_apart(current, scores, keep, unsupported, config.duplicate_mm)
-    seeds, seed_scores, seed_joints = _seeds(rig, views, current[keep], owner, config, cache, up)
+    seeds, seed_scores, seed_joints, seed_halves = _seeds(rig, views, current[keep], owner, config, cache, up)
     return Refined(
         keep,
         current[keep],
@@ -252,10 +256,36 @@ def refine(
         seeds,
         seed_scores,
         seed_joints=seed_joints,
+        seed_halves=seed_halves,
         weak=weak,
         weak_joints=current[weak],
         joint_points=cache,
     )
+
+
+# The joints a bent-over person's neck seed's pose has right (ARN's cube there holds the upper body); the hips and
+# legs come from the hip seed's pose.
+_UPPER = np.isin(
+    np.arange(NUM_JOINTS),
+    [J[n] for n in ("neck", "nose", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow", "r_wrist")],
+)
+
+
+def join_halves(
+    joints: np.ndarray, views: np.ndarray, upper: np.ndarray, lower: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses ``joints`` (P, J, 3) world mm with their ``views`` (P, J) where pose ``upper[k]`` is the upper body and
+    ``lower[k]`` the hips and legs of one person (the poses at a lone neck's seed and at its hip's, ``Refined.
+    seed_halves``): each pair becomes one pose, the upper body's joints (``_UPPER``) from the first, the rest from
+    the second, where the first's. Returns the joints, views and (P,) which poses remain."""
+    joints, views = joints.copy(), views.copy()
+    remain = np.ones(len(joints), bool)
+    for u, lo in zip(upper, lower, strict=True):
+        joints[u] = np.where(_UPPER[:, None], joints[u], joints[lo])
+        views[u] = np.where(_UPPER, views[u], views[lo])
+        joints[u, ROOT] = 0.5 * (joints[u, J["l_hip"]] + joints[u, J["r_hip"]])
+        remain[lo] = False
+    return joints, views, remain
 
 
 def _relabelled(
@@ -287,11 +317,11 @@ def _seeds(
     cfg: RefineConfig,
     cache: JointPoints,
     up: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``seeds.seeds`` of people no kept pose (K, J, 3) covers, with the refinement's settings and its frame's
     candidate joints ``cache`` (filled when first needed); none when ``recover_missed`` is off."""
     if not cfg.recover_missed:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3))
+        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3)), np.zeros(0, int)
     return seeds(rig, views, kept, owner, cfg.seed_rules, partial(_fill_joint_points, rig, views, cfg, cache), up)
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from .baselines import triangulate_people
 from .io.detections import FrameDetections
-from .skeleton import NUM_JOINTS, ROOT, J
+from .skeleton import BONE_RANGE_MM, NUM_JOINTS, ROOT, J
 from .triangulation import ViewArrays, usable
 
 # An upright body's neck above its root (mm; ``skeleton.BONE_RANGE_MM`` gives the spine 300-800): where a seed
@@ -41,26 +41,27 @@ def seeds(
     rules: SeedRules,
     joint_points: Callable[[], dict[int, tuple[np.ndarray, np.ndarray]]],
     up: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roots (S, 3) world mm, scores (S,) and triangulated poses (S, J, 3) (NaN: none) of people no kept pose
-    (K, J, 3) covers, for the estimator to run ARN at: in a close group JEN's root channel can hold one peak for
-    two people 0.4-0.9 m apart. The grouped 2D people are associated across views and triangulated
-    (``baselines.triangulate_people``), and so are those no pose took by themselves; the ungrouped candidates give
-    their 3D hips (``triangulation.candidate_joints``), and their necks where ``up`` is given (the root under the
-    neck; a neck near a kept pose's is that pose's). A seed's score is its mean keypoint score times the share
-    of views behind it; seeds under ``min_seed_score``, or within ``gap_mm`` of a better seed, are
-    dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands for
-    the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the
-    pose each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a
-    2D person no pose took (the association costs more than the rest of the refinement), all of them, since a
-    pose straddling two people takes one of them in some views and the other elsewhere. The seeds' poses are
-    ARN's and the refinement's, not these triangulations (unless ARN's cube strays to a neighbour,
-    ``PoseEstimator.estimate``): on corrupted detections a triangulated body often breaks several bones, the
-    refinement mends them. ``joint_points``: the frame's ``triangulation.candidate_joints`` per joint type,
-    computed when first asked for."""
-    empty = np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3))
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Roots (S, 3) world mm, scores (S,) and triangulated poses (S, J, 3) (NaN: none) of people no kept pose (K, J, 3)
+    covers, and (S,) for a lone neck's seed the seed of its person's hip (-1: none), for the estimator to run ARN at: in
+    a close group JEN's root channel can hold one peak for two people 0.4-0.9 m apart. The grouped 2D people are
+    associated across views and triangulated (``baselines.triangulate_people``), and so are those no pose took by
+    themselves; the ungrouped candidates give their 3D hips (``triangulation.candidate_joints``), and their necks where
+    ``up`` is given (the root under the neck; a neck near a kept pose's is that pose's). A seed's score is its mean
+    keypoint score times the share of views behind it; seeds under ``min_seed_score``, or within ``gap_mm`` of a better
+    seed, are dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands
+    for the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the pose
+    each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a 2D person no
+    pose took (the association costs more than the rest of the refinement), all of them, since a pose straddling two
+    people takes one of them in some views and the other elsewhere. The seeds' poses are ARN's and the refinement's, not
+    these triangulations (unless ARN's cube strays to a neighbour, ``PoseEstimator.estimate``): on corrupted detections
+    a triangulated body often breaks several bones, the refinement mends them. ``joint_points``: the frame's
+    ``triangulation.candidate_joints`` per joint type, computed when first asked for."""
+    empty = np.zeros((0, 3)), np.zeros(0), np.zeros((0, NUM_JOINTS, 3)), np.zeros(0, int)
     V = len(views)
     roots, scores, bodies = [], [], []
+    partners: list[np.ndarray] = []  # per seed of a lone neck, its person's hip (``_hip_under``); NaN: none
+    from_neck: list[np.ndarray] = []  # per seed, whether a lone neck gave it
     if owner is None:
         left = sum(len(det.people) > 0 for det in views)
     else:
@@ -75,6 +76,8 @@ def seeds(
             rest = [FrameDetections(people=det.people[o < 0]) for det, o in zip(views, owner, strict=True)]
             found.append(triangulate_people(rig.cameras, rest))
         roots += [f.joints[:, ROOT] for f in found]
+        partners += [np.full((len(f.joints), 3), np.nan) for f in found]
+        from_neck += [np.zeros(len(f.joints), bool) for f in found]
         scores += [f.scores for f in found]
         bodies += [f.joints for f in found]
     num_whole = sum(map(len, roots))  # seeds of whole 2D people (the rest: lone hips)
@@ -83,6 +86,7 @@ def seeds(
     lone = (J["l_hip"], J["r_hip"]) + ((J["neck"],) if up is not None else ())
     if any(sum(len(usable(det.candidates[j], rules.min_score)) > 0 for det in views) >= 2 for j in lone):
         by_type = joint_points()
+        hips: list[np.ndarray] = []  # the lone hips seen by three views or more, before the neck
         for j in lone:
             if j not in by_type or not len(by_type[j][0]):
                 continue
@@ -96,10 +100,26 @@ def seeds(
             # corner, seen by two of its four views, had one in a quarter of the frames).
             use = (members >= 0).sum(0) >= 3
             if j == J["neck"]:  # in ``lone`` only where ``up`` is given
-                # A neck is a kept pose's where one is near it; else the root under it seeds the person.
+                # A neck is a kept pose's where one is near it; else the root under it seeds the person: its own
+                # hip where one is under it (``_hip_under``), as far below as an upright body's elsewhere. A bent-over
+                # body's neck is half a metre ahead of its hips: the root straight under it was a second seed,
+                # beyond the gap of the hip's, and ARN's pose there the upper half of the person the hip seed's pose
+                # had the legs of (bench groups, ungrouped seed 1).
+                below = np.concatenate(hips) if hips else np.zeros((0, 3))
+                if len(kept):  # a kept pose's hips are its own person's (ARN built the pose there)
+                    below = below[np.linalg.norm(below[:, None] - kept[None, :, ROOT], axis=-1).min(1) > rules.gap_mm]
+                hip = _hip_under(points, use, below, np.asarray(up, dtype=np.float64))  # before kept necks go
                 if len(kept):
                     use &= np.linalg.norm(points[:, None] - kept[None, :, J["neck"]], axis=-1).min(1) > rules.gap_mm
                 points = points - NECK_ABOVE_ROOT_MM * np.asarray(up, dtype=np.float64)
+                partner = np.full((len(points), 3), np.nan)
+                partner[hip >= 0] = below[hip[hip >= 0]]
+                partners.append(partner[use])
+                from_neck.append(np.ones(int(use.sum()), bool))
+            else:
+                hips.append(points[use])
+                partners.append(np.full((int(use.sum()), 3), np.nan))
+                from_neck.append(np.zeros(int(use.sum()), bool))
             roots.append(points[use])
             scores.append(score.sum(0)[use] / V)  # mean over the views behind it x their share
             bodies.append(np.full((int(use.sum()), NUM_JOINTS, 3), np.nan))
@@ -133,4 +153,35 @@ def seeds(
             continue
         taken.append(root[i])
         out.append(i)
-    return root[out].reshape(-1, 3), score[out], body[out]
+    # A lone neck's seed and its hip's are two halves of one bent-over person: the estimator joins the poses ARN
+    # builds at the two (``PoseEstimator.estimate``). Each neck takes the seed nearest its hip within the gap, one
+    # no other neck gave nor took.
+    hip_at = np.concatenate(partners)[out].reshape(-1, 3)
+    kept_roots = root[out].reshape(-1, 3)
+    pair = np.full(len(out), -1)
+    free = ~np.concatenate(from_neck)[out]
+    for i in np.flatnonzero(np.isfinite(hip_at).all(-1)):
+        d = np.where(free, np.linalg.norm(kept_roots - hip_at[i], axis=-1), np.inf)
+        if d.min() <= gap:
+            pair[i] = int(np.argmin(d))
+            free[pair[i]] = False
+    return kept_roots, score[out], body[out], pair
+
+
+def _hip_under(necks: np.ndarray, seen: np.ndarray, hips: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(N,) for each lone neck of ``necks`` (N, 3) world mm ``seen`` (N,) by enough views, the index into ``hips``
+    (H, 3) of its own person's hip, -1 for none: the nearest hip below the neck within a spine's length, whose
+    nearest such neck is this one. Each the other's nearest, so beside an upright person a second one's neck
+    (hidden from the hips down) goes with no hip: the hip's own neck, straight above it, is nearer."""
+    none = np.full(len(necks), -1)
+    if not len(hips) or not seen.any():
+        return none
+    lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
+    offset = necks[:, None] - hips[None]  # (N, H)
+    dist = np.linalg.norm(offset, axis=-1)
+    spine = seen[:, None] & (offset @ up > 0.0) & (dist >= lo) & (dist <= hi)
+    dist = np.where(spine, dist, np.inf)
+    hip = np.argmin(dist, axis=1)  # (N,)
+    neck = np.argmin(dist, axis=0)  # (H,)
+    paired = np.isfinite(dist[np.arange(len(necks)), hip]) & (neck[hip] == np.arange(len(necks)))
+    return np.where(paired, hip, none)
