@@ -1,0 +1,260 @@
+"""Step 2 of the refinement (``refine.py``) for ungrouped candidates: the views' candidates of each joint type
+triangulated into 3D joints (``triangulation.candidate_joints``, once per frame) and assembled into the poses down
+the kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; a joint no two
+views place may take one view's candidate near where its bone puts it (``_lone_view``).
+
+Distances in world mm; candidates in each camera's full image, pixels (camera.py's conventions); poses (P, J, 3)
+in paper joint order (skeleton.py); observations (V, P, J, 2) px, NaN where none.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .io.detections import FrameDetections
+from .skeleton import BONE_RANGE_MM, ROOT, J
+from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, usable
+
+_FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
+
+# The noise gate's floor (``TreeRules.noise_gate_sigmas``), mm at the point: a frame of near-perfect detections
+# would otherwise gate out a calibration's own error.
+_MIN_GATE_MM = 20.0
+
+# Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
+JointPoints = dict[int, tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class TreeRules:
+    """The refinement's settings the tree takes (``refine.RefineConfig``, where each is explained)."""
+
+    inliers: Inliers
+    min_score: float
+    joint_nms_mm: float
+    noise_gate_sigmas: float
+    joint_gate_mm: float
+    person_max_shift_mm: float
+    lone_view_gate_mm: float
+
+
+# Ungrouped candidates are assembled into each pose down the kinematic tree, parents first, so that a pose's
+# joints stay one person's: a child joint must sit a plausible bone length from its parent's (already decided)
+# position. The anchor (the neck, no parent) goes by distance to the pose's own joint; the hips hang from the
+# neck and from each other, since in a close group ARN's hips sit between two people while its neck and shoulders
+# are its own (Shelf-rig sequences of people 0.4-0.65 m apart, ungrouped: hips as anchors took a neighbour's).
+# Yet the anchor must be a spine's length (``BONE_RANGE_MM``) from the pose's root, JEN's peak and so the person
+# the pose stands for: where two poses' necks sit on one person (one pose straddling two people, its upper body
+# on the neighbour), the second round gave the straddling one the other person's neck, however far (bench groups,
+# ungrouped seed 1: a bent-over person's pose with the neighbour's upper body, its spine 1.3 m), and a ghost far
+# off took a missed person's neck, the one that would have seeded them. Between two poses whose necks are near
+# one point, the one whose root holds it at the shorter spine takes it (``_ANCHOR_SPINE_WEIGHT`` per mm of spine,
+# against the distance to the pose's neck): the other is the one that straddles.
+_TREE: tuple[tuple[str, str | None], ...] = (
+    ("neck", None),
+    ("l_hip", "neck"),
+    ("r_hip", "l_hip"),
+    ("nose", "neck"),
+    ("l_shoulder", "neck"),
+    ("r_shoulder", "neck"),
+    ("l_elbow", "l_shoulder"),
+    ("r_elbow", "r_shoulder"),
+    ("l_wrist", "l_elbow"),
+    ("r_wrist", "r_elbow"),
+    ("l_knee", "l_hip"),
+    ("r_knee", "r_hip"),
+    ("l_ankle", "l_knee"),
+    ("r_ankle", "r_knee"),
+)
+# The tree's hip bones (the mid-hip is derived): neck to left hip, the torso's range widened by a hip; left to
+# right hip, twice the mid-hip's range to a hip.
+_TREE_RANGE_MM = {**BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", "r_hip"): (100.0, 440.0)}
+# Small: ARN's neck decides, the spine only between near equals. Bench groups, ungrouped, per-joint MOTA of seeds
+# 1 / 0: 80.0 / 82.6 without the spine; with its range alone 82.6 / 81.3; weight 0.1 83.9 / 81.9, 0.5 83.9 / 81.8,
+# 1.0 82.8 / 81.8.
+_ANCHOR_SPINE_WEIGHT = 0.1
+
+
+def assign_joint_points(
+    rig: ViewArrays,
+    views: Sequence[FrameDetections],
+    obs: np.ndarray,
+    weight: np.ndarray,
+    grouped: np.ndarray,
+    joints: np.ndarray,
+    ok: np.ndarray,
+    cfg: TreeRules,
+    cache: JointPoints,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
+        (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
+        (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint (the
+        anchor's: a spine's length from the pose's root, the shorter spine breaking near ties; see ``_TREE``); the
+        candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
+        the 3D joints of each type between passes. A joint whose parent was placed but that no 3D joint places may
+    take one view's candidate (``_lone_view``). In place; returns (P, J) whether each pose joint got a 3D joint, and
+    (V, P, J) the lone views' observations."""
+    V, P, Jn = weight.shape
+    placed = joints.copy()
+    found = np.zeros((P, Jn), bool)
+    lone = np.zeros((V, P, Jn), bool)
+    for name, parent in _TREE:
+        j = J[name]
+        need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
+        if not need.any():
+            continue
+        cands = [usable(det.candidates[j], cfg.min_score) for det in views]
+        # One view's candidates make no 3D joint, but may still give a joint one view sees (``_lone_view``).
+        if not any(len(c) for c in cands):
+            continue
+        fill_joint_points(rig, views, cfg, cache)
+        points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
+        near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
+        expected = joints[:, j]
+        prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
+        if parent is None:
+            lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
+            spine = row_norm(joints[:, ROOT][:, None] - points[None])  # (P, M)
+            plausible = (spine >= lo) & (spine <= hi)
+            prior = _ANCHOR_SPINE_WEIGHT * spine
+        else:
+            # A child is expected where the pose's own bone vector puts it from the parent as placed: ARN's
+            # limb shapes are better than its absolute positions when a whole pose sits off its person.
+            k = J[parent]
+            expected = placed[:, k] + (joints[:, j] - joints[:, k])
+            lo, hi = _TREE_RANGE_MM[(parent, name)]
+            bone = row_norm(placed[:, k][:, None] - points[None])
+            plausible = (bone >= lo) & (bone <= hi)
+        cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
+        # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
+        # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
+        # neighbour's, whose joint the neighbour has just taken; its own is what is left).
+        taken = np.zeros(len(points), bool)
+        for allowed, gate in ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm)):
+            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None] & (cost <= gate)
+            for p, m in gated_match(np.where(allowed, cost + prior, np.inf), np.inf):
+                taken[m] = True
+                placed[p, j] = points[m]
+                found[p, j] = True
+                for v in np.flatnonzero((members[:, m] >= 0) & np.isnan(obs[:, p, j, 0])):
+                    c = cands[v][members[v, m]]
+                    obs[v, p, j] = c[:2]
+                    weight[v, p, j] = c[2]
+        if parent is not None and cfg.lone_view_gate_mm > 0:
+            # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
+            open_near = (near & ~taken[None]).any(1)
+            wanted = need & ~found[:, j] & ~open_near & (found[:, J[parent]] | lone[:, :, J[parent]].any(0))
+            if wanted.any():
+                used = [members[v, taken][members[v, taken] >= 0] for v in range(V)]
+                _lone_view(
+                    rig, cands, used, wanted, placed, expected, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
+                )
+    return found, lone
+
+
+def _lone_view(
+    rig: ViewArrays,
+    cands: Sequence[np.ndarray],
+    used: Sequence[np.ndarray],
+    wanted: np.ndarray,
+    placed: np.ndarray,
+    expected: np.ndarray,
+    bone_range: tuple[float, float],
+    k: int,
+    j: int,
+    ok: np.ndarray,
+    obs: np.ndarray,
+    weight: np.ndarray,
+    lone: np.ndarray,
+    cfg: TreeRules,
+) -> None:
+    """Joint ``j`` of the ``wanted`` poses (P,) whose parent ``k`` the tree placed but that no two views' candidates
+    place: one view's candidate whose ray passes within ``lone_view_gate_mm`` of where the pose's own bone puts
+    the joint from the parent as placed (``expected`` (P, 3)), a plausible bone length (``bone_range``) from it,
+    each candidate to one pose (Hungarian on that distance). Candidates ``used`` by a placed 3D joint, or that a
+    pose already holds, are left out. The joint goes onto the ray nearest ``expected`` in ``placed``, the view's
+    candidate becomes its observation, and ``lone`` (V, P, J) vouches for it, so the solve keeps it on that ray
+    (``solve._onto_rays``). In place.
+
+    Without it, a joint that occlusion left to one view kept ARN's position: a lone candidate near ARN's
+    projection counts only where a second view agrees, and ARN's limb was often on a neighbour's or on a false
+    blob (Panoptic-like set, ungrouped: 21 of 45 joints over 50 mm had one view with the person's own candidate)."""
+    rows: list[tuple[int, int, np.ndarray]] = []  # (view, candidate, ray point) per column
+    cost: list[np.ndarray] = []
+    for v, cand in enumerate(cands):
+        if not len(cand):
+            continue
+        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]
+        free = np.ones(len(cand), bool)
+        free[used[v]] = False
+        if len(held):
+            free &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+        for c in np.flatnonzero(free).tolist():
+            R, t = rig.P[v, :, :3], rig.P[v, :, 3]
+            centre = -R.T @ t
+            ray = R.T @ np.append(normalised(rig.cameras[v], cand[c : c + 1, :2])[0], 1.0)
+            ray /= np.linalg.norm(ray)
+            # The ray's points nearest each expected joint at a plausible bone length from the parent.
+            depth, reach = _along_ray_within(centre, ray, placed[:, k], (expected - centre) @ ray, bone_range)
+            X = centre + np.maximum(depth, NEAR_MM)[:, None] * ray  # (P, 3)
+            gap = row_norm(X - expected)
+            allowed = wanted & reach & ok[v, :, j] & np.isnan(obs[v, :, j, 0])
+            rows.append((v, c, X))
+            cost.append(np.where(allowed, gap, np.inf))
+    if not rows:
+        return
+    for p, m in gated_match(np.stack(cost, axis=1), cfg.lone_view_gate_mm):
+        view, c, X = rows[m]
+        placed[p, j] = X[p]
+        obs[view, p, j] = cands[view][c, :2]
+        weight[view, p, j] = cands[view][c, 2]
+        lone[view, p, j] = True
+
+
+def _along_ray_within(
+    centre: np.ndarray, ray: np.ndarray, parent: np.ndarray, want: np.ndarray, bone_range: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Depths (P,) along the unit ``ray`` from ``centre`` (3,) nearest ``want`` (P,) among those at a distance within
+    ``bone_range`` of ``parent`` (P, 3), and (P,) whether the ray reaches that shell at all."""
+    lo, hi = bone_range
+    along = (parent - centre) @ ray  # (P,) the depth nearest each parent
+    perp2 = np.sum((parent - centre) ** 2, -1) - along**2
+    inner = np.sqrt(np.maximum(lo**2 - perp2, 0.0))
+    outer = np.sqrt(np.maximum(hi**2 - perp2, 0.0))
+    # Two intervals of depth, [along - outer, along - inner] and [along + inner, along + outer]: the nearer clamp.
+    near = np.clip(want, along - outer, along - inner)
+    far = np.clip(want, along + inner, along + outer)
+    return np.where(np.abs(near - want) <= np.abs(far - want), near, far), perp2 <= hi**2
+
+
+def fill_joint_points(
+    rig: ViewArrays, views: Sequence[FrameDetections], cfg: TreeRules, cache: JointPoints
+) -> JointPoints:
+    """``cache`` with every joint type's ``triangulation.candidate_joints``, computed once per frame (they depend on the
+    detections alone, not on the poses); key -1 marks it done, also when no type had any. Returns ``cache``."""
+    if -1 not in cache:
+        found = candidate_joints(
+            rig,
+            views,
+            cfg.inliers,
+            min_score=cfg.min_score,
+            nms_mm=cfg.joint_nms_mm,
+            noise_sigmas=cfg.noise_gate_sigmas,
+            min_gate_mm=_MIN_GATE_MM,
+        )
+        cache.update(found)
+        cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
+    return cache
+
+
+def gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
+    """Hungarian matching of rows to columns of ``cost`` (NaN/inf: forbidden), pairs over ``gate`` dropped."""
+    allowed = np.isfinite(cost) & (cost <= gate)
+    if not allowed.any():
+        return []
+    rows, cols = linear_sum_assignment(np.where(allowed, cost, _FORBIDDEN))
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if allowed[r, c]]
