@@ -175,15 +175,17 @@ def _lone_view(
     """Joint ``j`` of the ``wanted`` poses (P,) whose parent ``k`` the tree placed but that no two views' candidates
     place: one view's candidate whose ray passes within ``lone_view_gate_mm`` of where the pose's own bone puts
     the joint from the parent as placed (``expected`` (P, 3)), a plausible bone length (``bone_range``) from it,
-    each candidate to one pose (Hungarian on that distance). Candidates ``used`` by a placed 3D joint, or that a
-    pose already holds, are left out. The joint goes onto the ray nearest ``expected`` in ``placed``, the view's
+    each candidate to one pose (Hungarian on that distance), and only where the ray passes no other pose's joint
+    of this type nearer. Candidates ``used`` by a placed 3D joint, or that a pose already holds, are left out. The
+    joint goes onto the ray nearest ``expected`` in ``placed``, the view's
     candidate becomes its observation, and ``lone`` (V, P, J) vouches for it, so the solve keeps it on that ray
     (``solve._onto_rays``). In place.
 
     Without it, a joint that occlusion left to one view kept ARN's position: a lone candidate near ARN's
     projection counts only where a second view agrees, and ARN's limb was often on a neighbour's or on a false
     blob (Panoptic-like set, ungrouped: 21 of 45 joints over 50 mm had one view with the person's own candidate)."""
-    rows: list[tuple[int, int, np.ndarray]] = []  # (view, candidate, ray point) per column
+    rows: list[tuple[int, int]] = []  # (view, candidate) per column of the cost
+    points: list[np.ndarray] = []  # (P, 3) per column: where the joint would go
     cost: list[np.ndarray] = []
     for v, cand in enumerate(cands):
         if not len(cand):
@@ -193,36 +195,44 @@ def _lone_view(
         free[used[v]] = False
         if len(held):
             free &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
-        for c in np.flatnonzero(free).tolist():
-            R, t = rig.P[v, :, :3], rig.P[v, :, 3]
-            centre = -R.T @ t
-            ray = R.T @ np.append(normalised(rig.cameras[v], cand[c : c + 1, :2])[0], 1.0)
-            ray /= np.linalg.norm(ray)
-            # The ray's points nearest each expected joint at a plausible bone length from the parent.
-            depth, reach = _along_ray_within(centre, ray, placed[:, k], (expected - centre) @ ray, bone_range)
-            X = centre + np.maximum(depth, NEAR_MM)[:, None] * ray  # (P, 3)
-            gap = row_norm(X - expected)
-            allowed = wanted & reach & ok[v, :, j] & np.isnan(obs[v, :, j, 0])
-            rows.append((v, c, X))
-            cost.append(np.where(allowed, gap, np.inf))
+        idx = np.flatnonzero(free)
+        if not len(idx):
+            continue
+        R, t = rig.P[v, :, :3], rig.P[v, :, 3]
+        centre = -R.T @ t
+        rays = np.concatenate([normalised(rig.cameras[v], cand[idx, :2]), np.ones((len(idx), 1))], 1) @ R  # (C, 3)
+        rays /= row_norm(rays)[:, None]
+        # Each ray's point nearest each expected joint at a plausible bone length from the parent: (P, C).
+        depth, reach = _along_ray_within(centre, rays, placed[:, k], (expected - centre) @ rays.T, bone_range)
+        X = centre + np.maximum(depth, NEAR_MM)[..., None] * rays[None]  # (P, C, 3)
+        gap = row_norm(X - expected[:, None])
+        # A ray that passes nearer another pose's joint of this type (as placed so far) is as likely that
+        # pose's: in a close group the one view's candidate can be the neighbour's.
+        rel = placed[:, j] - centre  # (P, 3)
+        off = np.sqrt(np.maximum(np.sum(rel**2, -1)[:, None] - (rel @ rays.T) ** 2, 0.0))  # (P, C) from each ray
+        others = np.where(np.eye(len(rel), dtype=bool)[..., None], np.inf, off[None]).min(1)  # (P, C)
+        allowed = (wanted & ok[v, :, j] & np.isnan(obs[v, :, j, 0]))[:, None] & reach & (gap < others)
+        rows += [(v, int(c)) for c in idx]
+        points += list(X.transpose(1, 0, 2))
+        cost.append(np.where(allowed, gap, np.inf))
     if not rows:
         return
-    for p, m in gated_match(np.stack(cost, axis=1), cfg.lone_view_gate_mm):
-        view, c, X = rows[m]
-        placed[p, j] = X[p]
+    for p, m in gated_match(np.concatenate(cost, axis=1), cfg.lone_view_gate_mm):
+        view, c = rows[m]
+        placed[p, j] = points[m][p]
         obs[view, p, j] = cands[view][c, :2]
         weight[view, p, j] = cands[view][c, 2]
         lone[view, p, j] = True
 
 
 def _along_ray_within(
-    centre: np.ndarray, ray: np.ndarray, parent: np.ndarray, want: np.ndarray, bone_range: tuple[float, float]
+    centre: np.ndarray, rays: np.ndarray, parent: np.ndarray, want: np.ndarray, bone_range: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Depths (P,) along the unit ``ray`` from ``centre`` (3,) nearest ``want`` (P,) among those at a distance within
-    ``bone_range`` of ``parent`` (P, 3), and (P,) whether the ray reaches that shell at all."""
+    """Depths (P, C) along each unit ray ``rays`` (C, 3) from ``centre`` (3,) nearest ``want`` (P, C) among those at
+    a distance within ``bone_range`` of ``parent`` (P, 3), and (P, C) whether the ray reaches that shell at all."""
     lo, hi = bone_range
-    along = (parent - centre) @ ray  # (P,) the depth nearest each parent
-    perp2 = np.sum((parent - centre) ** 2, -1) - along**2
+    along = (parent - centre) @ rays.T  # (P, C) the depth nearest each parent
+    perp2 = np.sum((parent - centre) ** 2, -1)[:, None] - along**2
     inner = np.sqrt(np.maximum(lo**2 - perp2, 0.0))
     outer = np.sqrt(np.maximum(hi**2 - perp2, 0.0))
     # Two intervals of depth, [along - outer, along - inner] and [along + inner, along + outer]: the nearer clamp.
