@@ -107,7 +107,7 @@ def seeds(
                 # had the legs of (bench groups, ungrouped seed 1).
                 below = np.concatenate(hips) if hips else np.zeros((0, 3))
                 if len(kept):  # a kept pose's hips are its own person's (ARN built the pose there)
-                    below = below[np.linalg.norm(below[:, None] - kept[None, :, ROOT], axis=-1).min(1) > rules.gap_mm]
+                    below = below[row_norm(below[:, None] - kept[None, :, ROOT]).min(1) > rules.gap_mm]
                 hip = _hip_under(points, use, below, np.asarray(up, dtype=np.float64))  # before kept necks go
                 if len(kept):
                     use &= row_norm(points[:, None] - kept[None, :, J["neck"]]).min(1) > rules.gap_mm
@@ -161,7 +161,7 @@ def seeds(
     pair = np.full(len(out), -1)
     free = ~np.concatenate(from_neck)[out]
     for i in np.flatnonzero(np.isfinite(hip_at).all(-1)):
-        d = np.where(free, np.linalg.norm(kept_roots - hip_at[i], axis=-1), np.inf)
+        d = np.where(free, row_norm(kept_roots - hip_at[i]), np.inf)
         if d.min() <= gap:
             pair[i] = int(np.argmin(d))
             free[pair[i]] = False
@@ -178,7 +178,7 @@ def _hip_under(necks: np.ndarray, seen: np.ndarray, hips: np.ndarray, up: np.nda
         return none
     lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
     offset = necks[:, None] - hips[None]  # (N, H)
-    dist = np.linalg.norm(offset, axis=-1)
+    dist = row_norm(offset)
     spine = seen[:, None] & (offset @ up > 0.0) & (dist >= lo) & (dist <= hi)
     dist = np.where(spine, dist, np.inf)
     hip = np.argmin(dist, axis=1)  # (N,)
