@@ -9,7 +9,7 @@ from voxeltrack.camera import look_at, project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, _seeds, join_halves, refine
 from voxeltrack.seeds import NECK_ABOVE_ROOT_MM
-from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, NUM_JOINTS, J, plausible_bones
+from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, JOINTS, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
@@ -565,3 +565,25 @@ def test_legs_most_views_swap_below_the_hips_are_uncrossed():
     views[:3] = [FrameDetections(people=_swap_sides(v.people, ("knee", "ankle"))) for v in views[:3]]
     out = refine(cameras, world + 20.0, np.array([0.9]), views)
     assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
+
+
+@pytest.mark.parametrize("seen_by", [5, 4])
+def test_an_upper_body_two_views_swap_and_arn_mirrors_is_put_back_on_its_own_sides(seen_by):
+    # A detector that has a person's sides wrong in two views (seen from behind) makes, from ungrouped candidates,
+    # both labels' 3D joints at both shoulders; ARN's cube, as unsure, mirrored the upper body, and the tree took
+    # the two views' joints for it, the arms following. Seen by five views, the three right ones outvote the two;
+    # seen by four, the two and two tie, and the shoulders go to their own side of the hips.
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    arms = ("shoulder", "elbow", "wrist")
+    upper = [J[s + n] for n in arms for s in ("l_", "r_")]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[seen_by:, 0, upper] = True
+    views = _detections(cameras, world, hidden)
+    for v in (0, 1):
+        views[v] = FrameDetections(people=_swap_sides(views[v].people, arms))
+    views = [ungrouped(v) for v in views]
+    arn = _swap_sides(world, arms) + 20.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    assert np.all(err[upper] < 20.0), {JOINTS[j]: round(float(err[j])) for j in upper}

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from .io.detections import FrameDetections
-from .skeleton import BONE_RANGE_MM, ROOT, J
+from .skeleton import BONE_RANGE_MM, FLIP, ROOT, J
 from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, usable
 
 _FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
@@ -77,6 +77,35 @@ _TREE_RANGE_MM = {**BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", 
 # 1 / 0: 80.0 / 82.6 without the spine; with its range alone 82.6 / 81.3; weight 0.1 83.9 / 81.9, 0.5 83.9 / 81.8,
 # 1.0 82.8 / 81.8.
 _ANCHOR_SPINE_WEIGHT = 0.1
+# A shoulder that both sides' 3D joints claim (``_contested``) is taken only on its own side of the hips' axis: where
+# a detector swaps a person's sides in as many views as it gets them right, both labels' 3D joints sit at both
+# shoulders (``_without_mirrored`` keeps both), and ARN's cube, as unsure, had taken the swapped pair for a whole
+# upper body, the arms following (Panoptic-like set, default corruption, ungrouped: MPJPE 22.8 -> 20.6 mm). A torso
+# twists less than a right angle. The same rule for elbows and wrists changed nothing there; for knees and ankles,
+# which cross more often, it cost 1.4 mm.
+_SIDE = {"l_shoulder": 1.0, "r_shoulder": -1.0}
+
+
+def _mirror_pairs(
+    left: tuple[np.ndarray, np.ndarray], right: tuple[np.ndarray, np.ndarray], near_mm: float
+) -> np.ndarray:
+    """(Ml, Mr) which of a left type's 3D joints and the right type's (points, members as in ``JointPoints``) lie
+    within ``near_mm`` of each other with no view among both's: a view reports one label at one place, so such
+    a pair is the views disagreeing on a person's sides. Two people's joints at one place (hands touching) are
+    seen together in the same views."""
+    (pl, vl), (pr, vr) = left, right
+    near = row_norm(pl[:, None] - pr[None]) < near_mm
+    return near & ~((vl >= 0)[:, :, None] & (vr >= 0)[:, None, :]).any(0)
+
+
+def _contested(points: JointPoints, j: int, near_mm: float) -> np.ndarray:
+    """(M,) whether each 3D joint of type ``j`` has a mirror pair (``_mirror_pairs``) of the other side's type."""
+    m = FLIP[j]
+    if j not in points:
+        return np.zeros(0, bool)
+    if m not in points:
+        return np.zeros(len(points[j][0]), bool)
+    return np.asarray(_mirror_pairs(points[j], points[m], near_mm).any(1), bool)
 
 
 def assign_joint_points(
@@ -129,6 +158,10 @@ def assign_joint_points(
             lo, hi = _TREE_RANGE_MM[(parent, name)]
             bone = row_norm(placed[:, k][:, None] - points[None])
             plausible = (bone >= lo) & (bone <= hi)
+            if name in _SIDE:
+                across = placed[:, J["l_hip"]] - placed[:, J["r_hip"]]  # (P, 3)
+                side = np.einsum("pmk,pk->pm", points[None] - placed[:, k][:, None], across)  # from the neck
+                plausible &= ~((_SIDE[name] * side <= 0) & _contested(cache, j, cfg.joint_nms_mm)[None])
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
@@ -256,9 +289,28 @@ def fill_joint_points(
             noise_sigmas=cfg.noise_gate_sigmas,
             min_gate_mm=_MIN_GATE_MM,
         )
-        cache.update(found)
+        cache.update(_without_mirrored(found, cfg.joint_nms_mm))
         cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
     return cache
+
+
+def _without_mirrored(points: JointPoints, near_mm: float) -> JointPoints:
+    """``points`` less each left or right 3D joint of a mirror pair (``_mirror_pairs``) whose other side has more
+    views: the fewer are the detector's swap. A detector that swaps a person's sides in two views of five (seen from
+    behind) makes both labels' joints at both of the person's shoulders, and the tree took the two views' pair for a
+    whole upper body, its arms following (Panoptic-like set, default corruption, ungrouped: arms 400-1000 mm off;
+    MPJPE 24.6 -> 22.8 mm)."""
+    kept = dict(points)
+    for j, m in enumerate(FLIP):
+        if m <= j or j not in points or m not in points:
+            continue
+        pair = _mirror_pairs(points[j], points[m], near_mm)  # (Mj, Mm)
+        nj, nm = (points[j][1] >= 0).sum(0), (points[m][1] >= 0).sum(0)
+        drop_j = (pair & (nm[None] > nj[:, None])).any(1)
+        drop_m = (pair & (nj[:, None] > nm[None])).any(0)
+        kept[j] = (points[j][0][~drop_j], points[j][1][:, ~drop_j])
+        kept[m] = (points[m][0][~drop_m], points[m][1][:, ~drop_m])
+    return kept
 
 
 def gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
