@@ -36,7 +36,7 @@ from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
 from .precision import Precision, compute_dtype
-from .refine import RefineConfig, join_halves, refine, unsupported_apart
+from .refine import RefineConfig, Refined, join_halves, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -297,6 +297,26 @@ def _with_unsupported(
     )
 
 
+def _halves_joined(
+    joints: np.ndarray, support: np.ndarray, kept: np.ndarray, first_seed: int, refined: Refined
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The second refinement's poses ``joints`` (P', J, 3) and ``support`` (P', J) with a bent-over person's two
+    halves joined (``refine.join_halves``): the poses at a lone neck's seed and at its hip's seed
+    (``refined.seed_halves``), where ``kept`` (P,) kept both, the seeds' poses numbered from ``first_seed``.
+    Returns the joints, the support and (P',) which of the poses remain."""
+    at = np.cumsum(kept) - 1  # input pose -> its index among the kept
+    pairs = {
+        (int(at[first_seed + s]), int(at[first_seed + h]))
+        for s, h in enumerate(refined.seed_halves)
+        if h >= 0 and kept[first_seed + s] and kept[first_seed + h]
+    }
+    if not pairs:
+        return joints, support, np.ones(len(joints), bool)
+    upper, lower = (np.array(side, int) for side in zip(*sorted(pairs), strict=True))
+    joined, support, remain = join_halves(joints, support, upper, lower)
+    return joined[remain], support[remain], remain
+
+
 class PoseEstimator:
     """Runs the 3D stage with a JEN and an ARN on a rig; keeps no per-frame state."""
 
@@ -387,18 +407,8 @@ class PoseEstimator:
                 keep = torch.from_numpy(again.keep)
                 joints, centers, scores, support = again.joints, centers[keep], scores[keep], again.views
                 # A bent-over person seeded at the neck and at the hips: the two poses are its halves.
-                at = np.cumsum(again.keep) - 1  # input pose -> its index among the kept
-                K = len(refined.joints)
-                pairs = {
-                    (int(at[K + s]), int(at[K + h]))
-                    for s, h in enumerate(refined.seed_halves)
-                    if h >= 0 and again.keep[K + s] and again.keep[K + h]
-                }
-                if pairs:
-                    upper, lower = (np.array(side, int) for side in zip(*sorted(pairs), strict=True))
-                    joints, support, remain = join_halves(joints, support, upper, lower)
-                    joints, support = joints[remain], support[remain]
-                    centers, scores = centers[torch.from_numpy(remain)], scores[torch.from_numpy(remain)]
+                joints, support, remain = _halves_joined(joints, support, again.keep, len(refined.joints), refined)
+                centers, scores = centers[torch.from_numpy(remain)], scores[torch.from_numpy(remain)]
             joint_points = {j: pts for j, (pts, _) in refined.joint_points.items() if j >= 0 and len(pts)}
             mark("refine")
         supported = np.ones(len(joints), bool)
