@@ -587,3 +587,27 @@ def test_an_upper_body_two_views_swap_and_arn_mirrors_is_put_back_on_its_own_sid
     out = refine(cameras, arn, np.array([0.9]), views)
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     assert np.all(err[upper] < 20.0), {JOINTS[j]: round(float(err[j])) for j in upper}
+
+
+def test_a_person_most_views_see_from_behind_is_turned_back_by_the_views_that_see_the_face():
+    # A detector swaps left and right on a person seen from behind, where the nose is hidden. From ungrouped
+    # candidates, three such views of five outvote the two that saw the face on every joint, and the pose came out
+    # mirrored whole: each joint at the other side's, 200-800 mm off (Shelf close groups, ungrouped).
+    cameras = _ring()
+    world = _people([(0.0, 0.0)])
+    neck, nose = world[0, J["neck"]], world[0, J["nose"]]
+    forward = (nose - neck) * np.array([1.0, 1.0, 0.0])
+    facing = np.array([(c.center - neck) @ forward / np.linalg.norm(c.center - neck) for c in cameras])
+    behind = np.argsort(-facing)[2:]  # all but the two views nearest the face
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[behind, 0, J["nose"]] = True
+    views = _detections(cameras, world, hidden)
+    for v in behind:
+        views[v] = FrameDetections(
+            people=_swap_sides(views[v].people, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+        )
+    views = [ungrouped(v) for v in views]
+    out = refine(cameras, world + 20.0, np.array([0.9]), views)
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    mirrored = np.linalg.norm(out.joints[0] - world[0, list(FLIP)], axis=-1)
+    assert np.all(err <= mirrored) and err.max() < 50.0, {JOINTS[j]: round(float(err[j])) for j in range(NUM_JOINTS)}

@@ -15,8 +15,9 @@ were made from are still at hand, so per frame:
    each arm and leg by geometry alone; where most of them have a pose's limb the other way round, the pose is
    relabelled (ARN's cube sometimes puts the legs left for right or crosses them); a limb only one view saw
    is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
-   pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back, and one whose
-   knees and ankles both cross below the hips has them exchanged.
+   pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back (from ungrouped
+   candidates only this, where a view that saw the face has it the other way), and one whose knees and ankles
+   both cross below the hips has them exchanged.
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
    kinematic tree (``tree.py``), each child a plausible bone length from its parent as placed, the neck a spine's
    length from the pose's root; a joint whose parent is placed but that no two views place takes one view's
@@ -54,7 +55,15 @@ import numpy as np
 from .camera import Camera, project_views
 from .io.detections import FrameDetections
 from .seeds import SeedRules, seeds
-from .sides import consistent_sides, facing_order, front_against, side_votes, uncrossed_order, unswap
+from .sides import (
+    consistent_sides,
+    facing_order,
+    front_against,
+    front_against_candidates,
+    side_votes,
+    uncrossed_order,
+    unswap,
+)
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, NUM_JOINTS, ROOT, J
 from .solve import SolveRules, bone_prior, rehang_unseen, solve
 from .tree import JointPoints, TreeRules, assign_joint_points, fill_joint_points, gated_match
@@ -115,6 +124,12 @@ class RefineConfig:
     min_support_joints: int = 4
     min_tree_joints: int = 4
     duplicate_mm: float = 150.0  # two poses whose median joint distance is under this are one person
+    # Ungrouped: a pose mirrored whole against its nose is turned back where a view that saw the face has its
+    # shoulders or hips the other way (``sides.front_against_candidates``): a detector swaps the sides of a person
+    # seen from behind, and three such views of five outvoted the two that saw the face (Shelf close groups,
+    # ungrouped, 20 frames: MPJPE 47.7 -> 41.2 mm, p90 134.9 -> 94.5). That view's candidates nearest the pose's
+    # projections within this form its 2D person, so wider than a shoulder's width; 0: off.
+    front_view_gate_mm: float = 500.0
     # People JEN gave no root, seeded from the detections (``seeds.py``) for ARN and a second refinement: seeds
     # this far from every kept pose's root (or straddled: ``seeds.seeds``), with a score (mean keypoint score x share of
     # views) of at least this.
@@ -235,12 +250,21 @@ def refine(
         solved = bone_prior(rehang_unseen(solved, initial[idx], solved_used), initial[idx])
         if people_given:
             # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them,
-            # the wrong way round. Only where views gave whole 2D people: from ungrouped candidates a twisted
-            # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses
-            # of 4 on the room set were made worse).
+            # the wrong way round. A twisted one only where views gave whole 2D people: from ungrouped candidates a
+            # twisted pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such
+            # poses of 4 on the room set were made worse).
             against = partial(front_against, rig, solved, [det.people for det in views], owner, config.min_score)
             solved, solved_used, initial[idx] = _relabelled(
                 facing_order(solved, solved_used, against), solved, solved_used, initial[idx]
+            )
+        elif config.front_view_gate_mm > 0:
+            # From ungrouped candidates, only a pose mirrored whole, where a view that saw the face says so.
+            candidates = [det.candidates for det in views]
+            against = partial(
+                front_against_candidates, rig, solved, candidates, config.min_score, config.front_view_gate_mm
+            )
+            solved, solved_used, initial[idx] = _relabelled(
+                facing_order(solved, solved_used, against, pairs=False), solved, solved_used, initial[idx]
             )
         # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
         solved, solved_used, initial[idx] = _relabelled(

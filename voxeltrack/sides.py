@@ -297,22 +297,70 @@ def front_against(
     look = np.ones(P, bool) if only is None else only
     for v, (persons, mine) in enumerate(zip(people, owner, strict=True)):
         for d in np.flatnonzero((mine >= 0) & look[np.maximum(mine, 0)]):
-            person, p = persons[d], mine[d]
-            scored = person[:, 2] >= min_score
-            if not scored[J["nose"]] or person[J["nose"], 2] < FRONT_NOSE_SHARE * np.median(person[scored, 2]):
-                continue
-            for chain, (left, right) in enumerate(SIDES):
-                pair = np.array([left[0], right[0]])
-                if (scored[pair] & ok[v, p, pair]).all():
-                    seen, there = person[pair, :2], pixels[v, p, pair]
-                    kept = row_norm(seen - there).sum()
-                    swapped = row_norm(seen[::-1] - there).sum()
-                    against[p, chain] |= swapped < 0.5 * kept
+            p = mine[d]
+            against[p] |= _front_reports_swapped(persons[d], pixels[v, p], ok[v, p], min_score)
+    return against
+
+
+def front_against_candidates(
+    rig: ViewArrays,
+    joints: np.ndarray,
+    candidates: Sequence[Sequence[np.ndarray]],
+    min_score: float,
+    gate_mm: float,
+    only: np.ndarray | None = None,
+) -> np.ndarray:
+    """``front_against`` for ungrouped candidates (per view, per joint type (C, 3) px and score): each pose's 2D
+    person in a view is, per joint type, the candidate nearest its projection within ``gate_mm`` at its depth.
+    The gate is wider than a shoulder's or a hip's width, so that a front view's candidates of a pose mirrored
+    whole are found at the other side's projections."""
+    P, V = len(joints), len(rig.cameras)
+    against = np.zeros((P, len(SIDES)), bool)
+    look = np.ones(P, bool) if only is None else only
+    if not look.any():
+        return against
+    pixels, depth, in_fov = project_views(rig.cameras, joints.reshape(-1, 3))
+    pixels = pixels.reshape(V, P, NUM_JOINTS, 2)
+    depth = depth.reshape(V, P, NUM_JOINTS)
+    ok = in_fov.reshape(V, P, NUM_JOINTS) & (depth > NEAR_MM)
+    for v in range(V):
+        for p in np.flatnonzero(look & ok[v].any(1)):
+            person = np.zeros((NUM_JOINTS, 3))
+            for j, cand in enumerate(candidates[v]):
+                cand = cand[cand[:, 2] >= min_score] if len(cand) else cand
+                if not len(cand) or not ok[v, p, j]:
+                    continue
+                gap = row_norm(cand[:, :2] - pixels[v, p, j])
+                c = int(np.argmin(gap))
+                if gap[c] <= gate_mm * rig.focal[v] / depth[v, p, j]:
+                    person[j] = cand[c]
+            against[p] |= _front_reports_swapped(person, pixels[v, p], ok[v, p], min_score)
+    return against
+
+
+def _front_reports_swapped(person: np.ndarray, there: np.ndarray, ok: np.ndarray, min_score: float) -> np.ndarray:
+    """(limbs,) whether a 2D person (J, 3) px and score, if it saw the face, reports the shoulders or the hips the
+    other way round from a pose's projections ``there`` (J, 2) px, ``ok`` (J,) in view (``front_against``)."""
+    against = np.zeros(len(SIDES), bool)
+    scored = person[:, 2] >= min_score
+    if not scored[J["nose"]] or person[J["nose"], 2] < FRONT_NOSE_SHARE * np.median(person[scored, 2]):
+        return against
+    for chain, (left, right) in enumerate(SIDES):
+        pair = np.array([left[0], right[0]])
+        if (scored[pair] & ok[pair]).all():
+            seen = person[pair, :2]
+            kept = row_norm(seen - there[pair]).sum()
+            swapped = row_norm(seen[::-1] - there[pair]).sum()
+            against[chain] = swapped < 0.5 * kept
     return against
 
 
 def facing_order(
-    joints: np.ndarray, views: np.ndarray, against: np.ndarray | Callable[[np.ndarray], np.ndarray]
+    joints: np.ndarray,
+    views: np.ndarray,
+    against: np.ndarray | Callable[[np.ndarray], np.ndarray],
+    *,
+    pairs: bool = True,
 ) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the arms' or the legs' (hips
     included) left and right exchanged where the shoulders and the hips point more than 90 degrees apart
@@ -353,7 +401,7 @@ def facing_order(
     facing = (row_norm(forward) >= _MIN_FACING_MM) & (placed >= 2).all(1)
     # Twisted: the one pair against the nose. Not twisted but both against it: the whole person, where a front
     # view says so (the docstring's last paragraph).
-    pair = twisted & (wrong.sum(1) == 1)
+    pair = twisted & (wrong.sum(1) == 1) & pairs
     whole = ~twisted & (wrong.sum(1) == 2) & facing
     if callable(against):  # asked only about the poses it could turn, the rare ones
         against = against(whole) if whole.any() else np.zeros((P, len(SIDES)), bool)
