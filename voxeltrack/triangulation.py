@@ -197,7 +197,10 @@ def candidate_joints(
     ]
     bounds = [np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)]
     xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
-    hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
+    # Per pair of views, the same-type pairs of candidates near each other's epipolar line (the pair's own
+    # essential matrix); then every pair's survivors triangulated and tested in one batch (a call per pair cost
+    # more in numpy's per-call overhead than the arithmetic: ten pairs of five views, 28 of eight).
+    blocks: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]] = []  # (a, b, xa, xb, label)
     for a, b in combinations(range(V), 2):
         # Row-major over (candidate of a, candidate of b) of one type: the pairs type by type, each view a's
         # candidate with every one of view b's in turn.
@@ -208,22 +211,21 @@ def candidate_joints(
         # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
         # the gate of a point 1 m from the camera); the inlier test below decides.
         near = epipolar_distance(rig, a, b, xa, xb) < max(2 * inliers.px / rig.focal[b], 0.06)
-        xa, xb, label = xa[near], xb[near], label[near]
-        if not len(label):
-            continue
-        X = two_view(rig.P[a], xa, rig.P[b], xb)
+        if near.any():
+            blocks.append((a, b, xa[near], xb[near], label[near]))
+    hyps: list[np.ndarray] = [np.zeros((0, 3))] * NUM_JOINTS  # per type (K, 3), pair by pair as above
+    if blocks:
+        va = np.concatenate([np.full(len(blk[2]), blk[0]) for blk in blocks])
+        vb = np.concatenate([np.full(len(blk[2]), blk[1]) for blk in blocks])
+        xa, xb, label = (np.concatenate([blk[i] for blk in blocks]) for i in (2, 3, 4))
+        X = two_view(rig.P[va], xa, rig.P[vb], xb)
         # Only the pair's own views: the other V - 2 would be computed for nothing (28 pairs of 8 court views).
-        pair = ViewArrays((rig.cameras[a], rig.cameras[b]), rig.focal[[a, b]], rig.P[[a, b]])
-        meet = (reprojection_error(pair, X[None], np.stack([xa, xb]), inliers)[:, 0] < 1.0).all(0)
+        meet = (_pair_error(rig, va, X, xa, inliers) < 1.0) & (_pair_error(rig, vb, X, xb, inliers) < 1.0)
         for j in np.unique(label[meet]):
-            hyps[j].append(X[meet & (label == j)])
+            hyps[j] = X[meet & (label == j)]
 
     def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        members = {
-            j: joint_members(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
-            for j in types
-            if hyps[j]
-        }
+        members = {j: joint_members(rig, cands[j], xy[j], hyps[j], gate, nms_mm=nms_mm) for j in types if len(hyps[j])}
         return refit(rig, cands, xy, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -234,7 +236,18 @@ def candidate_joints(
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
             found = {}  # the probe's joints were solved with the wide gate
     rest = solve([j for j in range(NUM_JOINTS) if j not in found], inliers)
-    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if hyps[j]}
+    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if len(hyps[j])}
+
+
+def _pair_error(rig: ViewArrays, view: np.ndarray, X: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
+    """``reprojection_error`` of points X (n, 3) each in its own view ``view`` (n,) against its observation there
+    xy (n, 2) normalised: (n,) in units of the inlier gate, inf behind the camera."""
+    P = rig.P[view]  # (n, 3, 4)
+    cam = np.einsum("nij,nj->ni", P[:, :, :3], X) + P[:, :, 3]  # (n, 3)
+    z = cam[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = row_norm(cam[:, :2] / z[:, None] - xy) / inliers.gate(rig.focal[view], z)
+    return np.where(z > NEAR_MM, err, np.inf)
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
