@@ -136,14 +136,21 @@ def assign_joint_points(
         taken = np.zeros(len(points), bool)
         for allowed, gate in ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm)):
             allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None] & (cost <= gate)
-            for p, m in gated_match(np.where(allowed, cost + prior, np.inf), np.inf):
-                taken[m] = True
-                placed[p, j] = points[m]
-                found[p, j] = True
-                for v in np.flatnonzero((members[:, m] >= 0) & np.isnan(obs[:, p, j, 0])):
-                    c = cands[v][members[v, m]]
-                    obs[v, p, j] = c[:2]
-                    weight[v, p, j] = c[2]
+            pairs = gated_match(np.where(allowed, cost + prior, np.inf), np.inf)
+            if not pairs:
+                continue
+            # Each pose and each point in one pair at most, so the round's fills are written at once, view by view
+            # (a loop per pair and view cost more in numpy's per-call overhead than the copies).
+            ps, ms = np.array(pairs).T
+            taken[ms] = True
+            placed[ps, j] = points[ms]
+            found[ps, j] = True
+            fill = (members[:, ms] >= 0) & np.isnan(obs[:, ps, j, 0])  # (V, pairs)
+            for v in np.flatnonzero(fill.any(1)):
+                at = np.flatnonzero(fill[v])
+                c = cands[v][members[v, ms[at]]]
+                obs[v, ps[at], j] = c[:, :2]
+                weight[v, ps[at], j] = c[:, 2]
         if parent is not None and cfg.lone_view_gate_mm > 0:
             # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
             open_near = (near & ~taken[None]).any(1)

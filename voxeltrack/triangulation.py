@@ -195,7 +195,8 @@ def candidate_joints(
     xy_v = [
         normalised(rig.cameras[v], np.concatenate([cands[j][v][:, :2] for j in range(NUM_JOINTS)])) for v in range(V)
     ]
-    bounds = [np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)]
+    score_v = [np.concatenate([cands[j][v][:, 2] for j in range(NUM_JOINTS)]) for v in range(V)]
+    bounds = np.stack([np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)])  # (V, J + 1)
     xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
     # Per pair of views, the same-type pairs of candidates near each other's epipolar line (the pair's own
     # essential matrix); then every pair's survivors triangulated and tested in one batch (a call per pair cost
@@ -226,7 +227,7 @@ def candidate_joints(
 
     def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         members = {j: joint_members(rig, cands[j], xy[j], hyps[j], gate, nms_mm=nms_mm) for j in types if len(hyps[j])}
-        return refit(rig, cands, xy, members)
+        return refit(rig, xy_v, score_v, bounds, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if noise_sigmas:
@@ -359,25 +360,32 @@ def joint_members(
 
 def refit(
     rig: ViewArrays,
-    cands: Sequence[Sequence[np.ndarray]],
-    xy: Sequence[Sequence[np.ndarray]],
+    xy_v: Sequence[np.ndarray],
+    score_v: Sequence[np.ndarray],
+    bounds: np.ndarray,
     members: dict[int, np.ndarray],
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type
-    (``cands[j][v]`` px and score, ``xy[j][v]`` normalised), each by weighted DLT on its candidates, all types in
-    one batch (each point's solve is its own; one call per type was mostly numpy call overhead)."""
+    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type, each by
+    weighted DLT on its candidates, all types in one batch (each point's solve is its own; one call per type was
+    mostly numpy call overhead). The candidates per view, all types together: ``xy_v[v]`` (N_v, 2) normalised,
+    ``score_v[v]`` (N_v,), type j's at rows ``bounds[v, j]`` to ``bounds[v, j + 1]``."""
     types = list(members)
     V = len(rig.cameras)
     sizes = [members[j].shape[1] for j in types]
+    if not sum(sizes):
+        return {j: (np.zeros((0, 3)), members[j]) for j in types}
+    # Every type's members as rows of its view's candidates, then gathered view by view (a copy per type and
+    # view was most of the cost).
+    local = np.concatenate([members[j] for j in types], axis=1)  # (V, M) index within the type, -1: none
+    row = local + np.repeat(bounds[:, types], sizes, axis=1)
     pts = np.zeros((V, sum(sizes), 2))
     w = np.zeros((V, 1, sum(sizes)))
+    for v in range(V):
+        sel = local[v] >= 0
+        pts[v, sel] = xy_v[v][row[v, sel]]
+        w[v, 0, sel] = score_v[v][row[v, sel]]
+    points = dlt(rig.P, pts, w)[0]
     start = np.cumsum([0, *sizes])
-    for j, lo, hi in zip(types, start[:-1], start[1:], strict=True):
-        for v in range(V):
-            sel = members[j][v] >= 0
-            pts[v, lo:hi][sel] = xy[j][v][members[j][v, sel]]
-            w[v, 0, lo:hi][sel] = cands[j][v][members[j][v, sel], 2]
-    points = dlt(rig.P, pts, w)[0] if sum(sizes) else np.zeros((0, 3))
     return {j: (points[lo:hi], members[j]) for j, lo, hi in zip(types, start[:-1], start[1:], strict=True)}
 
 
