@@ -143,7 +143,10 @@ def dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
 def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
     """Distance (V, H, N) between points (H, N, 3) and observations xy (V, N, 2) in normalised coordinates, in
     units of the inlier gate (``Inliers.gate``: under 1 agrees); inf for a point behind a camera or NaN."""
-    cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
+    # Three multiply-adds per camera coordinate: the einsum over (V, H, N) was five times slower on the solve's
+    # arrays (its generic loop for a length-3 sum); the results differ from it by rounding only. (V, H, N, 3)
+    R, X = rig.P[:, None, None, :, :3], points[None, :, :, None, :]  # (V, 1, 1, 3, 3), (1, H, N, 1, 3)
+    cam = R[..., 0] * X[..., 0] + R[..., 1] * X[..., 1] + R[..., 2] * X[..., 2] + rig.P[:, None, None, :, 3]
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         offset = row_norm(cam[..., :2] / z[..., None] - xy[:, None])  # normalised units
