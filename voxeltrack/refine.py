@@ -452,17 +452,21 @@ def _assign(
     free_at = ok & np.isnan(obs[..., 0]) & ~(found | np.any(lone, axis=0))[None]  # (V, P, J)
     for v, j in zip(*np.nonzero(free_at.any(1)), strict=True):
         cand = views[v].candidates[j]
-        cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
-        if len(cand):
-            # ... nor one another pose already holds in this view.
-            held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
-            if len(held):
-                cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
         if not len(cand):
             continue
+        cand = cand[cand[:, 2] >= cfg.min_score]
         free = free_at[v, :, j]  # (P,)
         cost = row_norm(pixels[v, :, j][:, None] - cand[None, :, :2]) * mm_per_px[v, :, j, None]
         cost = np.where(free[:, None], cost, np.inf)
+        # Most have no candidate within the gate of a free pose, and so need neither the test below nor a
+        # matching (the same result, for less: it was most of the loop's time on grouped Shelf-rig sequences).
+        if not (cost <= cfg.candidate_gate_mm).any():
+            continue
+        # ... nor one another pose already holds in this view.
+        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
+        if len(held):
+            mine = np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+            cand, cost = cand[mine], cost[:, mine]
         for p, c in gated_match(cost, cfg.candidate_gate_mm):
             obs[v, p, j] = cand[c, :2]
             weight[v, p, j] = cand[c, 2]
