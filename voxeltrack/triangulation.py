@@ -201,6 +201,15 @@ def candidate_joints(
     score_v = [np.concatenate([cands[j][v][:, 2] for j in range(NUM_JOINTS)]) for v in range(V)]
     bounds = np.stack([np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)])  # (V, J + 1)
     xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
+    # For ``joint_members``, every type's candidates in each view padded to one length (points at infinity are
+    # never nearest, score 0), filled once per frame rather than per type and view.
+    width = max(1, int(np.diff(bounds, axis=1).max()))
+    xy_pad = np.full((NUM_JOINTS, V, width, 2), np.inf)
+    score_pad = np.zeros((NUM_JOINTS, V, width))
+    for v in range(V):
+        at = np.arange(len(label_v[v])) - bounds[v][label_v[v]]  # each candidate's index within its type
+        xy_pad[label_v[v], v, at] = xy_v[v]
+        score_pad[label_v[v], v, at] = score_v[v]
     # Per pair of views, the same-type pairs of candidates near each other's epipolar line (the pair's own
     # essential matrix); then every pair's survivors triangulated and tested in one batch (a call per pair cost
     # more in numpy's per-call overhead than the arithmetic: ten pairs of five views, 28 of eight).
@@ -229,7 +238,9 @@ def candidate_joints(
             hyps[j] = X[meet & (label == j)]
 
     def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        members = {j: joint_members(rig, cands[j], xy[j], hyps[j], gate, nms_mm=nms_mm) for j in types if len(hyps[j])}
+        members = {
+            j: joint_members(rig, xy_pad[j], score_pad[j], hyps[j], gate, nms_mm=nms_mm) for j in types if len(hyps[j])
+        }
         return refit(rig, xy_v, score_v, bounds, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -292,42 +303,31 @@ def _spread_mm(
 
 def joint_members(
     rig: ViewArrays,
-    cands: Sequence[np.ndarray],
-    xy: Sequence[np.ndarray],
+    xy: np.ndarray,
+    scores: np.ndarray,
     H: np.ndarray,
     inliers: Inliers,
     *,
     nms_mm: float,
 ) -> np.ndarray:
-    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same in
-    normalised coordinates) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
-    nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
+    """3D joints of one type from its ungrouped candidates (``xy`` (V, N, 2) normalised, each view's padded with
+    points at infinity; ``scores`` (V, N)) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes
+    the nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
     joints within ``nms_mm`` of a kept one are dropped. Returns the members (V, M) of each 3D joint: the
     candidate index of each view (-1: none); ``refit`` solves their points."""
-    V = len(cands)
-    K = len(H)
-    # All views at once, their candidates padded to one length with points at infinity (never nearest).
-    sizes = [len(c) for c in cands]
-    xy_pad = np.full((V, max(max(sizes), 1), 2), np.inf)
-    for v in range(V):
-        xy_pad[v, : sizes[v]] = xy[v]
+    V = len(xy)  # all views at once
     cam = np.matmul(H[None], rig.P[:, :, :3].transpose(0, 2, 1)) + rig.P[:, None, :, 3]  # (V, K, 3)
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        diff = cam[:, :, None, :2] / z[..., None, None] - xy_pad[:, None]  # (V, K, N, 2) normalised
+        diff = cam[:, :, None, :2] / z[..., None, None] - xy[:, None]  # (V, K, N, 2) normalised
         d = row_norm(diff) / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
     d = np.where((z > NEAR_MM)[..., None], d, np.inf)
     near = d.argmin(-1)  # (V, K)
     nearest = np.take_along_axis(d, near[..., None], axis=-1)[..., 0]  # (V, K) in gate units
     hit = nearest < 1.0
     members = np.where(hit, near, -1)
-    scores = np.zeros((V, xy_pad.shape[1]))
-    for v in range(V):
-        scores[v, : sizes[v]] = cands[v][:, 2]
     gain = np.where(hit, np.take_along_axis(scores, near, axis=1), 0.0)
-    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units, view by view
-    for v in range(V):
-        residual[hit[v]] += nearest[v, hit[v]]
+    residual = np.where(hit, nearest, 0.0).sum(0)  # (K,) the hits' reprojection errors summed, in gate units
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
