@@ -414,13 +414,15 @@ def _assign(
     hidden = np.take_along_axis(hidden, relabel, axis=2)
     joints = np.take_along_axis(joints, order[..., None], axis=1)
     persons = unswap(persons, pixels[tv, tp], ok[tv, tp], cfg.min_score, fixed=settled)
-    for (v, p, d), person in zip(triples, persons, strict=True):
+    for v, p, d in triples.tolist():
         owner[v][d] = p
-        take = (person[:, 2] >= cfg.min_score) & ok[v, p]
-        obs[v, p, take] = person[take, :2]
-        weight[v, p, take] = person[take, 2]
-        grouped[v, p, take] = True
-        claimed[v, p] = person[:, 2] >= cfg.min_score
+    # Each (view, pose) holds one 2D person at most (one Hungarian per view), and nothing yet: all written at once.
+    scored = persons[:, :, 2] >= cfg.min_score  # (K, J)
+    take = scored & ok[tv, tp]
+    obs[tv, tp] = np.where(take[..., None], persons[:, :, :2], np.nan)
+    weight[tv, tp] = np.where(take, persons[:, :, 2], 0.0)
+    grouped[tv, tp] = take
+    claimed[tv, tp] = scored
     # A grouping detector's split person: the pieces the Hungarian left over fill the joints their pose lacks.
     for v, det in enumerate(views):
         if matches[v]:
