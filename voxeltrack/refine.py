@@ -460,8 +460,8 @@ def _assign(
         free = free_at[v, :, j]  # (P,)
         cost = row_norm(pixels[v, :, j][:, None] - cand[None, :, :2]) * mm_per_px[v, :, j, None]
         cost = np.where(free[:, None], cost, np.inf)
-        # Most have no candidate within the gate of a free pose, and so need neither the test below nor a
-        # matching (the same result, for less: it was most of the loop's time on grouped Shelf-rig sequences).
+        # With no candidate within the gate of a free pose, neither the test below nor a matching is needed:
+        # they would give nothing (the test only removes candidates).
         if not (cost <= cfg.candidate_gate_mm).any():
             continue
         # ... nor one another pose already holds in this view.
