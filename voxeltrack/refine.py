@@ -438,13 +438,15 @@ def _assign(
     hidden = np.take_along_axis(hidden, relabel, axis=2)
     joints = np.take_along_axis(joints, order[..., None], axis=1)
     persons = unswap(persons, pixels[tv, tp], ok[tv, tp], cfg.min_score, fixed=settled)
-    for (v, p, d), person in zip(triples, persons, strict=True):
+    for v, p, d in triples.tolist():
         owner[v][d] = p
-        take = (person[:, 2] >= cfg.min_score) & ok[v, p]
-        obs[v, p, take] = person[take, :2]
-        weight[v, p, take] = person[take, 2]
-        grouped[v, p, take] = True
-        claimed[v, p] = person[:, 2] >= cfg.min_score
+    # Each (view, pose) holds one 2D person at most (one Hungarian per view), and nothing yet: all written at once.
+    scored = persons[:, :, 2] >= cfg.min_score  # (K, J)
+    take = scored & ok[tv, tp]
+    obs[tv, tp] = np.where(take[..., None], persons[:, :, :2], np.nan)
+    weight[tv, tp] = np.where(take, persons[:, :, 2], 0.0)
+    grouped[tv, tp] = take
+    claimed[tv, tp] = scored
     # A grouping detector's split person: the pieces the Hungarian left over fill the joints their pose lacks.
     for v, det in enumerate(views):
         if matches[v]:
@@ -476,17 +478,21 @@ def _assign(
     free_at = ok & np.isnan(obs[..., 0]) & ~(found | np.any(lone, axis=0))[None]  # (V, P, J)
     for v, j in zip(*np.nonzero(free_at.any(1)), strict=True):
         cand = views[v].candidates[j]
-        cand = cand[cand[:, 2] >= cfg.min_score] if len(cand) else cand
-        if len(cand):
-            # ... nor one another pose already holds in this view.
-            held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
-            if len(held):
-                cand = cand[np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6]
         if not len(cand):
             continue
+        cand = cand[cand[:, 2] >= cfg.min_score]
         free = free_at[v, :, j]  # (P,)
         cost = row_norm(pixels[v, :, j][:, None] - cand[None, :, :2]) * mm_per_px[v, :, j, None]
         cost = np.where(free[:, None], cost, np.inf)
+        # With no candidate within the gate of a free pose, neither the test below nor a matching is needed:
+        # they would give nothing (the test only removes candidates).
+        if not (cost <= cfg.candidate_gate_mm).any():
+            continue
+        # ... nor one another pose already holds in this view.
+        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
+        if len(held):
+            mine = np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+            cand, cost = cand[mine], cost[:, mine]
         for p, c in gated_match(cost, cfg.candidate_gate_mm):
             obs[v, p, j] = cand[c, :2]
             weight[v, p, j] = cand[c, 2]

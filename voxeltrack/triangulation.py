@@ -143,7 +143,10 @@ def dlt(P: np.ndarray, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
 def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
     """Distance (V, H, N) between points (H, N, 3) and observations xy (V, N, 2) in normalised coordinates, in
     units of the inlier gate (``Inliers.gate``: under 1 agrees); inf for a point behind a camera or NaN."""
-    cam = np.einsum("vij,hnj->vhni", rig.P[:, :, :3], points) + rig.P[:, None, None, :, 3]  # (V, H, N, 3)
+    # Three multiply-adds per camera coordinate: the einsum over (V, H, N) was five times slower on the solve's
+    # arrays (its generic loop for a length-3 sum); the results differ from it by rounding only. (V, H, N, 3)
+    R, X = rig.P[:, None, None, :, :3], points[None, :, :, None, :]  # (V, 1, 1, 3, 3), (1, H, N, 1, 3)
+    cam = R[..., 0] * X[..., 0] + R[..., 1] * X[..., 1] + R[..., 2] * X[..., 2] + rig.P[:, None, None, :, 3]
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         offset = row_norm(cam[..., :2] / z[..., None] - xy[:, None])  # normalised units
@@ -195,9 +198,22 @@ def candidate_joints(
     xy_v = [
         normalised(rig.cameras[v], np.concatenate([cands[j][v][:, :2] for j in range(NUM_JOINTS)])) for v in range(V)
     ]
-    bounds = [np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)]
+    score_v = [np.concatenate([cands[j][v][:, 2] for j in range(NUM_JOINTS)]) for v in range(V)]
+    bounds = np.stack([np.searchsorted(label_v[v], np.arange(NUM_JOINTS + 1)) for v in range(V)])  # (V, J + 1)
     xy = [[xy_v[v][bounds[v][j] : bounds[v][j + 1]] for v in range(V)] for j in range(NUM_JOINTS)]
-    hyps: list[list[np.ndarray]] = [[] for _ in range(NUM_JOINTS)]
+    # For ``joint_members``, every type's candidates in each view padded to one length (points at infinity are
+    # never nearest, score 0), filled once per frame rather than per type and view.
+    width = max(1, int(np.diff(bounds, axis=1).max()))
+    xy_pad = np.full((NUM_JOINTS, V, width, 2), np.inf)
+    score_pad = np.zeros((NUM_JOINTS, V, width))
+    for v in range(V):
+        at = np.arange(len(label_v[v])) - bounds[v][label_v[v]]  # each candidate's index within its type
+        xy_pad[label_v[v], v, at] = xy_v[v]
+        score_pad[label_v[v], v, at] = score_v[v]
+    # Per pair of views, the same-type pairs of candidates near each other's epipolar line (the pair's own
+    # essential matrix); then every pair's survivors triangulated and tested in one batch (a call per pair cost
+    # more in numpy's per-call overhead than the arithmetic: ten pairs of five views, 28 of eight).
+    blocks: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]] = []  # (a, b, xa, xb, label)
     for a, b in combinations(range(V), 2):
         # Row-major over (candidate of a, candidate of b) of one type: the pairs type by type, each view a's
         # candidate with every one of view b's in turn.
@@ -208,23 +224,24 @@ def candidate_joints(
         # Most pairs lie far from each other's epipolar line (a court of ten people). Loose on purpose (about
         # the gate of a point 1 m from the camera); the inlier test below decides.
         near = epipolar_distance(rig, a, b, xa, xb) < max(2 * inliers.px / rig.focal[b], 0.06)
-        xa, xb, label = xa[near], xb[near], label[near]
-        if not len(label):
-            continue
-        X = two_view(rig.P[a], xa, rig.P[b], xb)
+        if near.any():
+            blocks.append((a, b, xa[near], xb[near], label[near]))
+    hyps: list[np.ndarray] = [np.zeros((0, 3))] * NUM_JOINTS  # per type (K, 3), pair by pair as above
+    if blocks:
+        va = np.concatenate([np.full(len(blk[2]), blk[0]) for blk in blocks])
+        vb = np.concatenate([np.full(len(blk[2]), blk[1]) for blk in blocks])
+        xa, xb, label = (np.concatenate([blk[i] for blk in blocks]) for i in (2, 3, 4))
+        X = two_view(rig.P[va], xa, rig.P[vb], xb)
         # Only the pair's own views: the other V - 2 would be computed for nothing (28 pairs of 8 court views).
-        pair = ViewArrays((rig.cameras[a], rig.cameras[b]), rig.focal[[a, b]], rig.P[[a, b]])
-        meet = (reprojection_error(pair, X[None], np.stack([xa, xb]), inliers)[:, 0] < 1.0).all(0)
+        meet = (_pair_error(rig, va, X, xa, inliers) < 1.0) & (_pair_error(rig, vb, X, xb, inliers) < 1.0)
         for j in np.unique(label[meet]):
-            hyps[j].append(X[meet & (label == j)])
+            hyps[j] = X[meet & (label == j)]
 
     def solve(types: Sequence[int], gate: Inliers) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         members = {
-            j: joint_members(rig, cands[j], xy[j], np.concatenate(hyps[j]), gate, nms_mm=nms_mm)
-            for j in types
-            if hyps[j]
+            j: joint_members(rig, xy_pad[j], score_pad[j], hyps[j], gate, nms_mm=nms_mm) for j in types if len(hyps[j])
         }
-        return refit(rig, cands, xy, members)
+        return refit(rig, xy_v, score_v, bounds, members)
 
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if noise_sigmas:
@@ -234,7 +251,18 @@ def candidate_joints(
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
             found = {}  # the probe's joints were solved with the wide gate
     rest = solve([j for j in range(NUM_JOINTS) if j not in found], inliers)
-    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if hyps[j]}
+    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if len(hyps[j])}
+
+
+def _pair_error(rig: ViewArrays, view: np.ndarray, X: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
+    """``reprojection_error`` of points X (n, 3) each in its own view ``view`` (n,) against its observation there
+    xy (n, 2) normalised: (n,) in units of the inlier gate, inf behind the camera."""
+    P = rig.P[view]  # (n, 3, 4)
+    cam = np.einsum("nij,nj->ni", P[:, :, :3], X) + P[:, :, 3]  # (n, 3)
+    z = cam[:, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = row_norm(cam[:, :2] / z[:, None] - xy) / inliers.gate(rig.focal[view], z)
+    return np.where(z > NEAR_MM, err, np.inf)
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
@@ -275,42 +303,31 @@ def _spread_mm(
 
 def joint_members(
     rig: ViewArrays,
-    cands: Sequence[np.ndarray],
-    xy: Sequence[np.ndarray],
+    xy: np.ndarray,
+    scores: np.ndarray,
     H: np.ndarray,
     inliers: Inliers,
     *,
     nms_mm: float,
 ) -> np.ndarray:
-    """3D joints of one type from its ungrouped candidates (V lists of (N_v, 3) px, score; ``xy`` the same in
-    normalised coordinates) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes the
-    nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
+    """3D joints of one type from its ungrouped candidates (``xy`` (V, N, 2) normalised, each view's padded with
+    points at infinity; ``scores`` (V, N)) and the hypotheses ``H`` (K, 3) where two of their rays meet: each takes
+    the nearest candidate of every view that agrees; greedily by support, each candidate serves one 3D joint, and
     joints within ``nms_mm`` of a kept one are dropped. Returns the members (V, M) of each 3D joint: the
     candidate index of each view (-1: none); ``refit`` solves their points."""
-    V = len(cands)
-    K = len(H)
-    # All views at once, their candidates padded to one length with points at infinity (never nearest).
-    sizes = [len(c) for c in cands]
-    xy_pad = np.full((V, max(max(sizes), 1), 2), np.inf)
-    for v in range(V):
-        xy_pad[v, : sizes[v]] = xy[v]
+    V = len(xy)  # all views at once
     cam = np.matmul(H[None], rig.P[:, :, :3].transpose(0, 2, 1)) + rig.P[:, None, :, 3]  # (V, K, 3)
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        diff = cam[:, :, None, :2] / z[..., None, None] - xy_pad[:, None]  # (V, K, N, 2) normalised
+        diff = cam[:, :, None, :2] / z[..., None, None] - xy[:, None]  # (V, K, N, 2) normalised
         d = row_norm(diff) / np.maximum(inliers.mm / z, inliers.px / rig.focal[:, None])[..., None]
     d = np.where((z > NEAR_MM)[..., None], d, np.inf)
     near = d.argmin(-1)  # (V, K)
     nearest = np.take_along_axis(d, near[..., None], axis=-1)[..., 0]  # (V, K) in gate units
     hit = nearest < 1.0
     members = np.where(hit, near, -1)
-    scores = np.zeros((V, xy_pad.shape[1]))
-    for v in range(V):
-        scores[v, : sizes[v]] = cands[v][:, 2]
     gain = np.where(hit, np.take_along_axis(scores, near, axis=1), 0.0)
-    residual = np.zeros(K)  # the hits' reprojection errors summed, in gate units, view by view
-    for v in range(V):
-        residual[hit[v]] += nearest[v, hit[v]]
+    residual = np.where(hit, nearest, 0.0).sum(0)  # (K,) the hits' reprojection errors summed, in gate units
     # The pairs of one person's joint all find the same candidates: one hypothesis per set of candidates.
     base = int(members.max()) + 2
     if float(base) ** V < 2.0**62:  # one integer per column: np.unique along an axis is several times slower
@@ -346,25 +363,32 @@ def joint_members(
 
 def refit(
     rig: ViewArrays,
-    cands: Sequence[Sequence[np.ndarray]],
-    xy: Sequence[Sequence[np.ndarray]],
+    xy_v: Sequence[np.ndarray],
+    score_v: Sequence[np.ndarray],
+    bounds: np.ndarray,
     members: dict[int, np.ndarray],
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type
-    (``cands[j][v]`` px and score, ``xy[j][v]`` normalised), each by weighted DLT on its candidates, all types in
-    one batch (each point's solve is its own; one call per type was mostly numpy call overhead)."""
+    """Joint type -> (points (M, 3) world mm, members (V, M)): the 3D joints of ``joint_members`` per type, each by
+    weighted DLT on its candidates, all types in one batch (each point's solve is its own; one call per type was
+    mostly numpy call overhead). The candidates per view, all types together: ``xy_v[v]`` (N_v, 2) normalised,
+    ``score_v[v]`` (N_v,), type j's at rows ``bounds[v, j]`` to ``bounds[v, j + 1]``."""
     types = list(members)
     V = len(rig.cameras)
     sizes = [members[j].shape[1] for j in types]
+    if not sum(sizes):
+        return {j: (np.zeros((0, 3)), members[j]) for j in types}
+    # Every type's members as rows of its view's candidates, then gathered view by view (a copy per type and
+    # view was most of the cost).
+    local = np.concatenate([members[j] for j in types], axis=1)  # (V, M) index within the type, -1: none
+    row = local + np.repeat(bounds[:, types], sizes, axis=1)
     pts = np.zeros((V, sum(sizes), 2))
     w = np.zeros((V, 1, sum(sizes)))
+    for v in range(V):
+        sel = local[v] >= 0
+        pts[v, sel] = xy_v[v][row[v, sel]]
+        w[v, 0, sel] = score_v[v][row[v, sel]]
+    points = dlt(rig.P, pts, w)[0]
     start = np.cumsum([0, *sizes])
-    for j, lo, hi in zip(types, start[:-1], start[1:], strict=True):
-        for v in range(V):
-            sel = members[j][v] >= 0
-            pts[v, lo:hi][sel] = xy[j][v][members[j][v, sel]]
-            w[v, 0, lo:hi][sel] = cands[j][v][members[j][v, sel], 2]
-    points = dlt(rig.P, pts, w)[0] if sum(sizes) else np.zeros((0, 3))
     return {j: (points[lo:hi], members[j]) for j, lo, hi in zip(types, start[:-1], start[1:], strict=True)}
 
 
