@@ -11,6 +11,7 @@ from voxeltrack.refine import RefineConfig, _seeds, join_halves, refine
 from voxeltrack.seeds import NECK_ABOVE_ROOT_MM
 from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, JOINTS, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
+from voxeltrack.tree import assign_joint_points
 from voxeltrack.triangulation import ViewArrays
 
 
@@ -611,3 +612,51 @@ def test_a_person_most_views_see_from_behind_is_turned_back_by_the_views_that_se
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     mirrored = np.linalg.norm(out.joints[0] - world[0, list(FLIP)], axis=-1)
     assert np.all(err <= mirrored) and err.max() < 50.0, {JOINTS[j]: round(float(err[j])) for j in range(NUM_JOINTS)}
+
+
+def _facing(gap_mm: float) -> np.ndarray:
+    """Two standing people (2, J, 3) mm facing each other along x, roots ``gap_mm`` apart."""
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    across = pose[J["r_shoulder"], :2] - pose[J["l_shoulder"], :2]
+    turn = np.arctan2(-1.0, 0.0) - np.arctan2(across[1], across[0])  # right shoulder towards -y: facing +x
+    c, s = np.cos(turn), np.sin(turn)
+    pose = pose @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    back = pose * np.array([-1.0, -1.0, 1.0])  # turned half round: facing -x
+    return np.stack([pose - np.array([gap_mm / 2, 0.0, 0.0]), back + np.array([gap_mm / 2, 0.0, 0.0])])
+
+
+@pytest.mark.parametrize("gap_mm", [450.0, 600.0])
+def test_two_poses_with_each_others_hips_get_their_own_back(gap_mm):
+    # ARN's poses crosswise: each has one person's upper body and the other's hips and legs. From the neck alone
+    # the tree took the hips where ARN's bones put them, a torso's reach away: the other person's. Facing the pose,
+    # those hips are on its other shoulder's side.
+    cameras = _ring()
+    world = _facing(gap_mm)
+    views = [ungrouped(v) for v in _detections(cameras, world)]
+    arn = world.copy()
+    arn[0, _LEGS], arn[1, _LEGS] = world[1, _LEGS], world[0, _LEGS]
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert _cross_person(out.joints, world) == 0
+    assert np.linalg.norm(out.joints - world, axis=-1).max() < 5.0
+
+
+def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
+    # Person 1, facing person 0 a step away, has no pose; ARN put pose 0's left shoulder on theirs, so the shoulders
+    # the tree places no longer straddle the neck, and pose 0's own left hip is nearer its right shoulder than its
+    # left: the side test must not turn it away for the neighbour's (the tree's own choice; the solve that follows
+    # happens to mend this one).
+    cameras = _ring()
+    world = _facing(200.0)
+    views = [ungrouped(v) for v in _detections(cameras, world)]
+    arn = world[:1].copy()
+    arn[0, J["l_shoulder"]] = world[1, J["l_shoulder"]]
+    V = len(cameras)
+    obs, weight = np.full((V, 1, NUM_JOINTS, 2), np.nan), np.zeros((V, 1, NUM_JOINTS))
+    none, seen = np.zeros((V, 1, NUM_JOINTS), bool), np.ones((V, 1, NUM_JOINTS), bool)
+    rules = RefineConfig().tree_rules
+    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    hips = [J["l_hip"], J["r_hip"]]
+    own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
+    assert found[0, hips].all()
+    assert np.abs(obs[:, 0, hips] - own).max() < 1e-6

@@ -53,14 +53,17 @@ class TreeRules:
 # ungrouped seed 1: a bent-over person's pose with the neighbour's upper body, its spine 1.3 m), and a ghost far
 # off took a missed person's neck, the one that would have seeded them. Between two poses whose necks are near
 # one point, the one whose root holds it at the shorter spine takes it (``_ANCHOR_SPINE_WEIGHT`` per mm of spine,
-# against the distance to the pose's neck): the other is the one that straddles.
+# against the distance to the pose's neck): the other is the one that straddles. The shoulders come before the
+# hips, so that a hip must lie on its own shoulder's side (``_SIDE_OF``): from the neck alone a neighbour's hips
+# are within reach, and a pose facing them took them (bench groups, ungrouped seed 1, frames 55-85: a pose with
+# one person's upper body and the other's legs, another pose the swap).
 _TREE: tuple[tuple[str, str | None], ...] = (
     ("neck", None),
-    ("l_hip", "neck"),
-    ("r_hip", "l_hip"),
     ("nose", "neck"),
     ("l_shoulder", "neck"),
     ("r_shoulder", "neck"),
+    ("l_hip", "neck"),
+    ("r_hip", "l_hip"),
     ("l_elbow", "l_shoulder"),
     ("r_elbow", "r_shoulder"),
     ("l_wrist", "l_elbow"),
@@ -106,6 +109,27 @@ def _contested(points: JointPoints, j: int, near_mm: float) -> np.ndarray:
     if m not in points:
         return np.zeros(len(points[j][0]), bool)
     return np.asarray(_mirror_pairs(points[j], points[m], near_mm).any(1), bool)
+
+
+# A hip is on its own shoulder's side: nearer that shoulder than the other (a torso turned less than a right angle;
+# a neighbour's hip facing the pose is on its other side). Only where the shoulders straddle the neck, their middle
+# within ``_SHOULDERS_AT_NECK_MM`` of it: else one of them is likely a neighbour's. Bench groups, ungrouped seeds
+# 0 and 1, the tree's poses with neck and shoulders on their person: each own hip on its side by 49 mm or more, the
+# shoulders' middle 21-58 mm from the neck (1st-99th percentile); with a shoulder off, 26-217 mm (median 146),
+# and the test alone would turn away 202 of 422 own hips in reach, 70 with the straddle.
+_SIDE_OF = {"l_hip": ("l_shoulder", "r_shoulder"), "r_hip": ("r_shoulder", "l_shoulder")}
+_SHOULDERS_AT_NECK_MM = 100.0
+
+
+def _on_its_side(placed: np.ndarray, found: np.ndarray, points: np.ndarray, name: str) -> np.ndarray:
+    """(P, M) whether each 3D joint ``points`` (M, 3) is nearer each pose's shoulder of hip ``name``'s side than its
+    other shoulder, where the tree placed the neck and both shoulders and they straddle it (elsewhere True)."""
+    own, other = (J[s] for s in _SIDE_OF[name])
+    middle = 0.5 * (placed[:, own] + placed[:, other])
+    trusted = found[:, own] & found[:, other] & found[:, J["neck"]]
+    trusted &= row_norm(middle - placed[:, J["neck"]]) <= _SHOULDERS_AT_NECK_MM
+    nearer = row_norm(placed[:, own][:, None] - points[None]) <= row_norm(placed[:, other][:, None] - points[None])
+    return nearer | ~trusted[:, None]
 
 
 def assign_joint_points(
@@ -162,6 +186,8 @@ def assign_joint_points(
                 across = placed[:, J["l_hip"]] - placed[:, J["r_hip"]]  # (P, 3)
                 side = np.einsum("pmk,pk->pm", points[None] - placed[:, k][:, None], across)  # from the neck
                 plausible &= ~((_SIDE[name] * side <= 0) & _contested(cache, j, cfg.joint_nms_mm)[None])
+            if name in _SIDE_OF:
+                plausible &= _on_its_side(placed, found, points, name)
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
