@@ -5,60 +5,24 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from voxeltrack.camera import look_at, project_views
+from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, _seeds, join_halves, refine
 from voxeltrack.seeds import NECK_ABOVE_ROOT_MM
 from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, JOINTS, NUM_JOINTS, J, plausible_bones
 from voxeltrack.training.synthetic import sample_poses
-from voxeltrack.tree import assign_joint_points
 from voxeltrack.triangulation import ViewArrays
 
-
-def _ring(num: int = 5, radius: float = 5000.0):
-    """Cameras on a ring at 2.5 m height looking at the origin, 1920x1080."""
-    return [
-        look_at(
-            f"c{i}",
-            np.array([radius * np.cos(a), radius * np.sin(a), 2500.0]),
-            np.array([0.0, 0.0, 1000.0]),
-            focal=1400.0,
-            image_size=(1920, 1080),
-        )
-        for i, a in enumerate(np.linspace(0, 2 * np.pi, num, endpoint=False))
-    ]
-
-
-def _people(offsets):
-    """Standing people (feet on z = 0) with their roots at the given (x, y) offsets, mm."""
-    poses = sample_poses(np.random.default_rng(0), len(offsets), activities={"standing": 1.0})
-    return np.stack([p + np.array([x, y, 0.0]) for p, (x, y) in zip(poses, offsets, strict=True)])
-
-
-def _detections(cameras, world, hidden=None):
-    """Exact grouped detections of every person in every view; ``hidden`` (V, P, J) joints not detected."""
-    V, P = len(cameras), len(world)
-    pixels = project_views(cameras, world.reshape(-1, 3))[0].reshape(V, P, NUM_JOINTS, 2)
-    score = np.ones((V, P, NUM_JOINTS))
-    if hidden is not None:
-        score[hidden] = 0.0
-    return [FrameDetections(people=np.concatenate([pixels[v], score[v][..., None]], axis=-1)) for v in range(V)]
-
-
-def _cross_person(joints, world):
-    """Joints (P, J) nearer another person's same joint than their own person's (poses matched by order)."""
-    d = np.linalg.norm(joints[:, None] - world[None], axis=-1)  # (P, G, J)
-    own = d[np.arange(len(joints)), np.arange(len(joints))]
-    return np.sum(d.min(axis=1) < own)
+from .refine_scenes import LEGS, cross_person_joints, exact_detections, ring_cameras, standing_people, swap_sides
 
 
 @pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
 def test_close_pair_with_occluded_views_recovered_without_cross_person_joints(grouping):
-    cameras = _ring()
-    world = _people([(-250.0, 0.0), (250.0, 0.0)])  # roots 0.5 m apart
+    cameras = ring_cameras()
+    world = standing_people([(-250.0, 0.0), (250.0, 0.0)])  # roots 0.5 m apart
     hidden = np.zeros((5, 2, NUM_JOINTS), bool)
     hidden[:3, 1, [J["r_wrist"], J["r_elbow"], J["r_knee"], J["r_ankle"]]] = True  # person 1 hidden in 3 views
-    views = _detections(cameras, world, hidden)
+    views = exact_detections(cameras, world, hidden)
     if grouping == "ungrouped":
         views = [ungrouped(v) for v in views]
     # ARN's failure mode: person 1's hidden right arm pulled onto person 0's, and both poses 100 mm off.
@@ -66,16 +30,16 @@ def test_close_pair_with_occluded_views_recovered_without_cross_person_joints(gr
     arn[1, [J["r_wrist"], J["r_elbow"]]] = world[0, [J["r_wrist"], J["r_elbow"]]] + 30.0
     out = refine(cameras, arn, np.array([0.9, 0.8]), views)
     assert out.keep.all()
-    assert _cross_person(out.joints, world) == 0
+    assert cross_person_joints(out.joints, world) == 0
     err = np.linalg.norm(out.joints - world, axis=-1)
     seen = (~hidden).sum(0) >= 2  # (P, J) joints at least two views detect
     assert np.all(err[seen] < 5.0), err
 
 
 def test_consensus_ignores_a_swapped_view():
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
-    views = _detections(cameras, world)
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    views = exact_detections(cameras, world)
     l, r = J["l_wrist"], J["r_wrist"]
     people = views[0].people.copy()
     people[0, [l, r]] = people[0, [r, l]]  # left and right wrist swapped in one view of five
@@ -85,9 +49,9 @@ def test_consensus_ignores_a_swapped_view():
 
 
 def test_duplicate_pose_is_suppressed():
-    cameras = _ring()
-    world = _people([(0.0, 0.0), (1500.0, 0.0)])
-    views = _detections(cameras, world)
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0), (1500.0, 0.0)])
+    views = exact_detections(cameras, world)
     arn = np.concatenate([world, world[:1] + 60.0])  # a second peak on person 0
     out = refine(cameras, arn, np.array([0.9, 0.8, 0.5]), views)
     assert out.keep.tolist() == [True, True, False]
@@ -95,9 +59,9 @@ def test_duplicate_pose_is_suppressed():
 
 @pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
 def test_ghost_without_detections_is_dropped(grouping):
-    cameras = _ring()
-    world = _people([(0.0, 0.0), (1200.0, 0.0)])
-    views = _detections(cameras, world)
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0), (1200.0, 0.0)])
+    views = exact_detections(cameras, world)
     if grouping == "ungrouped":
         views = [ungrouped(v) for v in views]
     ghost = world[:1] + np.array([600.0, 900.0, 0.0])  # where rays of the two people's blobs might cross
@@ -110,7 +74,7 @@ def test_ghost_without_detections_is_dropped(grouping):
 def test_unsupported_poses_are_handed_back_only_apart_from_the_kept_and_from_each_other():
     from voxeltrack.refine import unsupported_apart
 
-    body = _people([(0.0, 0.0)])[0]
+    body = standing_people([(0.0, 0.0)])[0]
     world = np.stack([body + np.array([x, y, 0.0]) for x, y in ((0, 0), (0, 100), (3000, 0), (3000, 80), (6000, 0))])
     kept = np.array([True, False, False, False, False])
     unsupported = ~kept
@@ -121,8 +85,8 @@ def test_unsupported_poses_are_handed_back_only_apart_from_the_kept_and_from_eac
 
 
 def test_no_detections_keeps_arn_joints_when_support_is_not_required():
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     empty = [FrameDetections() for _ in cameras]
     cfg = RefineConfig(min_support_views=0)
     out = refine(cameras, world, np.array([0.9]), empty, cfg)
@@ -133,9 +97,9 @@ def test_no_detections_keeps_arn_joints_when_support_is_not_required():
 
 @pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
 def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
-    cameras = _ring()
-    world = _people([(-350.0, 0.0), (350.0, 0.0)])
-    views = _detections(cameras, world)
+    cameras = ring_cameras()
+    world = standing_people([(-350.0, 0.0), (350.0, 0.0)])
+    views = exact_detections(cameras, world)
     if grouping == "ungrouped":
         views = [ungrouped(v) for v in views]
     # JEN gave one root peak for the pair: ARN has a pose for person 0 only.
@@ -158,9 +122,9 @@ def test_person_without_a_pose_is_seeded_from_the_detections(grouping):
 
 
 def test_second_person_under_a_pose_between_two_is_seeded():
-    cameras = _ring()
-    world = _people([(-225.0, 0.0), (225.0, 0.0)])  # roots 0.45 m apart
-    views = _detections(cameras, world)  # grouped: lone hips keep the plain gap (``_seeds``)
+    cameras = ring_cameras()
+    world = standing_people([(-225.0, 0.0), (225.0, 0.0)])  # roots 0.45 m apart
+    views = exact_detections(cameras, world)  # grouped: lone hips keep the plain gap (``_seeds``)
     # JEN's one root between the two, nearer person 0 (within the seeds' gap of both): the pose stands for
     # person 0, and person 1 is seeded.
     mid = world[:, J["mid_hip"]]
@@ -176,11 +140,11 @@ def test_second_person_under_a_pose_between_two_is_seeded():
 
 
 def test_a_person_hidden_from_the_hips_down_is_seeded_from_the_neck():
-    cameras = _ring()
-    world = _people([(-1000.0, 0.0), (1000.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(-1000.0, 0.0), (1000.0, 0.0)])
     hidden = np.zeros((5, 2, NUM_JOINTS), bool)
     hidden[:3, 1, [J["l_hip"], J["r_hip"], J["mid_hip"]]] = True  # person 1's hips in two views only
-    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
     rig = ViewArrays.of(cameras)
     cfg = RefineConfig()
     # A pose for person 0 only: lone hips seen twice seed nothing, the neck seen five times seeds person 1.
@@ -195,11 +159,11 @@ def test_a_person_hidden_from_the_hips_down_is_seeded_from_the_neck():
 def _bent_over_and_neighbour():
     """A deeply bent person (neck 0.49 m ahead of the hips) and an upright one 0.8 m away, and their ungrouped
     detections in five views."""
-    cameras = _ring()
+    cameras = ring_cameras()
     bent = sample_poses(np.random.default_rng(3), 4, activities={"bending": 1.0})[:1]
-    upright = _people([(0.0, 0.0)])[0] + np.array([0.0, -800.0, 0.0])
+    upright = standing_people([(0.0, 0.0)])[0] + np.array([0.0, -800.0, 0.0])
     world = np.concatenate([bent, upright[None]])
-    return cameras, world, [ungrouped(v) for v in _detections(cameras, world)]
+    return cameras, world, [ungrouped(v) for v in exact_detections(cameras, world)]
 
 
 def test_a_bent_over_persons_neck_seed_and_hip_seed_are_paired_as_halves():
@@ -220,7 +184,7 @@ def test_a_bent_over_persons_neck_seed_and_hip_seed_are_paired_as_halves():
     # Its neck seen by two views only: the hips alone seed it, nothing to pair.
     hidden = np.zeros((5, 2, NUM_JOINTS), bool)
     hidden[:3, 0, J["neck"]] = True
-    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
     seeds, _, _, halves = _seeds(rig, views, world[1:], None, RefineConfig(), {}, np.array([0.0, 0.0, 1.0]))
     assert len(seeds) == 1 and halves.tolist() == [-1]
 
@@ -243,11 +207,11 @@ def test_a_neck_beside_a_neighbours_hips_still_seeds_its_own_person(gap_mm):
     # Neither of two close people has a pose; person 1 is hidden from the hips down. Their neck is within a
     # spine's length of person 0's hips, but person 0's own neck, straight above them, is nearer: the hips seed
     # person 0, the neck person 1, and the two are no halves of one person.
-    cameras = _ring()
-    world = _people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
     hidden = np.zeros((5, 2, NUM_JOINTS), bool)
     hidden[:3, 1, [J["l_hip"], J["r_hip"], J["mid_hip"]]] = True  # person 1's hips in two views only
-    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
     hips = world[0, [J["l_hip"], J["r_hip"]]]
     assert np.linalg.norm(world[1, J["neck"]] - hips, axis=-1).min() < BONE_RANGE_MM[("neck", "mid_hip")][1]
     up = np.array([0.0, 0.0, 1.0])
@@ -257,76 +221,41 @@ def test_a_neck_beside_a_neighbours_hips_still_seeds_its_own_person(gap_mm):
     assert np.sort(near.argmin(0)).tolist() == [0, 1] and near.min(0).max() < 200.0
 
 
-# ARN's failure in a close group: a pose whose neck, head and one arm sit on the neighbour's (its root, JEN's peak, on
-# its own person's hips).
-_UPPER = [J[n] for n in ("neck", "nose", "l_shoulder", "r_shoulder", "l_elbow", "l_wrist")]
-
-
-@pytest.mark.parametrize("gap_mm", [400.0, 900.0])
-def test_a_pose_whose_upper_body_sits_on_the_neighbour_takes_its_own_persons_neck(gap_mm):
-    # Both poses' necks on person 1's neck. 900 mm apart it is beyond a spine's length from pose 0's root; 400 mm
-    # apart it is within, and the pose whose root holds it at the shorter spine takes it. Before, pose 0 took it
-    # and pose 1 the neck left over, by distance alone: each pose's upper body on the other person.
-    cameras = _ring()
-    world = _people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
-    views = [ungrouped(v) for v in _detections(cameras, world)]
-    arn = world.copy()
-    arn[0, _UPPER] = world[1, _UPPER]
-    arn[1, [J["l_knee"], J["r_knee"]]] += 40.0  # not a duplicate of pose 0
-    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
-    assert out.keep.all()
-    assert _cross_person(out.joints, world) == 0
-    assert np.linalg.norm(out.joints[:, J["neck"]] - world[:, J["neck"]], axis=-1).max() < 5.0
-
-
-# A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the
-# upper body as one, the hips and legs as another.
-_LEGS = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]
-
-
 def _split(det: FrameDetections, row: int) -> FrameDetections:
     """``det`` with 2D person ``row`` split into an upper-body person and a legs person (appended)."""
     people = det.people.copy()
     legs = np.zeros_like(people[row])
-    legs[_LEGS] = people[row, _LEGS]
-    people[row, _LEGS, 2] = 0.0
+    legs[LEGS] = people[row, LEGS]
+    people[row, LEGS, 2] = 0.0
     return FrameDetections(people=np.concatenate([people, legs[None]]), candidates=det.candidates)
 
 
 def test_a_person_split_in_two_by_the_detector_is_one_pose_with_its_legs_from_both_pieces():
-    cameras = _ring()
-    world = _people([(-600.0, 0.0), (0.0, 0.0), (600.0, 0.0)])  # roots 0.6 m apart
+    cameras = ring_cameras()
+    world = standing_people([(-600.0, 0.0), (0.0, 0.0), (600.0, 0.0)])  # roots 0.6 m apart
     # Person 1 is occluded: its legs are seen only in views 0 and 1, and there the detector splits it.
     hidden = np.zeros((5, 3, NUM_JOINTS), bool)
-    hidden[2:, 1, _LEGS] = True
-    views = _detections(cameras, world, hidden)
+    hidden[2:, 1, LEGS] = True
+    views = exact_detections(cameras, world, hidden)
     views[0], views[1] = _split(views[0], 1), _split(views[1], 1)
     # ARN's poses 80 mm off, person 1's legs 150 mm off (hidden in most views).
     arn = world + np.array([80.0, 0.0, 0.0])
-    arn[1, _LEGS] += np.array([0.0, 150.0, 0.0])
+    arn[1, LEGS] += np.array([0.0, 150.0, 0.0])
     out = refine(cameras, arn, np.array([0.9, 0.8, 0.7]), views)
     assert out.keep.all() and len(out.seeds) == 0  # one pose per person, the legs piece seeds nothing
-    assert _cross_person(out.joints, world) == 0
+    assert cross_person_joints(out.joints, world) == 0
     err = np.linalg.norm(out.joints - world, axis=-1)
-    assert np.all(err[1, _LEGS] < 5.0), err[1, _LEGS]  # the legs solved from the two split views
+    assert np.all(err[1, LEGS] < 5.0), err[1, LEGS]  # the legs solved from the two split views
     assert np.all(err < 5.0), err
-
-
-def _swap_sides(pose, names):
-    """Pose (..., J, 3) or person (..., J, 3) with the left and right joints of ``names`` exchanged."""
-    out = pose.copy()
-    for n in names:
-        out[..., [J["l_" + n], J["r_" + n]], :] = pose[..., [J["r_" + n], J["l_" + n]], :]
-    return out
 
 
 def test_pose_with_its_legs_left_for_right_is_relabelled_by_the_views():
     # ARN's cube now and then puts a person's legs left for right; every view's 2D person says otherwise. The old
     # per-view repair 'put back' each 2D person to agree with the pose: a consistent, well supported, wrong pose.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
-    views = _detections(cameras, world)
-    arn = _swap_sides(world, ("hip", "knee", "ankle")) + 20.0
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    views = exact_detections(cameras, world)
+    arn = swap_sides(world, ("hip", "knee", "ankle")) + 20.0
     out = refine(cameras, arn, np.array([0.9]), views)
     assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
 
@@ -334,11 +263,11 @@ def test_pose_with_its_legs_left_for_right_is_relabelled_by_the_views():
 def test_a_shin_swapped_in_one_view_is_put_back():
     from voxeltrack.sides import unswap
 
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
-    person = _detections(cameras, world)[0].people[0]
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    person = exact_detections(cameras, world)[0].people[0]
     projected = person[:, :2].copy()
-    swapped = _swap_sides(person, ("knee", "ankle"))
+    swapped = swap_sides(person, ("knee", "ankle"))
     trusted = np.ones((1, NUM_JOINTS), bool)
     assert np.allclose(unswap(swapped[None], projected[None], trusted, 0.05)[0], person)
     assert np.allclose(unswap(person[None], projected[None], trusted, 0.05)[0], person)
@@ -348,20 +277,20 @@ def test_refinement_of_a_mirrored_scene_is_the_mirror_image():
     # The world reflected through the plane x = 0, the cameras with it and left and right relabelled: every view
     # sees the same pixels, so a refinement that treats both sides alike gives the mirror image of its result.
     rng = np.random.default_rng(3)
-    cameras = _ring()
-    world = _people([(-300.0, 0.0), (400.0, 250.0)])
+    cameras = ring_cameras()
+    world = standing_people([(-300.0, 0.0), (400.0, 250.0)])
     hidden = rng.random((5, 2, NUM_JOINTS)) < 0.25
-    views = _detections(cameras, world, hidden)
+    views = exact_detections(cameras, world, hidden)
     noisy = []
     for v in views:
         people = v.people.copy()
         people[..., :2] += rng.normal(0.0, 2.0, people[..., :2].shape)
         noisy.append(FrameDetections(people=people))
     people = noisy[1].people.copy()
-    people[0] = _swap_sides(people[0], ("shoulder", "elbow", "wrist"))  # one view reports an arm left for right
+    people[0] = swap_sides(people[0], ("shoulder", "elbow", "wrist"))  # one view reports an arm left for right
     noisy[1] = FrameDetections(people=people)
     arn = world + rng.normal(0.0, 40.0, world.shape)
-    arn[1] = _swap_sides(arn[1], ("hip", "knee", "ankle"))
+    arn[1] = swap_sides(arn[1], ("hip", "knee", "ankle"))
 
     A = np.diag([-1.0, 1.0, 1.0])  # x -> -x; the cameras' R @ A has determinant -1, which projection allows
     flip = np.array(FLIP)
@@ -378,11 +307,11 @@ def test_refinement_of_a_mirrored_scene_is_the_mirror_image():
 def test_three_weak_views_of_a_joint_outvote_two_confident_ones_elsewhere():
     # Grouped detectors on close groups: two views report a neighbour's wrist with confidence (it is in front),
     # three report the person's own, occluded, weakly. The most inlier views win, not the most weight.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     j = J["l_wrist"]
     elsewhere = world[0, j] + np.array([0.0, 0.0, 250.0])  # where the neighbour's wrist is
-    views = _detections(cameras, world)
+    views = exact_detections(cameras, world)
     for v, det in enumerate(views):
         people = det.people.copy()
         if v >= 3:
@@ -404,10 +333,10 @@ def test_a_joint_repeating_a_nearer_persons_is_not_taken():
     # A grouping detector hands a hidden wrist the one in front: in the three views where person 0 stands
     # before person 1, person 1's 2D person has person 0's left wrist. Those three agree with each other, the
     # two views that see person 1's own wrist only with each other.
-    cameras = _ring()
-    world = _people([(400.0, 0.0), (-400.0, 0.0)])  # person 0 nearer cameras 0, 1 and 4
+    cameras = ring_cameras()
+    world = standing_people([(400.0, 0.0), (-400.0, 0.0)])  # person 0 nearer cameras 0, 1 and 4
     j = J["l_wrist"]
-    views = _detections(cameras, world)
+    views = exact_detections(cameras, world)
     for v in (0, 1, 4):
         people = views[v].people.copy()
         mine = np.argmin(
@@ -433,12 +362,12 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     # A hidden ankle only one view detects lies on that view's ray; its depth along the ray is a guess. ARN's
     # whole pose sits 300 mm off along that ray, its ankle 100 mm more: its own ankle depth would stay 400 mm
     # off, its shin from the knee four views place 100 mm; the other shin, which the views place, is as long.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     j = J["l_ankle"]
     hidden = np.zeros((5, 1, NUM_JOINTS), bool)
     hidden[1:, 0, j] = True
-    views = _detections(cameras, world, hidden)
+    views = exact_detections(cameras, world, hidden)
     ray = world[0, j] - cameras[0].center
     ray /= np.linalg.norm(ray)
     arn = world + 300.0 * ray
@@ -449,44 +378,17 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     assert err[j] < 5.0 and err[J["l_knee"]] < 5.0, err
 
 
-@pytest.mark.parametrize("people", [1, 2])
-def test_an_ungrouped_ankle_one_view_sees_takes_that_views_candidate_from_the_knee_the_views_place(people):
-    # From ungrouped candidates a joint one view sees makes no 3D joint, and its lone candidate counted only where a
-    # second view agreed: the ankle kept ARN's depth along the ray, 250 mm off. The knee, which every view sees,
-    # is placed; the pose's shin from it points at the view's candidate, which then holds the ankle to its ray.
-    # Alone, the person's ankle is the only one of its type (no 3D joint of that type at all); beside a
-    # neighbour, the neighbour's ankle is one, taken by the neighbour's pose.
-    cameras = _ring()
-    world = _people([(-450.0, 0.0), (450.0, 0.0)][:people])
-    j = J["l_ankle"]
-    hidden = np.zeros((5, people, NUM_JOINTS), bool)
-    hidden[1:, 0, j] = True
-    views = [ungrouped(v) for v in _detections(cameras, world, hidden)]
-    ray = world[0, j] - cameras[0].center
-    ray /= np.linalg.norm(ray)
-    arn = world.copy()
-    arn[0, j] += 250.0 * ray
-    scores = np.array([0.9, 0.8][:people])
-    out = refine(cameras, arn, scores, views)
-    assert out.keep.all() and out.views[0, j] == 1
-    err = np.linalg.norm(out.joints - world, axis=-1)
-    assert err[0, j] < 20.0, err[0, j]
-    # Off, the same scene leaves the ankle where ARN put it.
-    off = refine(cameras, arn, scores, views, replace(RefineConfig(), lone_view_gate_mm=0.0))
-    assert np.linalg.norm(off.joints[0, j] - world[0, j]) > 200.0
-
-
 def test_a_shin_no_view_sees_follows_its_knee_rather_than_holding_it_back():
     # ARN put the left leg 350 mm off (on a neighbour's, say); every view sees the knee, none the ankle. The
     # solved knee and ARN's ankle make the shin too long, and putting ARN's knee back would mend it (its thigh
     # stays plausible): the unseen ankle is the one to move, hung from the knee the views place.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     hidden = np.zeros((5, 1, NUM_JOINTS), bool)
     hidden[:, 0, J["l_ankle"]] = True
     arn = world.copy()
     arn[0, [J["l_knee"], J["l_ankle"]]] += np.array([350.0, 0.0, 0.0])
-    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    out = refine(cameras, arn, np.array([0.9]), exact_detections(cameras, world, hidden))
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     assert out.views[0, J["l_ankle"]] == 0
     assert err[J["l_knee"]] < 5.0 and err[J["l_ankle"]] < 5.0, err
@@ -495,15 +397,15 @@ def test_a_shin_no_view_sees_follows_its_knee_rather_than_holding_it_back():
 def test_an_elbow_no_view_sees_is_put_between_its_shoulder_and_wrist():
     # The views place the shoulder and the wrist; ARN's elbow, which none sees, sits 400 mm off and breaks the
     # forearm. It moves to the nearest point that gives both its bones a plausible length.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     j = J["l_elbow"]
     hidden = np.zeros((5, 1, NUM_JOINTS), bool)
     hidden[:, 0, j] = True
     arn = world.copy()
     arn[0, j] += np.array([0.0, 0.0, -400.0])
     assert not plausible_bones(arn[0]).all()
-    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    out = refine(cameras, arn, np.array([0.9]), exact_detections(cameras, world, hidden))
     assert plausible_bones(out.joints[0]).all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 200.0
 
@@ -526,15 +428,15 @@ def _seen_once_at_the_other_place(cameras, world, joint: str, parent: str, view:
 def test_a_knee_one_view_sees_takes_the_place_along_its_ray_that_the_placed_ankle_allows():
     # One view sees the knee: on its ray two places give the thigh its length from the placed hip. ARN's knee sits
     # at the other one (its leg a neighbour's), which would make the shin to the ankle the views place too long.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     j = J["l_knee"]
     hidden, other = _seen_once_at_the_other_place(cameras, world, "l_knee", "l_hip", 2)
     assert np.linalg.norm(other - world[0, j]) > 200.0
     assert np.linalg.norm(other - world[0, J["l_ankle"]]) > 600.0  # no plausible shin from there
     arn = world.copy()
     arn[0, j] = other
-    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    out = refine(cameras, arn, np.array([0.9]), exact_detections(cameras, world, hidden))
     assert out.views[0, j] == 1
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
 
@@ -543,8 +445,8 @@ def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
     # One view sees the ankle: on its ray two places give the shin its length from the placed knee (from a camera
     # above, one below the knee and one towards the camera). ARN's ankle sits at the wrong one (its leg a
     # neighbour's); the other shin, which the views place, points the way of the right one.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     j, knee = J["l_ankle"], world[0, J["l_knee"]]
     hidden, other = _seen_once_at_the_other_place(cameras, world, "l_ankle", "l_knee", 0)
     mirror = world[0, J["r_ankle"]] - world[0, J["r_knee"]]
@@ -552,7 +454,7 @@ def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
     assert (other - knee) @ mirror < 0.9 * np.linalg.norm(other - knee) * np.linalg.norm(mirror)
     arn = world.copy()
     arn[0, j] = other
-    out = refine(cameras, arn, np.array([0.9]), _detections(cameras, world, hidden))
+    out = refine(cameras, arn, np.array([0.9]), exact_detections(cameras, world, hidden))
     assert out.views[0, j] == 1
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 10.0
 
@@ -560,103 +462,33 @@ def test_an_ankle_one_view_sees_points_its_shin_the_way_the_other_shin_points():
 def test_legs_most_views_swap_below_the_hips_are_uncrossed():
     # Three of five views (people seen from behind) report the knees and ankles left for right, the hips as they
     # are: the views agree on crossed legs, which no body has; their labels are exchanged back.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
-    views = _detections(cameras, world)
-    views[:3] = [FrameDetections(people=_swap_sides(v.people, ("knee", "ankle"))) for v in views[:3]]
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    views = exact_detections(cameras, world)
+    views[:3] = [FrameDetections(people=swap_sides(v.people, ("knee", "ankle"))) for v in views[:3]]
     out = refine(cameras, world + 20.0, np.array([0.9]), views)
     assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
-
-
-@pytest.mark.parametrize("seen_by", [5, 4])
-def test_an_upper_body_two_views_swap_and_arn_mirrors_is_put_back_on_its_own_sides(seen_by):
-    # A detector that has a person's sides wrong in two views (seen from behind) makes, from ungrouped candidates,
-    # both labels' 3D joints at both shoulders; ARN's cube, as unsure, mirrored the upper body, and the tree took
-    # the two views' joints for it, the arms following. Seen by five views, the three right ones outvote the two;
-    # seen by four, the two and two tie, and the shoulders go to their own side of the hips.
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
-    arms = ("shoulder", "elbow", "wrist")
-    upper = [J[s + n] for n in arms for s in ("l_", "r_")]
-    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
-    hidden[seen_by:, 0, upper] = True
-    views = _detections(cameras, world, hidden)
-    for v in (0, 1):
-        views[v] = FrameDetections(people=_swap_sides(views[v].people, arms))
-    views = [ungrouped(v) for v in views]
-    arn = _swap_sides(world, arms) + 20.0
-    out = refine(cameras, arn, np.array([0.9]), views)
-    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
-    assert np.all(err[upper] < 20.0), {JOINTS[j]: round(float(err[j])) for j in upper}
 
 
 def test_a_person_most_views_see_from_behind_is_turned_back_by_the_views_that_see_the_face():
     # A detector swaps left and right on a person seen from behind, where the nose is hidden. From ungrouped
     # candidates, three such views of five outvote the two that saw the face on every joint, and the pose came out
     # mirrored whole: each joint at the other side's, 200-800 mm off (Shelf close groups, ungrouped).
-    cameras = _ring()
-    world = _people([(0.0, 0.0)])
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
     neck, nose = world[0, J["neck"]], world[0, J["nose"]]
     forward = (nose - neck) * np.array([1.0, 1.0, 0.0])
     facing = np.array([(c.center - neck) @ forward / np.linalg.norm(c.center - neck) for c in cameras])
     behind = np.argsort(-facing)[2:]  # all but the two views nearest the face
     hidden = np.zeros((5, 1, NUM_JOINTS), bool)
     hidden[behind, 0, J["nose"]] = True
-    views = _detections(cameras, world, hidden)
+    views = exact_detections(cameras, world, hidden)
     for v in behind:
         views[v] = FrameDetections(
-            people=_swap_sides(views[v].people, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+            people=swap_sides(views[v].people, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
         )
     views = [ungrouped(v) for v in views]
     out = refine(cameras, world + 20.0, np.array([0.9]), views)
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     mirrored = np.linalg.norm(out.joints[0] - world[0, list(FLIP)], axis=-1)
     assert np.all(err <= mirrored) and err.max() < 50.0, {JOINTS[j]: round(float(err[j])) for j in range(NUM_JOINTS)}
-
-
-def _facing(gap_mm: float) -> np.ndarray:
-    """Two standing people (2, J, 3) mm facing each other along x, roots ``gap_mm`` apart."""
-    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
-    across = pose[J["r_shoulder"], :2] - pose[J["l_shoulder"], :2]
-    turn = np.arctan2(-1.0, 0.0) - np.arctan2(across[1], across[0])  # right shoulder towards -y: facing +x
-    c, s = np.cos(turn), np.sin(turn)
-    pose = pose @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    back = pose * np.array([-1.0, -1.0, 1.0])  # turned half round: facing -x
-    return np.stack([pose - np.array([gap_mm / 2, 0.0, 0.0]), back + np.array([gap_mm / 2, 0.0, 0.0])])
-
-
-@pytest.mark.parametrize("gap_mm", [450.0, 600.0])
-def test_two_poses_with_each_others_hips_get_their_own_back(gap_mm):
-    # ARN's poses crosswise: each has one person's upper body and the other's hips and legs. From the neck alone
-    # the tree took the hips where ARN's bones put them, a torso's reach away: the other person's. Facing the pose,
-    # those hips are on its other shoulder's side.
-    cameras = _ring()
-    world = _facing(gap_mm)
-    views = [ungrouped(v) for v in _detections(cameras, world)]
-    arn = world.copy()
-    arn[0, _LEGS], arn[1, _LEGS] = world[1, _LEGS], world[0, _LEGS]
-    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
-    assert out.keep.all()
-    assert _cross_person(out.joints, world) == 0
-    assert np.linalg.norm(out.joints - world, axis=-1).max() < 5.0
-
-
-def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
-    # Person 1, facing person 0 a step away, has no pose; ARN put pose 0's left shoulder on theirs, so the shoulders
-    # the tree places no longer straddle the neck, and pose 0's own left hip is nearer its right shoulder than its
-    # left: the side test must not turn it away for the neighbour's (the tree's own choice; the solve that follows
-    # happens to mend this one).
-    cameras = _ring()
-    world = _facing(200.0)
-    views = [ungrouped(v) for v in _detections(cameras, world)]
-    arn = world[:1].copy()
-    arn[0, J["l_shoulder"]] = world[1, J["l_shoulder"]]
-    V = len(cameras)
-    obs, weight = np.full((V, 1, NUM_JOINTS, 2), np.nan), np.zeros((V, 1, NUM_JOINTS))
-    none, seen = np.zeros((V, 1, NUM_JOINTS), bool), np.ones((V, 1, NUM_JOINTS), bool)
-    rules = RefineConfig().tree_rules
-    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
-    hips = [J["l_hip"], J["r_hip"]]
-    own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
-    assert found[0, hips].all()
-    assert np.abs(obs[:, 0, hips] - own).max() < 1e-6

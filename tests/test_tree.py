@@ -1,0 +1,135 @@
+"""The refinement's kinematic tree for ungrouped candidates (``tree.py``): whose 3D joint is whose, a joint one view
+sees, a person's sides, two poses crosswise."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from voxeltrack.camera import project_views
+from voxeltrack.io.detections import FrameDetections, ungrouped
+from voxeltrack.refine import RefineConfig, refine
+from voxeltrack.skeleton import JOINTS, NUM_JOINTS, J
+from voxeltrack.training.synthetic import sample_poses
+from voxeltrack.tree import assign_joint_points
+from voxeltrack.triangulation import ViewArrays
+
+from .refine_scenes import LEGS, cross_person_joints, exact_detections, ring_cameras, standing_people, swap_sides
+
+# ARN's failure in a close group: a pose whose neck, head and one arm sit on the neighbour's (its root, JEN's peak, on
+# its own person's hips).
+_UPPER = [J[n] for n in ("neck", "nose", "l_shoulder", "r_shoulder", "l_elbow", "l_wrist")]
+
+
+@pytest.mark.parametrize("gap_mm", [400.0, 900.0])
+def test_a_pose_whose_upper_body_sits_on_the_neighbour_takes_its_own_persons_neck(gap_mm):
+    # Both poses' necks on person 1's neck. 900 mm apart it is beyond a spine's length from pose 0's root; 400 mm
+    # apart it is within, and the pose whose root holds it at the shorter spine takes it. Before, pose 0 took it
+    # and pose 1 the neck left over, by distance alone: each pose's upper body on the other person.
+    cameras = ring_cameras()
+    world = standing_people([(-gap_mm / 2, 0.0), (gap_mm / 2, 0.0)])
+    views = [ungrouped(v) for v in exact_detections(cameras, world)]
+    arn = world.copy()
+    arn[0, _UPPER] = world[1, _UPPER]
+    arn[1, [J["l_knee"], J["r_knee"]]] += 40.0  # not a duplicate of pose 0
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert cross_person_joints(out.joints, world) == 0
+    assert np.linalg.norm(out.joints[:, J["neck"]] - world[:, J["neck"]], axis=-1).max() < 5.0
+
+
+@pytest.mark.parametrize("people", [1, 2])
+def test_an_ungrouped_ankle_one_view_sees_takes_that_views_candidate_from_the_knee_the_views_place(people):
+    # From ungrouped candidates a joint one view sees makes no 3D joint, and its lone candidate counted only where a
+    # second view agreed: the ankle kept ARN's depth along the ray, 250 mm off. The knee, which every view sees,
+    # is placed; the pose's shin from it points at the view's candidate, which then holds the ankle to its ray.
+    # Alone, the person's ankle is the only one of its type (no 3D joint of that type at all); beside a
+    # neighbour, the neighbour's ankle is one, taken by the neighbour's pose.
+    cameras = ring_cameras()
+    world = standing_people([(-450.0, 0.0), (450.0, 0.0)][:people])
+    j = J["l_ankle"]
+    hidden = np.zeros((5, people, NUM_JOINTS), bool)
+    hidden[1:, 0, j] = True
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
+    ray = world[0, j] - cameras[0].center
+    ray /= np.linalg.norm(ray)
+    arn = world.copy()
+    arn[0, j] += 250.0 * ray
+    scores = np.array([0.9, 0.8][:people])
+    out = refine(cameras, arn, scores, views)
+    assert out.keep.all() and out.views[0, j] == 1
+    err = np.linalg.norm(out.joints - world, axis=-1)
+    assert err[0, j] < 20.0, err[0, j]
+    # Off, the same scene leaves the ankle where ARN put it.
+    off = refine(cameras, arn, scores, views, replace(RefineConfig(), lone_view_gate_mm=0.0))
+    assert np.linalg.norm(off.joints[0, j] - world[0, j]) > 200.0
+
+
+@pytest.mark.parametrize("seen_by", [5, 4])
+def test_an_upper_body_two_views_swap_and_arn_mirrors_is_put_back_on_its_own_sides(seen_by):
+    # A detector that has a person's sides wrong in two views (seen from behind) makes, from ungrouped candidates,
+    # both labels' 3D joints at both shoulders; ARN's cube, as unsure, mirrored the upper body, and the tree took
+    # the two views' joints for it, the arms following. Seen by five views, the three right ones outvote the two;
+    # seen by four, the two and two tie, and the shoulders go to their own side of the hips.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    arms = ("shoulder", "elbow", "wrist")
+    upper = [J[s + n] for n in arms for s in ("l_", "r_")]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[seen_by:, 0, upper] = True
+    views = exact_detections(cameras, world, hidden)
+    for v in (0, 1):
+        views[v] = FrameDetections(people=swap_sides(views[v].people, arms))
+    views = [ungrouped(v) for v in views]
+    arn = swap_sides(world, arms) + 20.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    assert np.all(err[upper] < 20.0), {JOINTS[j]: round(float(err[j])) for j in upper}
+
+
+def _facing(gap_mm: float) -> np.ndarray:
+    """Two standing people (2, J, 3) mm facing each other along x, roots ``gap_mm`` apart."""
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    across = pose[J["r_shoulder"], :2] - pose[J["l_shoulder"], :2]
+    turn = np.arctan2(-1.0, 0.0) - np.arctan2(across[1], across[0])  # right shoulder towards -y: facing +x
+    c, s = np.cos(turn), np.sin(turn)
+    pose = pose @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    back = pose * np.array([-1.0, -1.0, 1.0])  # turned half round: facing -x
+    return np.stack([pose - np.array([gap_mm / 2, 0.0, 0.0]), back + np.array([gap_mm / 2, 0.0, 0.0])])
+
+
+@pytest.mark.parametrize("gap_mm", [450.0, 600.0])
+def test_two_poses_with_each_others_hips_get_their_own_back(gap_mm):
+    # ARN's poses crosswise: each has one person's upper body and the other's hips and legs. From the neck alone
+    # the tree took the hips where ARN's bones put them, a torso's reach away: the other person's. Facing the pose,
+    # those hips are on its other shoulder's side.
+    cameras = ring_cameras()
+    world = _facing(gap_mm)
+    views = [ungrouped(v) for v in exact_detections(cameras, world)]
+    arn = world.copy()
+    arn[0, LEGS], arn[1, LEGS] = world[1, LEGS], world[0, LEGS]
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert cross_person_joints(out.joints, world) == 0
+    assert np.linalg.norm(out.joints - world, axis=-1).max() < 5.0
+
+
+def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
+    # Person 1, facing person 0 a step away, has no pose; ARN put pose 0's left shoulder on theirs, so the shoulders
+    # the tree places no longer straddle the neck, and pose 0's own left hip is nearer its right shoulder than its
+    # left: the side test must not turn it away for the neighbour's (the tree's own choice; the solve that follows
+    # happens to mend this one).
+    cameras = ring_cameras()
+    world = _facing(200.0)
+    views = [ungrouped(v) for v in exact_detections(cameras, world)]
+    arn = world[:1].copy()
+    arn[0, J["l_shoulder"]] = world[1, J["l_shoulder"]]
+    V = len(cameras)
+    obs, weight = np.full((V, 1, NUM_JOINTS, 2), np.nan), np.zeros((V, 1, NUM_JOINTS))
+    none, seen = np.zeros((V, 1, NUM_JOINTS), bool), np.ones((V, 1, NUM_JOINTS), bool)
+    rules = RefineConfig().tree_rules
+    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    hips = [J["l_hip"], J["r_hip"]]
+    own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
+    assert found[0, hips].all()
+    assert np.abs(obs[:, 0, hips] - own).max() < 1e-6
