@@ -80,12 +80,13 @@ _TREE_RANGE_MM = {**BONE_RANGE_MM, ("neck", "l_hip"): (300.0, 850.0), ("l_hip", 
 # 1 / 0: 80.0 / 82.6 without the spine; with its range alone 82.6 / 81.3; weight 0.1 83.9 / 81.9, 0.5 83.9 / 81.8,
 # 1.0 82.8 / 81.8.
 _ANCHOR_SPINE_WEIGHT = 0.1
-# A shoulder that both sides' 3D joints claim (``_contested``) is taken only on its own side of the hips' axis: where
-# a detector swaps a person's sides in as many views as it gets them right, both labels' 3D joints sit at both
-# shoulders (``_without_mirrored`` keeps both), and ARN's cube, as unsure, had taken the swapped pair for a whole
-# upper body, the arms following (Panoptic-like set, default corruption, ungrouped: MPJPE 22.8 -> 20.6 mm). A torso
-# twists less than a right angle. The same rule for elbows and wrists changed nothing there; for knees and ankles,
-# which cross more often, it cost 1.4 mm.
+# A shoulder that both sides' 3D joints claim (``_contested``) is taken only on its own side of the pose's hips' axis
+# (ARN's hips: the tree places the shoulders first, see ``_TREE``): where a detector swaps a person's sides in as
+# many views as it gets them right, both labels' 3D joints sit at both shoulders (``_without_mirrored`` keeps both),
+# and ARN's cube, as unsure, had taken the swapped pair for a whole upper body, the arms following (Panoptic-like
+# set, default corruption, ungrouped: MPJPE 22.8 -> 20.6 mm, with the hips placed first then; the same with ARN's).
+# A torso twists less than a right angle. The same rule for elbows and wrists changed nothing there; for knees and
+# ankles, which cross more often, it cost 1.4 mm.
 _SIDE = {"l_shoulder": 1.0, "r_shoulder": -1.0}
 
 
@@ -183,7 +184,7 @@ def assign_joint_points(
             bone = row_norm(placed[:, k][:, None] - points[None])
             plausible = (bone >= lo) & (bone <= hi)
             if name in _SIDE:
-                across = placed[:, J["l_hip"]] - placed[:, J["r_hip"]]  # (P, 3)
+                across = placed[:, J["l_hip"]] - placed[:, J["r_hip"]]  # (P, 3), ARN's hips
                 side = np.einsum("pmk,pk->pm", points[None] - placed[:, k][:, None], across)  # from the neck
                 plausible &= ~((_SIDE[name] * side <= 0) & _contested(cache, j, cfg.joint_nms_mm)[None])
             if name in _SIDE_OF:
