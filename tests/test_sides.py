@@ -12,7 +12,7 @@ from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
-from .test_refine import _ring, _swap_sides
+from .refine_scenes import ring_cameras, swap_sides
 
 
 def _person(seed: int = 0) -> np.ndarray:
@@ -27,11 +27,11 @@ def _seen(cameras, pose):
 
 
 def test_views_that_swapped_a_limb_are_made_to_agree_with_the_others():
-    cameras = _ring()
+    cameras = ring_cameras()
     persons = _seen(cameras, _person())
     wrong = persons.copy()
-    wrong[1] = _swap_sides(persons[1], ("hip", "knee", "ankle"))  # the whole leg
-    wrong[3] = _swap_sides(persons[3], ("elbow", "wrist"))  # a forearm alone
+    wrong[1] = swap_sides(persons[1], ("hip", "knee", "ankle"))  # the whole leg
+    wrong[3] = swap_sides(persons[3], ("elbow", "wrist"))  # a forearm alone
     view = np.arange(len(cameras))
     out, settled = consistent_sides(ViewArrays.of(cameras), wrong, view, np.zeros(len(cameras), int), 0.1)
     assert np.allclose(out, persons)
@@ -43,10 +43,10 @@ def test_views_that_swapped_a_limb_are_made_to_agree_with_the_others():
 
 def test_the_labels_most_views_report_are_kept():
     # Three views of five report the legs one way: the pose's labels are theirs, the other two are relabelled.
-    cameras = _ring()
+    cameras = ring_cameras()
     persons = _seen(cameras, _person())
     reported = persons.copy()
-    reported[[0, 2]] = _swap_sides(persons[[0, 2]], ("hip", "knee", "ankle"))
+    reported[[0, 2]] = swap_sides(persons[[0, 2]], ("hip", "knee", "ankle"))
     out, _ = consistent_sides(ViewArrays.of(cameras), reported, np.arange(5), np.zeros(5, int), 0.1)
     assert np.allclose(out, persons)
 
@@ -54,11 +54,11 @@ def test_the_labels_most_views_report_are_kept():
 def test_a_pose_whose_arn_legs_are_crossed_follows_views_that_disagree_with_it():
     # ARN crossed the shins and two views' detectors swapped the whole leg: each 2D person alone, compared with
     # the crossed pose, would be 'put back' to agree with it; the views compared with each other are not.
-    cameras = _ring()
+    cameras = ring_cameras()
     world = _person()[None]
     views = _seen(cameras, world[0])
-    views[[1, 4]] = _swap_sides(views[[1, 4]], ("hip", "knee", "ankle"))
-    arn = _swap_sides(world, ("knee", "ankle")) + 20.0
+    views[[1, 4]] = swap_sides(views[[1, 4]], ("hip", "knee", "ankle"))
+    arn = swap_sides(world, ("knee", "ankle")) + 20.0
     out = refine(cameras, arn, np.array([0.9]), [FrameDetections(people=v[None]) for v in views])
     assert np.linalg.norm(out.joints[0] - world[0], axis=-1).max() < 5.0
 
@@ -68,14 +68,14 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
     seen = np.full((1, NUM_JOINTS), 3)
     against = np.ones((1, 2), bool)  # a front view reported both pairs the other way round
     assert (facing_order(pose[None], seen, against) == np.arange(NUM_JOINTS)).all()
-    turned = _swap_sides(pose, ("hip", "knee", "ankle"))
+    turned = swap_sides(pose, ("hip", "knee", "ankle"))
     order = facing_order(turned[None], seen, against)
     assert np.allclose(turned[order[0]], pose)
     # Arms the wrong way round are the arms'.
-    arms = _swap_sides(pose, ("shoulder", "elbow", "wrist"))
+    arms = swap_sides(pose, ("shoulder", "elbow", "wrist"))
     assert np.allclose(arms[facing_order(arms[None], seen, against)[0]], pose)
     # A person mirrored whole (most views saw them from behind) is turned back whole.
-    mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+    mirrored = swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
     assert np.allclose(mirrored[facing_order(mirrored[None], seen, against)[0]], pose)
     # Left as it is: a pose without a usable nose, or with a hip only one view placed (it may be misplaced).
     blind = turned.copy()
@@ -92,10 +92,10 @@ def test_a_pose_turned_against_itself_gets_its_hips_and_legs_back():
 def test_a_person_mirrored_whole_is_turned_only_where_a_front_view_says_so():
     # Four views saw the person from behind and swapped left and right (their nose weak), and the pose followed
     # them; the fifth saw the face. The 3D nose says the pose is turned either way: the face's view decides.
-    cameras = _ring()
+    cameras = ring_cameras()
     rig = ViewArrays.of(cameras)
     pose = _person()
-    mirrored = _swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
+    mirrored = swap_sides(pose, ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"))
     seen = np.full((1, NUM_JOINTS), 5)
     pixels, depth, _ = project_views(cameras, pose)
     shoulders = np.linalg.norm(pixels[:, J["l_shoulder"]] - pixels[:, J["r_shoulder"]], axis=-1)

@@ -18,14 +18,14 @@ from voxeltrack.triangulation import (
     two_view,
 )
 
-from .test_refine import _ring as refine_ring
+from .refine_scenes import ring_cameras
 
 _INLIERS = Inliers(mm=60.0, px=8.0)
 
 
 def _ring(num: int = 4):
     """test_refine's ring of cameras (5 m out, 2.5 m up, looking at (0, 0, 1 m)) with some lens distortion."""
-    return [replace(cam, dist=np.array([-0.1, 0.02, 0.0, 0.0, 0.0])) for cam in refine_ring(num)]
+    return [replace(cam, dist=np.array([-0.1, 0.02, 0.0, 0.0, 0.0])) for cam in ring_cameras(num)]
 
 
 def _observed(cameras, points):
