@@ -36,7 +36,7 @@ from .jen import JEN
 from .peaks import PeakConfig, find_peaks
 from .poses import Poses3D
 from .precision import Precision, compute_dtype
-from .refine import RefineConfig, Refined, join_halves, refine, unsupported_apart
+from .refine import RefineConfig, join_halves, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
 from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
 
@@ -298,16 +298,16 @@ def _with_unsupported(
 
 
 def _halves_joined(
-    joints: np.ndarray, support: np.ndarray, kept: np.ndarray, first_seed: int, refined: Refined
+    joints: np.ndarray, support: np.ndarray, kept: np.ndarray, first_seed: int, seed_halves: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The second refinement's poses ``joints`` (P', J, 3) and ``support`` (P', J) with a bent-over person's two
     halves joined (``refine.join_halves``): the poses at a lone neck's seed and at its hip's seed
-    (``refined.seed_halves``), where ``kept`` (P,) kept both, the seeds' poses numbered from ``first_seed``.
+    (``Refined.seed_halves``), where ``kept`` (P,) kept both, the seeds' poses numbered from ``first_seed``.
     Returns the joints, the support and (P',) which of the poses remain."""
     at = np.cumsum(kept) - 1  # input pose -> its index among the kept
     pairs = {
         (int(at[first_seed + s]), int(at[first_seed + h]))
-        for s, h in enumerate(refined.seed_halves)
+        for s, h in enumerate(seed_halves)
         if h >= 0 and kept[first_seed + s] and kept[first_seed + h]
     }
     if not pairs:
@@ -407,7 +407,9 @@ class PoseEstimator:
                 keep = torch.from_numpy(again.keep)
                 joints, centers, scores, support = again.joints, centers[keep], scores[keep], again.views
                 # A bent-over person seeded at the neck and at the hips: the two poses are its halves.
-                joints, support, remain = _halves_joined(joints, support, again.keep, len(refined.joints), refined)
+                joints, support, remain = _halves_joined(
+                    joints, support, again.keep, len(refined.joints), refined.seed_halves
+                )
                 centers, scores = centers[torch.from_numpy(remain)], scores[torch.from_numpy(remain)]
             joint_points = {j: pts for j, (pts, _) in refined.joint_points.items() if j >= 0 and len(pts)}
             mark("refine")

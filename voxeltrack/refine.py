@@ -248,23 +248,21 @@ def refine(
         initial[idx] = np.take_along_axis(initial[idx], order[..., None], axis=1)
         solved, solved_used = solve(rig, current[idx], obs, weight, vouched, people, config.solve_rules)
         solved = bone_prior(rehang_unseen(solved, initial[idx], solved_used), initial[idx])
+        # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them, the
+        # wrong way round. A twisted one only where views gave whole 2D people: from ungrouped candidates a twisted
+        # pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such poses of 4
+        # on the room set were made worse); there only a pose mirrored whole, where a view that saw the face says so.
+        against = None
         if people_given:
-            # A pose turned against itself (``sides.facing_order``) has one limb pair's labels, or all of them,
-            # the wrong way round. A twisted one only where views gave whole 2D people: from ungrouped candidates a
-            # twisted pose more often holds a neighbour's shoulder or hip, which relabelling does not mend (4 such
-            # poses of 4 on the room set were made worse).
             against = partial(front_against, rig, solved, [det.people for det in views], owner, config.min_score)
-            solved, solved_used, initial[idx] = _relabelled(
-                facing_order(solved, solved_used, against), solved, solved_used, initial[idx]
-            )
         elif config.front_view_gate_mm > 0:
-            # From ungrouped candidates, only a pose mirrored whole, where a view that saw the face says so.
             candidates = [det.candidates for det in views]
             against = partial(
                 front_against_candidates, rig, solved, candidates, config.min_score, config.front_view_gate_mm
             )
+        if against is not None:
             solved, solved_used, initial[idx] = _relabelled(
-                facing_order(solved, solved_used, against, pairs=False), solved, solved_used, initial[idx]
+                facing_order(solved, solved_used, against, pairs=people_given), solved, solved_used, initial[idx]
             )
         # Knees and ankles both across from their hips are the legs left for right (``sides.uncrossed_order``).
         solved, solved_used, initial[idx] = _relabelled(

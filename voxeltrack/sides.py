@@ -30,7 +30,7 @@ import numpy as np
 
 from .camera import project_views
 from .skeleton import NUM_JOINTS, J
-from .triangulation import NEAR_MM, ViewArrays, normalised, row_norm
+from .triangulation import NEAR_MM, ViewArrays, normalised, row_norm, usable
 
 # Left/right chains a 2D detector swaps (an arm or a leg; a whole person seen from behind swaps both): (left,
 # right) joints, proximal to distal. Where two limbs cross it may swap the forearms or the shins alone.
@@ -324,10 +324,10 @@ def front_against_candidates(
     depth = depth.reshape(V, P, NUM_JOINTS)
     ok = in_fov.reshape(V, P, NUM_JOINTS) & (depth > NEAR_MM)
     for v in range(V):
+        scored = [usable(cand, min_score) for cand in candidates[v]]
         for p in np.flatnonzero(look & ok[v].any(1)):
             person = np.zeros((NUM_JOINTS, 3))
-            for j, cand in enumerate(candidates[v]):
-                cand = cand[cand[:, 2] >= min_score] if len(cand) else cand
+            for j, cand in enumerate(scored):
                 if not len(cand) or not ok[v, p, j]:
                     continue
                 gap = row_norm(cand[:, :2] - pixels[v, p, j])
