@@ -147,10 +147,15 @@ def reprojection_error(rig: ViewArrays, points: np.ndarray, xy: np.ndarray, inli
     # arrays (its generic loop for a length-3 sum); the results differ from it by rounding only. (V, H, N, 3)
     R, X = rig.P[:, None, None, :, :3], points[None, :, :, None, :]  # (V, 1, 1, 3, 3), (1, H, N, 1, 3)
     cam = R[..., 0] * X[..., 0] + R[..., 1] * X[..., 1] + R[..., 2] * X[..., 2] + rig.P[:, None, None, :, 3]
+    return _gated_error(cam, xy[:, None], rig.focal[:, None, None], inliers)
+
+
+def _gated_error(cam: np.ndarray, xy: np.ndarray, focal: np.ndarray, inliers: Inliers) -> np.ndarray:
+    """The offset of camera-frame points cam (..., 3) mm from observations xy (..., 2) normalised, in units of
+    the inlier gate at each point's depth for its view's ``focal``; inf for a point behind the camera or NaN."""
     z = cam[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        offset = row_norm(cam[..., :2] / z[..., None] - xy[:, None])  # normalised units
-        err = offset / inliers.gate(rig.focal[:, None, None], z)
+        err = row_norm(cam[..., :2] / z[..., None] - xy) / inliers.gate(focal, z)
     return np.where(z > NEAR_MM, err, np.inf)
 
 
@@ -259,10 +264,7 @@ def _pair_error(rig: ViewArrays, view: np.ndarray, X: np.ndarray, xy: np.ndarray
     xy (n, 2) normalised: (n,) in units of the inlier gate, inf behind the camera."""
     P = rig.P[view]  # (n, 3, 4)
     cam = np.einsum("nij,nj->ni", P[:, :, :3], X) + P[:, :, 3]  # (n, 3)
-    z = cam[:, 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        err = row_norm(cam[:, :2] / z[:, None] - xy) / inliers.gate(rig.focal[view], z)
-    return np.where(z > NEAR_MM, err, np.inf)
+    return _gated_error(cam, xy, rig.focal[view], inliers)
 
 
 # The median of a 2D Gaussian offset's length is this many standard deviations (a Rayleigh distribution).
