@@ -75,7 +75,7 @@ def test_no_heatmaps_no_people(estimator):
 def test_max_pool_equals_torch_max_pool():
     import torch.nn.functional as F
 
-    from voxeltrack.estimate import max_pool
+    from voxeltrack.volume import max_pool
 
     maps = torch.rand(3, 37, 50)
     for k in (1, 2, 5, 9):

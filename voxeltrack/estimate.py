@@ -29,8 +29,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, resample_into_windows, soft_argmax3d
+from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, soft_argmax3d
 from .camera import Camera
+from .cubes import sample_cubes, sample_windows, window_inputs
 from .io.detections import FrameDetections
 from .jen import JEN
 from .peaks import PeakConfig, find_peaks
@@ -38,7 +39,7 @@ from .poses import Poses3D
 from .precision import Precision, compute_dtype
 from .refine import RefineConfig, join_halves, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
-from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, sampling_grid
+from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, pool_factors, pool_views, sampling_grid
 
 
 @dataclass(frozen=True)
@@ -88,48 +89,6 @@ class Rig:
     heatmap_size: tuple[int, int]  # (w, h) of the heatmaps this rig was set up for
     root_pool: tuple[int, ...]  # per view: max-pool factor of the heatmaps for the root volume
     cube_pool: tuple[int, ...]  # per view: the same for ARN's cubes
-
-
-def pool_factors(
-    cameras: Sequence[Camera], space: Space, heatmap_size: tuple[int, int], voxel_mm: float, max_pool: int
-) -> tuple[int, ...]:
-    """Per view, how many heatmap pixels a voxel of ``voxel_mm`` spans at the space's centre (>= 1).
-
-    Max-pooling a view's heatmaps by that factor makes a joint's blob about as wide as the spacing of the voxel
-    centres' projections, so bilinear sampling at the centres catches every blob whatever the camera's focal
-    length, distance and resolution.
-    """
-    out = []
-    for cam in cameras:
-        focal_hm = float(cam.K[0, 0]) * heatmap_size[0] / cam.image_size[0]
-        distance = float(np.linalg.norm(cam.center - space.center))
-        out.append(int(np.clip(round(focal_hm * voxel_mm / max(distance, 1.0)), 1, max_pool)))
-    return tuple(out)
-
-
-def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Tensor]:
-    """Each view's (J, h, w) heatmaps max-pooled by its factor (non-overlapping windows, ``ceil_mode``)."""
-    return [max_pool(h, k) for h, k in zip(heatmaps, factors, strict=True)]
-
-
-def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
-    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: two to
-    four times faster on CPU. The partial last block is reduced apart, into the same output: no padded copy."""
-    if k == 1:
-        return maps
-    C, h, w = maps.shape
-    Hk, Wk = h // k, w // k
-    # Rows first: a max over k whole rows is elementwise over contiguous memory (vectorised), and leaves the
-    # slower reduction over k adjacent columns to an array k times smaller.
-    rows = maps.new_empty(C, -(-h // k), w)
-    torch.amax(maps[:, : Hk * k].unflatten(1, (Hk, k)), dim=2, out=rows[:, :Hk])
-    if h % k:
-        torch.amax(maps[:, Hk * k :], dim=1, keepdim=True, out=rows[:, Hk:])
-    out = maps.new_empty(C, rows.shape[1], -(-w // k))
-    torch.amax(rows[:, :, : Wk * k].unflatten(2, (Wk, k)), dim=3, out=out[:, :, :Wk])
-    if w % k:
-        torch.amax(rows[:, :, Wk * k :], dim=2, keepdim=True, out=out[:, :, Wk:])
-    return out
 
 
 def root_space(space: Space, config: EstimatorConfig) -> Space:
@@ -205,70 +164,6 @@ def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfi
     X, Y, Z = rig.root_space.shape
     coords = torch.stack([linear // (Y * Z), (linear // Z) % Y, linear % Z], dim=-1)
     return coords, feats[keep]
-
-
-def sample_cubes(
-    cameras: Sequence[Camera],
-    pooled: Sequence[torch.Tensor],
-    centers: torch.Tensor,
-    space: Space,
-    config: EstimatorConfig,
-) -> torch.Tensor:
-    """ARN step-1 input: cubes (P, J, n, n, n) of features around ``centers`` (P, 3) world mm."""
-    c = config.arn
-    n = c.cube_voxels
-    # float32 is ample here: 1e-7 relative of a few metres is far below a pixel.
-    offsets = cube_offsets(c.cube_mm, n)  # (n^3, 3) space frame
-    R = torch.as_tensor(space.R_world_space, dtype=torch.float32)
-    points = centers.float()[:, None, :] + offsets @ R.T  # (P, n^3, 3) world
-    grid = sampling_grid(cameras, points.reshape(-1, 3))
-    feats = backproject(pooled, grid, min_views=config.min_views, threshold=config.threshold)  # (P n^3, J)
-    P = centers.shape[0]
-    # A (P, J, n, n, n) view of (P, n, n, n, J) memory: channels-last, the layout ARN's convolutions run fastest
-    # in on CPU (see ``PoseEstimator``), so no copy is made here.
-    return feats.reshape(P, n, n, n, -1).permute(0, 4, 1, 2, 3)
-
-
-def sample_windows(
-    cameras: Sequence[Camera], heatmaps: torch.Tensor, points: torch.Tensor, min_views: int
-) -> torch.Tensor:
-    """Each joint's own channel at its window points: points (P, J, M, 3) world -> (P, J, M), mean over views."""
-    P, Jn, M = points.shape[:3]
-    flat = points.permute(1, 0, 2, 3).reshape(Jn, P * M, 3).float()  # joint-major
-    grid = sampling_grid(cameras, flat.reshape(-1, 3))  # (V, J P M, 2)
-    grids = grid.grid.reshape(len(cameras), Jn, 1, P * M, 2)
-    total = torch.zeros(Jn, P * M)
-    for v in range(len(cameras)):
-        # Unseen points read 0 (see ``SamplingGrid``), so the sum over views needs no mask.
-        total += F.grid_sample(heatmaps[v][:, None], grids[v], padding_mode="zeros", align_corners=False)[:, 0, 0]
-    count = grid.seen.sum(0).reshape(Jn, P * M)
-    mean = total / count.clamp(min=1) * (count >= min_views)
-    return mean.reshape(Jn, P, M).permute(1, 0, 2)
-
-
-def window_inputs(
-    arn: ARN,
-    cameras: Sequence[Camera],
-    heatmaps: torch.Tensor,
-    logits: torch.Tensor,
-    centers: torch.Tensor,
-    coarse_world: torch.Tensor,
-    space: Space,
-    min_views: int,
-) -> torch.Tensor:
-    """ARN step-2 input (P, J, 2, m, m, m): fine features and step-1 logits in windows at ``coarse_world``."""
-    c = arn.config
-    m = c.window_voxels
-    R = torch.as_tensor(space.R_world_space, dtype=torch.float32)
-    w_off = cube_offsets(c.window_mm, m)  # (M, 3) space frame
-    points = coarse_world[:, :, None, :].float() + (w_off @ R.T)[None, None]  # (P, J, M, 3)
-    fine = sample_windows(cameras, heatmaps, points, min_views)  # (P, J, M)
-    # Window points in step-1 cube index coordinates, to resample its logits there.
-    rel = (points - centers[:, None, None, :].float()) @ R  # space frame offsets from the cube centre
-    cube_index = (rel + c.cube_mm / 2) / (c.cube_mm / c.cube_voxels) - 0.5
-    prior = resample_into_windows(logits, cube_index)  # (P, J, M)
-    P, Jn = fine.shape[:2]
-    return torch.stack([fine, torch.sigmoid(prior)], dim=2).reshape(P, Jn, 2, m, m, m)
 
 
 def _with_unsupported(
@@ -461,7 +356,9 @@ class PoseEstimator:
         cfg = self.config
         R = torch.as_tensor(rig.space.R_world_space, dtype=torch.float32)
         pooled = pool_views(heatmaps, rig.cube_pool) if cube_maps is None else cube_maps
-        cubes = sample_cubes(rig.cameras, pooled, centers, rig.space, cfg)
+        cubes = sample_cubes(
+            rig.cameras, pooled, centers, rig.space, cfg.arn, min_views=cfg.min_views, threshold=cfg.threshold
+        )
         # One cube alone runs about three times slower than two on CPU (24 against 7 ms a call on 2 cores: the
         # convolutions take another path for a batch of one), so a lone cube goes with a copy of itself.
         lone = cubes.shape[0] == 1

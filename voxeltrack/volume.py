@@ -161,3 +161,45 @@ def backproject(
     if threshold > 0:
         features.masked_fill_(features < threshold, 0.0)
     return features.T.contiguous()  # (N, C)
+
+
+def pool_factors(
+    cameras: Sequence[Camera], space: Space, heatmap_size: tuple[int, int], voxel_mm: float, max_pool: int
+) -> tuple[int, ...]:
+    """Per view, how many heatmap pixels a voxel of ``voxel_mm`` spans at the space's centre (>= 1).
+
+    Max-pooling a view's heatmaps by that factor makes a joint's blob about as wide as the spacing of the voxel
+    centres' projections, so bilinear sampling at the centres catches every blob whatever the camera's focal
+    length, distance and resolution.
+    """
+    out = []
+    for cam in cameras:
+        focal_hm = float(cam.K[0, 0]) * heatmap_size[0] / cam.image_size[0]
+        distance = float(np.linalg.norm(cam.center - space.center))
+        out.append(int(np.clip(round(focal_hm * voxel_mm / max(distance, 1.0)), 1, max_pool)))
+    return tuple(out)
+
+
+def pool_views(heatmaps: torch.Tensor, factors: Sequence[int]) -> list[torch.Tensor]:
+    """Each view's (J, h, w) heatmaps max-pooled by its factor (non-overlapping windows, ``ceil_mode``)."""
+    return [max_pool(h, k) for h, k in zip(heatmaps, factors, strict=True)]
+
+
+def max_pool(maps: torch.Tensor, k: int) -> torch.Tensor:
+    """``F.max_pool2d(maps, k, k, ceil_mode=True)`` for maps (C, h, w), as strided views and reductions: two to
+    four times faster on CPU. The partial last block is reduced apart, into the same output: no padded copy."""
+    if k == 1:
+        return maps
+    C, h, w = maps.shape
+    Hk, Wk = h // k, w // k
+    # Rows first: a max over k whole rows is elementwise over contiguous memory (vectorised), and leaves the
+    # slower reduction over k adjacent columns to an array k times smaller.
+    rows = maps.new_empty(C, -(-h // k), w)
+    torch.amax(maps[:, : Hk * k].unflatten(1, (Hk, k)), dim=2, out=rows[:, :Hk])
+    if h % k:
+        torch.amax(maps[:, Hk * k :], dim=1, keepdim=True, out=rows[:, Hk:])
+    out = maps.new_empty(C, rows.shape[1], -(-w // k))
+    torch.amax(rows[:, :, : Wk * k].unflatten(2, (Wk, k)), dim=3, out=out[:, :, :Wk])
+    if w % k:
+        torch.amax(rows[:, :, Wk * k :], dim=2, keepdim=True, out=out[:, :, Wk:])
+    return out

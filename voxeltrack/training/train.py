@@ -25,20 +25,18 @@ import torch.nn.functional as F
 
 from ..arn import ARN, ARNConfig, index_to_offset, soft_argmax3d
 from ..camera import Camera
+from ..cubes import sample_cubes, window_inputs
 from ..estimate import (
     EstimatorConfig,
     Rig,
     apply_root_rule,
     make_rig,
-    pool_views,
     root_volume,
-    sample_cubes,
-    window_inputs,
 )
 from ..heatmaps import heatmap_size_for
 from ..jen import JEN, JENConfig, gaussian_targets
 from ..skeleton import ROOT
-from ..volume import Space
+from ..volume import Space, pool_views
 from .synthetic import Corruption, floor_space, make_scene, random_rig, sample_poses
 
 
@@ -106,7 +104,8 @@ def arn_loss(
     centers = gt[:, ROOT] + noise
     R = torch.as_tensor(space.R_world_space, dtype=torch.float32)
     c = cfg.arn
-    cubes = sample_cubes(cameras, pooled, centers, space, cfg.estimator)
+    est = cfg.estimator
+    cubes = sample_cubes(cameras, pooled, centers, space, est.arn, min_views=est.min_views, threshold=est.threshold)
     logits, offsets = arn.coarse(cubes)
     coarse = centers[:, None] + offsets @ R.T
     l_coarse = (coarse - gt).norm(dim=-1)
