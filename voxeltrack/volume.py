@@ -9,7 +9,9 @@ Voxel (i, j, k) covers ``[lo + i * s, lo + (i + 1) * s)`` along each axis, with 
 
 A voxel's feature is the mean of the heatmaps sampled at its projection over the views that see it; a voxel
 seen by fewer than ``min_views`` views gets 0, because a single view says nothing about depth and would fill
-the space with rays.
+the space with rays. A coarse grid is sampled from each view's heatmaps max-pooled by a factor of its own
+(``pool_factors``, ``pool_views``), so that a joint's blob is as wide as the spacing of the voxel centres'
+projections and no blob falls between them.
 """
 
 from __future__ import annotations
