@@ -492,3 +492,27 @@ def test_a_person_most_views_see_from_behind_is_turned_back_by_the_views_that_se
     err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
     mirrored = np.linalg.norm(out.joints[0] - world[0, list(FLIP)], axis=-1)
     assert np.all(err <= mirrored) and err.max() < 50.0, {JOINTS[j]: round(float(err[j])) for j in range(NUM_JOINTS)}
+
+
+def test_a_person_under_a_pose_with_the_neighbours_upper_body_is_seeded_from_the_neck():
+    # JEN's one root for two people 0.42 m apart sits at person 1's hips, and the tree gave that pose person 0's neck
+    # (its upper body on the neighbour, bench groups, ungrouped seed 0). Person 1's hips are hidden in three views,
+    # so only their neck, which no pose holds, can seed them; the root under it is within the gap of the kept root.
+    cameras = ring_cameras()
+    world = standing_people([(-210.0, 0.0), (210.0, 0.0)])
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:3, 1, [J["l_hip"], J["r_hip"], J["mid_hip"]]] = True
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
+    upper = [J[n] for n in ("neck", "nose", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist")]
+    straddling = world[1:].copy()
+    straddling[0, upper] = world[0, upper]
+    up = np.array([0.0, 0.0, 1.0])
+    cfg = RefineConfig()
+    under = world[1, J["neck"]] - NECK_ABOVE_ROOT_MM * up
+    assert np.linalg.norm(under - straddling[0, J["mid_hip"]]) < cfg.recover_gap_mm
+    rig = ViewArrays.of(cameras)
+    seeds = _seeds(rig, views, straddling, None, cfg, {}, up)[0]
+    assert np.linalg.norm(seeds - world[1, J["mid_hip"]], axis=-1).min() < 200.0
+    # The pose with person 1's own neck: nothing seeds person 1 again.
+    seeds = _seeds(rig, views, world[1:], None, cfg, {}, up)[0]
+    assert len(seeds) == 0 or np.linalg.norm(seeds - world[1, J["mid_hip"]], axis=-1).min() > cfg.recover_gap_mm

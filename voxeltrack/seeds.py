@@ -50,10 +50,11 @@ def seeds(
     ``up`` is given (the root under the neck; a neck near a kept pose's is that pose's). A seed's score is its mean
     keypoint score times the share of views behind it; seeds under ``min_seed_score``, or within ``gap_mm`` of a better
     seed, are dropped, and so are those within the gap of a kept root unless that pose straddles two people (it stands
-    for the whole-person seed nearest it, and that one is farther than the gap from this). ``owner``: per view the pose
-    each 2D person went to (-1: none), if known; the 2D people are triangulated only where two views hold a 2D person no
-    pose took (the association costs more than the rest of the refinement), all of them, since a pose straddling two
-    people takes one of them in some views and the other elsewhere. The seeds' poses are ARN's and the refinement's, not
+    for the whole-person seed nearest it, and that one is farther than the gap from this; or the seed is a lone neck and
+    the pose's neck another person's). ``owner``: per view the pose each 2D person went to (-1: none), if known; the 2D
+    people are triangulated only where two views hold a 2D person no pose took (the association costs more than the
+    rest of the refinement), all of them, since a pose straddling two people takes one of them in some views and the
+    other elsewhere. The seeds' poses are ARN's and the refinement's, not
     these triangulations (unless ARN's cube strays to a neighbour, ``PoseEstimator.estimate``): on corrupted detections
     a triangulated body often breaks several bones, the refinement mends them. ``joint_points``: the frame's
     ``triangulation.candidate_joints`` per joint type, computed when first asked for."""
@@ -138,7 +139,12 @@ def seeds(
     # (the court, ungrouped: MPJPE 122.7 -> 123.0 mm with it).
     nearest = np.argmin(np.where(whole[:, None], to_kept, np.inf), axis=0) if whole.any() else None  # (K,)
     allowed = np.ones(len(root), bool)  # far from every kept root, or a second person one straddles
-    for s in range(len(root)):
+    # A lone neck's seed is already farther than the gap from every kept pose's neck: a kept root within the gap
+    # of it is that of a pose whose upper body is another person's, one straddling two (JEN's one root between
+    # two people 0.4 m apart, the tree giving the pose the neighbour's neck, the person under it left without a
+    # pose: bench groups, ungrouped seed 0, frames 130-148).
+    neck_seed = np.concatenate(from_neck)
+    for s in np.flatnonzero(~neck_seed).tolist():
         for k in np.flatnonzero(to_kept[s] <= gap):
             other = -1 if nearest is None or not whole[s] else int(nearest[k])
             allowed[s] &= other not in (-1, s) and np.linalg.norm(root[other] - root[s]) > gap
