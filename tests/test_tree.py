@@ -9,7 +9,7 @@ import pytest
 from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, refine
-from voxeltrack.skeleton import JOINTS, NUM_JOINTS, J
+from voxeltrack.skeleton import BONE_RANGE_MM, JOINTS, NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.tree import assign_joint_points
 from voxeltrack.triangulation import ViewArrays
@@ -133,3 +133,32 @@ def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
     own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
     assert found[0, hips].all()
     assert np.abs(obs[:, 0, hips] - own).max() < 1e-6
+
+
+def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_candidates():
+    # Occlusion leaves the ankle to views 0 and 1, weakly scored; a false detection in view 2, scored higher, lies
+    # on view 0's ray 450 mm nearer the camera, a shin's length from the knee. Both pairs meet; the 3D joints
+    # take a candidate once, by views and then score, so the crossing took view 0's and the person's own pair was
+    # never made; the tree, finding nothing near the pose's ankle, gave it the crossing in its second round. The
+    # pose's own two views, one of them the crossing's, now place it first.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    j = J["l_ankle"]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[2:, 0, j] = True
+    views = exact_detections(cameras, world, hidden)
+    for v in (0, 1):
+        views[v].people[0, j, 2] = 0.4
+    ray = world[0, j] - cameras[0].center
+    ray /= np.linalg.norm(ray)
+    false = world[0, j] - 450.0 * ray
+    lo, hi = BONE_RANGE_MM[("l_knee", "l_ankle")]
+    assert lo < np.linalg.norm(false - world[0, J["l_knee"]]) < hi  # the crossing is a plausible bone from the knee
+    views = [ungrouped(v) for v in views]
+    seen = project_views(cameras[2:3], false[None])[0][0, 0]
+    views[2].candidates[j] = np.concatenate([views[2].candidates[j], [[seen[0], seen[1], 0.9]]])
+    arn = world.copy()
+    arn[0, j] += 30.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    assert out.keep.all()
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0

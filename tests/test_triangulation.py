@@ -83,7 +83,7 @@ def test_candidate_joints_give_each_person_one_joint_from_every_view():
         cands = [np.zeros((0, 3)) for _ in range(NUM_JOINTS)]
         cands[J["neck"]] = np.concatenate([pixels[v], np.full((2, 1), 0.9)], axis=1)
         views.append(FrameDetections(candidates=cands))
-    found = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
+    found, _ = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
     assert set(found) == {J["neck"]}
     points, members = found[J["neck"]]
     assert points.shape == (2, 3) and members.shape == (len(cameras), 2)
@@ -119,7 +119,7 @@ def test_the_noise_as_a_frame_shows_it_is_its_detectors():
     for noise_px in (1.0, 3.0):
         cameras, views, necks, _ = _crowd(rng, 12, noise_px, 0.5)
         rig = ViewArrays.of(cameras)
-        found = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
+        found, _ = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0)
         xy = [
             [normalised(cam, det.candidates[j][:, :2]) for cam, det in zip(cameras, views, strict=True)]
             for j in range(NUM_JOINTS)
@@ -140,7 +140,9 @@ def test_a_tight_detector_gets_a_tight_gate_and_two_view_joints_back_from_crossi
         cameras, views, _, wrists = _crowd(rng, 6, 1.0, 0.55)
         rig = ViewArrays.of(cameras)
         for sigmas in found:
-            got = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0, noise_sigmas=sigmas)
+            got, gate = candidate_joints(rig, views, _INLIERS, min_score=0.05, nms_mm=120.0, noise_sigmas=sigmas)
+            # The gate they were joined with comes back (the tree's ``_own_pair`` meets by it): 1 px is ~4 mm here.
+            assert gate.px == _INLIERS.px and (gate.mm < 0.5 * _INLIERS.mm if sigmas else gate.mm == _INLIERS.mm)
             points = got[J["l_wrist"]][0]
             found[sigmas] += int((np.linalg.norm(points[None] - wrists[:, None], axis=-1).min(1) < 30.0).sum())
     assert found[3.0] >= found[0.0] + 6, found

@@ -1,6 +1,7 @@
 """Step 2 of the refinement (``refine.py``) for ungrouped candidates: the views' candidates of each joint type
 triangulated into 3D joints (``triangulation.candidate_joints``, once per frame) and assembled into the poses down
-the kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; a joint no two
+the kinematic tree (``_TREE``), each child a plausible bone length from its parent as placed; a limb joint near
+no 3D joint may take the two-view point of candidates a crossing took from it (``_own_pair``); a joint no two
 views place may take one view's candidate near where its bone puts it (``_lone_view``).
 
 Distances in world mm; candidates in each camera's full image, pixels (camera.py's conventions); poses (P, J, 3)
@@ -11,13 +12,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from .io.detections import FrameDetections
 from .skeleton import BONE_RANGE_MM, FLIP, ROOT, J
-from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, usable
+from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, two_view, usable
 
 _FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible inf matrices)
 
@@ -194,8 +196,18 @@ def assign_joint_points(
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
         taken = np.zeros(len(points), bool)
-        for allowed, gate in ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm)):
-            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~taken[None] & (cost <= gate)
+        spoiled = np.zeros(len(points), bool)  # 3D joints that lost a candidate to ``_own_pair``
+        for second, (allowed, gate) in enumerate(
+            ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm))
+        ):
+            if second and parent is not None and name not in _SIDE and name not in _SIDE_OF:
+                # Before reaching further: the pose's own two views, where a crossing took one of their candidates
+                # (``_own_pair``).
+                wanted = need & ~found[:, j] & ~(near & ~taken[None]).any(1)
+                if wanted.any():
+                    own = _OwnPair(wanted, expected, (lo, hi), J[parent], j)
+                    spoiled = _own_pair(rig, cands, members, taken, own, ok, obs, weight, placed, found, cache, cfg)
+            allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~(taken | spoiled)[None] & (cost <= gate)
             pairs = gated_match(np.where(allowed, cost + prior, np.inf), np.inf)
             if not pairs:
                 continue
@@ -221,6 +233,103 @@ def assign_joint_points(
                     rig, cands, used, wanted, placed, expected, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
                 )
     return found, lone
+
+
+@dataclass(frozen=True)
+class _OwnPair:
+    """What ``_own_pair`` looks for: joint ``j`` of the ``wanted`` poses (P,), near ``expected`` (P, 3) world mm, a
+    bone length within ``bone_range`` (mm) from the parent joint ``k`` as placed."""
+
+    wanted: np.ndarray
+    expected: np.ndarray
+    bone_range: tuple[float, float]
+    k: int
+    j: int
+
+
+def _own_pair(
+    rig: ViewArrays,
+    cands: Sequence[np.ndarray],
+    members: np.ndarray,
+    taken: np.ndarray,
+    own: _OwnPair,
+    ok: np.ndarray,
+    obs: np.ndarray,
+    weight: np.ndarray,
+    placed: np.ndarray,
+    found: np.ndarray,
+    cache: JointPoints,
+    cfg: TreeRules,
+) -> np.ndarray:
+    """Joint ``own.j`` of the ``own.wanted`` poses (P,) that no 3D joint near the pose places, from two views'
+    candidates held by no pose and of no ``taken`` 3D joint (M,), one of them a two-view 3D joint's that nobody
+    took: their two-view point, where it meets within the gate the frame's candidates were joined with
+    (``_joined_with``), lies within ``joint_gate_mm`` of ``own.expected`` and a plausible bone length from the
+    parent as placed; nearest first, each candidate to one pose. In place (``placed``, ``found`` (P, J), ``obs``,
+    ``weight``); returns (M,) the 3D joints that lost a candidate to it, which nobody may take after.
+
+    A candidate whose ray meets two other views' makes one 3D joint only (``triangulation.joint_members``: by
+    views, then score). Where occlusion leaves a person's joint to two views and a third view's candidate (a
+    neighbour's, a false detection) crosses one of them, scored higher, the crossing took the shared candidate,
+    the person's own pair was never made, and the tree's second round gave the pose the crossing, 450-800 mm off
+    (Panoptic-like set, default corruption, ungrouped: MPJPE 20.6 -> 18.2 mm, AP25 65.3 -> 71.4). Two candidates
+    of no 3D joint are left alone (their pair failed the noise gate), as is a candidate of a joint of more views
+    (more evidence than the pair): Shelf close groups, ungrouped, 41.3 mm before, 41.4 so; 42.0 taking from joints
+    of any views, 43.0 meeting by the wide inlier gate rather than the frame's. The torso's joints keep their own
+    side rules (``_SIDE``, ``_SIDE_OF``), so only the head and limbs come here."""
+    V, j, k = len(cands), own.j, own.k
+    gate = _joined_with(cache)
+    # A two-view 3D joint nobody took: a pair that won its candidates over the person's own on score alone.
+    crossing = ~taken & ((members >= 0).sum(0) == 2)  # (M,)
+    free: list[np.ndarray] = []
+    for v, cand in enumerate(cands):
+        mine = np.ones(len(cand), bool)
+        used = members[v, taken]
+        mine[used[used >= 0]] = False
+        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]
+        if len(held) and len(cand):
+            mine &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+        free.append(np.flatnonzero(mine))
+    pairs: list[np.ndarray] = []  # (n, 4) view a, candidate, view b, candidate
+    points: list[np.ndarray] = []
+    for a, b in combinations(range(V), 2):
+        if not len(free[a]) or not len(free[b]):
+            continue
+        ca, cb = (x.ravel() for x in np.meshgrid(free[a], free[b], indexing="ij"))
+        xa, xb = normalised(rig.cameras[a], cands[a][ca, :2]), normalised(rig.cameras[b], cands[b][cb, :2])
+        X = two_view(rig.P[a], xa, rig.P[b], xb)
+        # One of the two such a crossing's (two candidates of no 3D joint failed its noise gate, and one of a joint
+        # of more views lost to one with more evidence than the pair).
+        meet = np.isin(ca, members[a, crossing]) | np.isin(cb, members[b, crossing])
+        for v, x in ((a, xa), (b, xb)):
+            cam = X @ rig.P[v, :, :3].T + rig.P[v, :, 3]
+            z = cam[:, 2]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                meet &= (z > NEAR_MM) & (row_norm(cam[:, :2] / z[:, None] - x) < gate.gate(rig.focal[v], z))
+        n = int(meet.sum())
+        pairs.append(np.stack([np.full(n, a), ca[meet], np.full(n, b), cb[meet]], 1))
+        points.append(X[meet])
+    spoiled = np.zeros(members.shape[1], bool)
+    if not sum(len(x) for x in points):
+        return spoiled
+    H, X = np.concatenate(pairs), np.concatenate(points)  # (N, 4), (N, 3)
+    cost = row_norm(own.expected[:, None] - X[None])  # (P, N)
+    bone = row_norm(placed[:, k][:, None] - X[None])
+    allowed = own.wanted[:, None] & ok[H[:, 0], :, j].T & ok[H[:, 2], :, j].T & (cost <= cfg.joint_gate_mm)
+    allowed &= (bone >= own.bone_range[0]) & (bone <= own.bone_range[1])
+    claimed: set[tuple[int, int]] = set()
+    for p, h in zip(*np.unravel_index(np.argsort(np.where(allowed, cost, np.inf), axis=None), cost.shape), strict=True):
+        if not allowed[p, h]:
+            break
+        a, ca, b, cb = H[h].tolist()
+        if found[p, j] or (a, ca) in claimed or (b, cb) in claimed:
+            continue
+        claimed |= {(a, ca), (b, cb)}
+        placed[p, j], found[p, j] = X[h], True
+        for v, c in ((a, ca), (b, cb)):
+            obs[v, p, j], weight[v, p, j] = cands[v][c, :2], cands[v][c, 2]
+            spoiled |= members[v] == c
+    return spoiled
 
 
 def _lone_view(
@@ -312,9 +421,10 @@ def fill_joint_points(
     rig: ViewArrays, views: Sequence[FrameDetections], cfg: TreeRules, cache: JointPoints
 ) -> JointPoints:
     """``cache`` with every joint type's ``triangulation.candidate_joints``, computed once per frame (they depend on the
-    detections alone, not on the poses); key -1 marks it done, also when no type had any. Returns ``cache``."""
+    detections alone, not on the poses); key -1 marks it done, also when no type had any, its one point holding
+    the inlier test they were joined with (mm, px, 0: ``_joined_with``). Returns ``cache``."""
     if -1 not in cache:
-        found = candidate_joints(
+        found, gate = candidate_joints(
             rig,
             views,
             cfg.inliers,
@@ -324,8 +434,14 @@ def fill_joint_points(
             min_gate_mm=_MIN_GATE_MM,
         )
         cache.update(_without_mirrored(found, cfg.joint_nms_mm))
-        cache[-1] = (np.zeros((0, 3)), np.zeros((len(views), 0), int))
+        cache[-1] = (np.array([[gate.mm, gate.px, 0.0]]), np.zeros((len(views), 0), int))
     return cache
+
+
+def _joined_with(cache: JointPoints) -> Inliers:
+    """The inlier test the frame's candidates were joined into 3D joints with (``fill_joint_points``)."""
+    mm, px, _ = cache[-1][0][0]
+    return Inliers(float(mm), float(px))
 
 
 def _without_mirrored(points: JointPoints, near_mm: float) -> JointPoints:

@@ -180,7 +180,7 @@ def candidate_joints(
     nms_mm: float,
     noise_sigmas: float = 0.0,
     min_gate_mm: float = 20.0,
-) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], Inliers]:
     """The 3D joints (``joint_members``, ``refit``) of every joint type from the views' ungrouped candidates
     scored at least ``min_score``, with the two-view hypotheses of all joint types triangulated together, one
     batch per pair of views (a loop per joint type and pair cost more in numpy's per-call overhead than the
@@ -189,7 +189,8 @@ def candidate_joints(
     With ``noise_sigmas``, the candidates are gated at that many standard deviations of the detector's noise as
     the frame's necks and shoulders show it (``_spread_mm``; at least ``min_gate_mm``) wherever that is tighter
     than ``inliers.mm``: in a close group the wide gate let a crossing of two people's rays take three views'
-    candidates, and the person's own two-view joint lost them."""
+    candidates, and the person's own two-view joint lost them. Returns the joints and the inlier test they were
+    joined with."""
     V = len(views)
     cands = [[usable(det.candidates[j], min_score) for det in views] for j in range(NUM_JOINTS)]
     # Per view, all joint types' candidates at once: one undistortion call, and each pair of views' hypotheses
@@ -251,7 +252,7 @@ def candidate_joints(
             inliers = Inliers(max(noise_sigmas * sigma, min_gate_mm), inliers.px)
             found = {}  # the probe's joints were solved with the wide gate
     rest = solve([j for j in range(NUM_JOINTS) if j not in found], inliers)
-    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if len(hyps[j])}
+    return {j: found[j] if j in found else rest[j] for j in range(NUM_JOINTS) if len(hyps[j])}, inliers
 
 
 def _pair_error(rig: ViewArrays, view: np.ndarray, X: np.ndarray, xy: np.ndarray, inliers: Inliers) -> np.ndarray:
