@@ -162,3 +162,32 @@ def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_c
     out = refine(cameras, arn, np.array([0.9]), views)
     assert out.keep.all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
+
+
+def test_a_pose_whose_hidden_ankle_arn_put_on_the_neighbours_leaves_it_to_them_by_its_other_shin():
+    # A smaller person beside a taller one; the smaller one's right ankle no view sees, and ARN put it on the
+    # taller one's, whose own pose ARN put 150 mm off it: the Hungarian gave the ankle to the pose it was nearest,
+    # the neighbour's, a shin's range from its knee but a third longer than its other shin.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0), (300.0, 0.0)])
+    feet = world[1, J["mid_hip"]] * np.array([1.0, 1.0, 0.0])
+    world[1] = feet + 0.8 * (world[1] - feet)
+    j = J["r_ankle"]
+    shin = np.linalg.norm(world[1, J["l_knee"]] - world[1, J["l_ankle"]])
+    reach = np.linalg.norm(world[1, J["r_knee"]] - world[0, j])
+    lo, hi = BONE_RANGE_MM[("r_knee", "r_ankle")]
+    assert lo < reach < hi and reach > 1.3 * shin
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:, 1, j] = True
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
+    arn = world.copy()
+    arn[1, j] = world[0, j]
+    arn[0, j] = world[0, j] + np.array([-150.0, 0.0, 0.0])
+    V = len(cameras)
+    obs, weight = np.full((V, 2, NUM_JOINTS, 2), np.nan), np.zeros((V, 2, NUM_JOINTS))
+    none, seen = np.zeros((V, 2, NUM_JOINTS), bool), np.ones((V, 2, NUM_JOINTS), bool)
+    rules = RefineConfig().tree_rules
+    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    assert found[0, j] and not found[1, j]
+    own = project_views(cameras, world[0, j][None])[0][:, 0]  # (V, 2)
+    assert np.abs(obs[:, 0, j] - own).max() < 1e-6

@@ -92,6 +92,15 @@ _ANCHOR_SPINE_WEIGHT = 0.1
 _SIDE = {"l_shoulder": 1.0, "r_shoulder": -1.0}
 
 
+# A limb's bone (upper arm, forearm, thigh, shin) is within this share of the same bone on the other side, where the
+# tree placed both of that one's ends: a body is near enough symmetric, and two-view noise is tens of mm. Without
+# it, a pose whose hidden ankle ARN had put on the neighbour's took it, a shin's range from its knee but 40% longer
+# than its other shin, and the neighbour's pose, 130 mm off, was left a crossing (Panoptic-like set, default
+# corruption, ungrouped: MPJPE 18.2 -> 17.7 mm, AP25 71.4 -> 73.8; Shelf close groups 41.4 -> 40.4; the Panoptic
+# close groups 51.6 -> 52.2, a forearm turned away where the other one was wrong; 0.2 and 0.3 gave the same).
+_SYMMETRY = 0.25
+
+
 def _mirror_pairs(
     left: tuple[np.ndarray, np.ndarray], right: tuple[np.ndarray, np.ndarray], near_mm: float
 ) -> np.ndarray:
@@ -191,6 +200,12 @@ def assign_joint_points(
                 plausible &= ~((_SIDE[name] * side <= 0) & _contested(cache, j, cfg.joint_nms_mm)[None])
             if name in _SIDE_OF:
                 plausible &= _on_its_side(placed, found, points, name)
+            # A limb's bone as long as the other side's, where the tree placed both of that one's ends (``_SYMMETRY``).
+            mk, mj = FLIP[k], FLIP[j]
+            if mj != j and mk not in (k, j):  # a limb: not the neck's bones, nor the hips' one
+                other = row_norm(placed[:, mj] - placed[:, mk])  # (P,)
+                both = found[:, mj] & found[:, mk]
+                plausible &= ~both[:, None] | (np.abs(bone - other[:, None]) <= _SYMMETRY * other[:, None])
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
