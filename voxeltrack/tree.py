@@ -247,6 +247,18 @@ def assign_joint_points(
                 _lone_view(
                     rig, cands, used, wanted, placed, expected, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
                 )
+                # Where ARN's bone missed the one view, the other side's as placed: ARN puts a hidden ankle on the
+                # other ankle or the neighbour's, and its shin then points there (Panoptic-like set, ungrouped,
+                # MPJPE default 17.7 -> 17.1 mm, realistic 19.0 -> 17.9; Panoptic close groups 52.2 -> 49.8; Shelf
+                # close groups the same). The side the tree places second only: the first has no other yet.
+                mk, mj = FLIP[J[parent]], FLIP[j]
+                if mj != j and mk not in (J[parent], j):
+                    still = wanted & ~lone[:, :, j].any(0) & found[:, mj] & found[:, mk]
+                    if still.any():
+                        other = placed[:, J[parent]] + (placed[:, mj] - placed[:, mk])
+                        _lone_view(
+                            rig, cands, used, still, placed, other, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
+                        )
     return found, lone
 
 
