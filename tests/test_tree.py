@@ -193,17 +193,20 @@ def test_a_pose_whose_hidden_ankle_arn_put_on_the_neighbours_leaves_it_to_them_b
     assert np.abs(obs[:, 0, j] - own).max() < 1e-6
 
 
-def test_an_ankle_one_view_sees_hangs_by_the_other_shin_where_arns_shin_points_at_the_other_ankle():
-    # One view sees the right ankle; ARN put it on the left one, so its shin from the knee the views place points
-    # there and the view's ray passes far from it: the ankle kept ARN's. The left shin as placed points at the ray.
+@pytest.mark.parametrize("side", ["r", "l"])
+def test_an_ankle_one_view_sees_hangs_by_the_other_shin_where_arns_shin_points_at_the_other_ankle(side):
+    # One view sees the ankle; ARN put it on the other one, so its shin from the knee the views place points there
+    # and the view's ray passes far from it: the ankle kept ARN's. The other shin as placed points at the ray, the
+    # left one's too, although the tree places the left side first (so only once it has placed both).
     cameras = ring_cameras()
     world = standing_people([(0.0, 0.0)])
-    j, k = J["r_ankle"], J["r_knee"]
+    other = "l" if side == "r" else "r"
+    j, k = J[side + "_ankle"], J[side + "_knee"]
     hidden = np.zeros((5, 1, NUM_JOINTS), bool)
     hidden[1:, 0, j] = True
     views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
     arn = world.copy()
-    arn[0, j] = world[0, J["l_ankle"]] + np.array([0.0, 0.0, 30.0])
+    arn[0, j] = world[0, J[other + "_ankle"]] + np.array([0.0, 0.0, 30.0])
     ray = world[0, j] - cameras[0].center
     ray /= np.linalg.norm(ray)
     off = arn[0, j] - cameras[0].center

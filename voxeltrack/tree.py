@@ -167,6 +167,9 @@ def assign_joint_points(
     placed = joints.copy()
     found = np.zeros((P, Jn), bool)
     lone = np.zeros((V, P, Jn), bool)
+    # Per limb joint the lone view left to the other side's bone: parent, joint, candidates, those used, the poses
+    # that may take one (before their parent's lone view), the bone's range.
+    later: list[tuple[int, int, list[np.ndarray], list[np.ndarray], np.ndarray, tuple[float, float]]] = []
     for name, parent in _TREE:
         j = J[name]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
@@ -242,23 +245,25 @@ def assign_joint_points(
             # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
             open_near = (near & ~taken[None]).any(1)
             wanted = need & ~found[:, j] & ~open_near & (found[:, J[parent]] | lone[:, :, J[parent]].any(0))
+            used = [members[v, taken][members[v, taken] >= 0] for v in range(V)]
             if wanted.any():
-                used = [members[v, taken][members[v, taken] >= 0] for v in range(V)]
                 _lone_view(
                     rig, cands, used, wanted, placed, expected, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
                 )
-                # Where ARN's bone missed the one view, the other side's as placed: ARN puts a hidden ankle on the
-                # other ankle or the neighbour's, and its shin then points there (Panoptic-like set, ungrouped,
-                # MPJPE default 17.7 -> 17.1 mm, realistic 19.0 -> 17.9; Panoptic close groups 52.2 -> 49.8; Shelf
-                # close groups the same). The side the tree places second only: the first has no other yet.
-                mk, mj = FLIP[J[parent]], FLIP[j]
-                if mj != j and mk not in (J[parent], j):
-                    still = wanted & ~lone[:, :, j].any(0) & found[:, mj] & found[:, mk]
-                    if still.any():
-                        other = placed[:, J[parent]] + (placed[:, mj] - placed[:, mk])
-                        _lone_view(
-                            rig, cands, used, still, placed, other, (lo, hi), J[parent], j, ok, obs, weight, lone, cfg
-                        )
+            if FLIP[j] != j and FLIP[J[parent]] not in (J[parent], j):  # a limb: see below
+                later.append((J[parent], j, cands, used, need & ~found[:, j] & ~open_near, (lo, hi)))
+    # A limb joint one view sees where ARN's bone missed that view's ray: from the other side's bone as placed, once
+    # the tree has placed both sides, parents first. ARN puts a hidden ankle on the other ankle or the neighbour's,
+    # and its shin from the placed knee then points there. Ungrouped MPJPE: Panoptic-like set, default corruption
+    # 17.7 -> 15.5 mm (AP25 73.8 -> 79.3), realistic 19.0 -> 17.6; Panoptic close groups 52.2 -> 49.2; Shelf close
+    # groups 40.4 -> 40.0 (the side the tree places second alone, right after its own lone view: 17.1, 17.9, 49.8,
+    # 40.4).
+    for k, j, cands, used, base, bone_range in later:
+        mk, mj = FLIP[k], FLIP[j]
+        still = base & (found[:, k] | lone[:, :, k].any(0)) & ~lone[:, :, j].any(0) & found[:, mj] & found[:, mk]
+        if still.any():
+            other = placed[:, k] + (placed[:, mj] - placed[:, mk])
+            _lone_view(rig, cands, used, still, placed, other, bone_range, k, j, ok, obs, weight, lone, cfg)
     return found, lone
 
 
