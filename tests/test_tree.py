@@ -9,7 +9,7 @@ import pytest
 from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, refine
-from voxeltrack.skeleton import JOINTS, NUM_JOINTS, J
+from voxeltrack.skeleton import BONE_RANGE_MM, JOINTS, NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.tree import assign_joint_points
 from voxeltrack.triangulation import ViewArrays
@@ -133,3 +133,86 @@ def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
     own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
     assert found[0, hips].all()
     assert np.abs(obs[:, 0, hips] - own).max() < 1e-6
+
+
+def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_candidates():
+    # Occlusion leaves the ankle to views 0 and 1, weakly scored; a false detection in view 2, scored higher, lies
+    # on view 0's ray 450 mm nearer the camera, a shin's length from the knee. Both pairs meet; the 3D joints
+    # take a candidate once, by views and then score, so the crossing took view 0's and the person's own pair was
+    # never made; the tree, finding nothing near the pose's ankle, gave it the crossing in its second round. The
+    # pose's own two views, one of them the crossing's, now place it first.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    j = J["l_ankle"]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[2:, 0, j] = True
+    views = exact_detections(cameras, world, hidden)
+    for v in (0, 1):
+        views[v].people[0, j, 2] = 0.4
+    ray = world[0, j] - cameras[0].center
+    ray /= np.linalg.norm(ray)
+    false = world[0, j] - 450.0 * ray
+    lo, hi = BONE_RANGE_MM[("l_knee", "l_ankle")]
+    assert lo < np.linalg.norm(false - world[0, J["l_knee"]]) < hi  # the crossing is a plausible bone from the knee
+    views = [ungrouped(v) for v in views]
+    seen = project_views(cameras[2:3], false[None])[0][0, 0]
+    views[2].candidates[j] = np.concatenate([views[2].candidates[j], [[seen[0], seen[1], 0.9]]])
+    arn = world.copy()
+    arn[0, j] += 30.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    assert out.keep.all()
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
+
+
+def test_a_pose_whose_hidden_ankle_arn_put_on_the_neighbours_leaves_it_to_them_by_its_other_shin():
+    # A smaller person beside a taller one; the smaller one's right ankle no view sees, and ARN put it on the
+    # taller one's, whose own pose ARN put 150 mm off it: the Hungarian gave the ankle to the pose it was nearest,
+    # the neighbour's, a shin's range from its knee but a third longer than its other shin.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0), (300.0, 0.0)])
+    feet = world[1, J["mid_hip"]] * np.array([1.0, 1.0, 0.0])
+    world[1] = feet + 0.8 * (world[1] - feet)
+    j = J["r_ankle"]
+    shin = np.linalg.norm(world[1, J["l_knee"]] - world[1, J["l_ankle"]])
+    reach = np.linalg.norm(world[1, J["r_knee"]] - world[0, j])
+    lo, hi = BONE_RANGE_MM[("r_knee", "r_ankle")]
+    assert lo < reach < hi and reach > 1.3 * shin
+    hidden = np.zeros((5, 2, NUM_JOINTS), bool)
+    hidden[:, 1, j] = True
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
+    arn = world.copy()
+    arn[1, j] = world[0, j]
+    arn[0, j] = world[0, j] + np.array([-150.0, 0.0, 0.0])
+    V = len(cameras)
+    obs, weight = np.full((V, 2, NUM_JOINTS, 2), np.nan), np.zeros((V, 2, NUM_JOINTS))
+    none, seen = np.zeros((V, 2, NUM_JOINTS), bool), np.ones((V, 2, NUM_JOINTS), bool)
+    rules = RefineConfig().tree_rules
+    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    assert found[0, j] and not found[1, j]
+    own = project_views(cameras, world[0, j][None])[0][:, 0]  # (V, 2)
+    assert np.abs(obs[:, 0, j] - own).max() < 1e-6
+
+
+@pytest.mark.parametrize("side", ["r", "l"])
+def test_an_ankle_one_view_sees_hangs_by_the_other_shin_where_arns_shin_points_at_the_other_ankle(side):
+    # One view sees the ankle; ARN put it on the other one, so its shin from the knee the views place points there
+    # and the view's ray passes far from it: the ankle kept ARN's. The other shin as placed points at the ray, the
+    # left one's too, although the tree places the left side first (so only once it has placed both).
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    other = "l" if side == "r" else "r"
+    j, k = J[side + "_ankle"], J[side + "_knee"]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[1:, 0, j] = True
+    views = [ungrouped(v) for v in exact_detections(cameras, world, hidden)]
+    arn = world.copy()
+    arn[0, j] = world[0, J[other + "_ankle"]] + np.array([0.0, 0.0, 30.0])
+    ray = world[0, j] - cameras[0].center
+    ray /= np.linalg.norm(ray)
+    off = arn[0, j] - cameras[0].center
+    gap = np.linalg.norm(off - (off @ ray) * ray)  # ARN's ankle from the view's ray
+    assert gap > RefineConfig().lone_view_gate_mm
+    out = refine(cameras, arn, np.array([0.9]), views)
+    assert out.keep.all()
+    assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
+    assert np.linalg.norm(out.joints[0, k] - world[0, k]) < 5.0
