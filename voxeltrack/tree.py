@@ -27,7 +27,8 @@ _FORBIDDEN = 1e9  # cost of a pair outside the gate (scipy refuses infeasible in
 # would otherwise gate out a calibration's own error.
 _MIN_GATE_MM = 20.0
 
-# Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none; key -1 marks "computed".
+# Joint type -> 3D joints (M, 3) world mm and their candidates per view (V, M), -1: none. Key -1 marks "computed" and
+# holds, as its one point, the inlier test the candidates were joined with (mm, px, 0: ``_joined_with``).
 JointPoints = dict[int, tuple[np.ndarray, np.ndarray]]
 
 
