@@ -88,7 +88,13 @@ class TrackerConfig:
     use_occlusion: bool = True
     use_location: bool = True
     location_norm: str = "gate"
-    weak_streak: int = 5
+    # 2 (was 5): in close groups the weak poses are mostly a person who flickers out, so a track two frames old may
+    # take one. ``voxeltrack bench groups`` sequences, 150 frames, 5 -> 2: ungrouped seed 0 MOTA 89.1 -> 89.2, IDF1
+    # 93.4 -> 93.5, switches 59 -> 56; ungrouped seed 1 93.2 -> 93.4, 96.3 -> 96.4, 28 -> 26; grouped seed 1 96.1 ->
+    # 96.8, 98.0 -> 98.4, 0 switches; grouped seed 0 the same (3: seed 0 ungrouped stays at 5's figures, the rest as
+    # 2). The synthetic demo session's and the Pose2Sim demo's tracks stay the same, byte for byte, from 0 to 5:
+    # neither tests the ghosts the rule guards against (docs/benchmarks.md), so 1 waits for a set that does.
+    weak_streak: int = 2
     # 3: a ghost or a duplicate that lives two frames is never recorded (``voxeltrack bench groups``, before the
     # ungrouped tree's neck rule: 5 track ids for 4 people -> 4 on both sequences that had one, ungrouped seed
     # 1's duplicates 1.0% -> 0). It costs no delay while the spike filter holds records two frames anyway
