@@ -128,7 +128,7 @@ def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
     obs, weight = np.full((V, 1, NUM_JOINTS, 2), np.nan), np.zeros((V, 1, NUM_JOINTS))
     none, seen = np.zeros((V, 1, NUM_JOINTS), bool), np.ones((V, 1, NUM_JOINTS), bool)
     rules = RefineConfig().tree_rules
-    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    found, _, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
     hips = [J["l_hip"], J["r_hip"]]
     own = project_views(cameras, world[0, hips])[0]  # (V, 2, 2)
     assert found[0, hips].all()
@@ -187,7 +187,7 @@ def test_a_pose_whose_hidden_ankle_arn_put_on_the_neighbours_leaves_it_to_them_b
     obs, weight = np.full((V, 2, NUM_JOINTS, 2), np.nan), np.zeros((V, 2, NUM_JOINTS))
     none, seen = np.zeros((V, 2, NUM_JOINTS), bool), np.ones((V, 2, NUM_JOINTS), bool)
     rules = RefineConfig().tree_rules
-    found, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    found, _, _ = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
     assert found[0, j] and not found[1, j]
     own = project_views(cameras, world[0, j][None])[0][:, 0]  # (V, 2)
     assert np.abs(obs[:, 0, j] - own).max() < 1e-6

@@ -467,7 +467,7 @@ def _assign(
         # The 2D person is still the pose's: it counts for its support (``min_support_views``), not its joint.
         obs[repeated] = np.nan
         weight[repeated] = 0.0
-    found, lone = assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg.tree_rules, cache)
+    found, lone, paired = assign_joint_points(rig, views, obs, weight, grouped, joints, ok, cfg.tree_rules, cache)
     # Where the tree placed a 3D joint its candidates are the observations: a lone view's candidate near the
     # projection may be a neighbour's, and would only vote against them; nor where one view vouches for the joint
     # (``tree._lone_view``): others' candidates near ARN's projection outvoted it. Decided for every view and joint at
@@ -497,7 +497,8 @@ def _assign(
     # Support: views whose 2D person gave the pose ``min_support_joints`` joints, and the joints the tree
     # placed from candidates. A lone candidate near a projection is no support: a ghost finds those too.
     views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
-    real = (views_support >= cfg.min_support_views) | (found.sum(-1) >= cfg.min_tree_joints)
+    # A pose's own pairs (``tree._own_pair``) are two candidates that met by chance as often as not: no support.
+    real = (views_support >= cfg.min_support_views) | ((found & ~paired).sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
     return obs, weight, grouped | found[None] | lone, grouped, real, owner, order

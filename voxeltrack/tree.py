@@ -155,19 +155,21 @@ def assign_joint_points(
     ok: np.ndarray,
     cfg: TreeRules,
     cache: JointPoints,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ungrouped candidates, joint type by joint type down ``_TREE``: triangulate them into 3D joints
         (``triangulation.candidate_joints``) and match them to the poses (Hungarian) by distance to the pose's joint
         (gated at ``joint_gate_mm``), allowing only those a plausible bone length from the pose's parent joint (the
         anchor's: a spine's length from the pose's root, the shorter spine breaking near ties; see ``_TREE``); the
         candidates behind a match fill that pose's observations in the views that have none yet. ``cache`` keeps
         the 3D joints of each type between passes. A joint whose parent was placed but that no 3D joint places may
-    take one view's candidate (``_lone_view``). In place; returns (P, J) whether each pose joint got a 3D joint, and
-    (V, P, J) the lone views' observations."""
+    take one view's candidate (``_lone_view``). In place; returns (P, J) whether each pose joint got a 3D joint,
+    (V, P, J) the lone views' observations, and (P, J) which of the joints placed are a pose's own pair
+    (``_own_pair``): weaker evidence of a person than a 3D joint, so they do not vouch for the pose's support."""
     V, P, Jn = weight.shape
     placed = joints.copy()
     found = np.zeros((P, Jn), bool)
     lone = np.zeros((V, P, Jn), bool)
+    paired = np.zeros((P, Jn), bool)
     # Per limb joint the lone view left to the other side's bone: parent, joint, candidates, those used, the poses
     # that may take one (before their parent's lone view), the bone's range.
     later: list[tuple[int, int, list[np.ndarray], list[np.ndarray], np.ndarray, tuple[float, float]]] = []
@@ -225,7 +227,9 @@ def assign_joint_points(
                 wanted = need & ~found[:, j] & ~(near & ~taken[None]).any(1)
                 if wanted.any():
                     own = _OwnPair(wanted, expected, (lo, hi), J[parent], j)
+                    before = found[:, j].copy()
                     spoiled = _own_pair(rig, cands, members, taken, own, ok, obs, weight, placed, found, cache, cfg)
+                    paired[:, j] = found[:, j] & ~before
             allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~(taken | spoiled)[None] & (cost <= gate)
             pairs = gated_match(np.where(allowed, cost + prior, np.inf), np.inf)
             if not pairs:
@@ -265,7 +269,7 @@ def assign_joint_points(
         if still.any():
             other = placed[:, k] + (placed[:, mj] - placed[:, mk])
             _lone_view(rig, cands, used, still, placed, other, bone_range, k, j, ok, obs, weight, lone, cfg)
-    return found, lone
+    return found, lone, paired
 
 
 @dataclass(frozen=True)
