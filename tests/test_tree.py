@@ -135,7 +135,7 @@ def test_a_pose_holding_a_neighbours_shoulder_is_given_its_own_hips():
     assert np.abs(obs[:, 0, hips] - own).max() < 1e-6
 
 
-def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_candidates():
+def _crossed_ankle():
     # Occlusion leaves the ankle to views 0 and 1, weakly scored; a false detection in view 2, scored higher, lies
     # on view 0's ray 450 mm nearer the camera, a shin's length from the knee. Both pairs meet; the 3D joints
     # take a candidate once, by views and then score, so the crossing took view 0's and the person's own pair was
@@ -157,11 +157,33 @@ def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_c
     views = [ungrouped(v) for v in views]
     seen = project_views(cameras[2:3], false[None])[0][0, 0]
     views[2].candidates[j] = np.concatenate([views[2].candidates[j], [[seen[0], seen[1], 0.9]]])
+    return cameras, world, views
+
+
+def test_an_ankle_two_views_see_is_not_lost_to_a_crossing_that_took_one_of_its_candidates():
+    cameras, world, views = _crossed_ankle()
+    j = J["l_ankle"]
     arn = world.copy()
     arn[0, j] += 30.0
     out = refine(cameras, arn, np.array([0.9]), views)
     assert out.keep.all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
+
+
+def test_a_poses_own_pair_is_placed_but_does_not_count_as_its_support():
+    # Two candidates that meet by chance make as good a pair: an own pair vouching for support turned ghosts into
+    # poses (Campus close groups, ungrouped: ghosts 3.4 -> 6.9%; the court 1.0 -> 5.0%).
+    cameras, world, views = _crossed_ankle()
+    j = J["l_ankle"]
+    arn = world.copy()
+    arn[0, j] += 30.0
+    V = len(cameras)
+    obs, weight = np.full((V, 1, NUM_JOINTS, 2), np.nan), np.zeros((V, 1, NUM_JOINTS))
+    none, seen = np.zeros((V, 1, NUM_JOINTS), bool), np.ones((V, 1, NUM_JOINTS), bool)
+    rules = RefineConfig().tree_rules
+    found, _, paired = assign_joint_points(ViewArrays.of(cameras), views, obs, weight, none, arn, seen, rules, {})
+    assert found[0, j] and paired[0, j]
+    assert paired.sum() == 1  # the joints the views' 3D joints place still count
 
 
 def test_a_pose_whose_hidden_ankle_arn_put_on_the_neighbours_leaves_it_to_them_by_its_other_shin():

@@ -497,7 +497,8 @@ def _assign(
     # Support: views whose 2D person gave the pose ``min_support_joints`` joints, and the joints the tree
     # placed from candidates. A lone candidate near a projection is no support: a ghost finds those too.
     views_support = (grouped.sum(-1) >= cfg.min_support_joints).sum(0)
-    # A pose's own pairs (``tree._own_pair``) are two candidates that met by chance as often as not: no support.
+    # A pose's own pairs (``tree._own_pair``) place a joint but are no support: two free candidates meet by chance
+    # too, and counted they made ghosts (Campus close groups, ungrouped: 3.4 -> 6.9% of true poses; the court 1 -> 5).
     real = (views_support >= cfg.min_support_views) | ((found & ~paired).sum(-1) >= cfg.min_tree_joints)
     weight = np.where(hidden, weight * cfg.hidden_weight, weight)
     # Observations a 2D person or the tree vouches for may move a joint further (``person_max_shift_mm``).
