@@ -57,3 +57,14 @@ def swap_sides(pose, names):
 # A grouping detector (OpenPose's PAFs broken by an occluder) reports one person as two 2D people in a view: the
 # upper body as one, the hips and legs as another.
 LEGS = [J[n] for n in ("mid_hip", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle")]
+
+
+def one_person_left_ankle_seen_by(views):
+    """Ring cameras, one person standing at the origin, and their detections (grouped) with the left ankle hidden in
+    every view but ``views`` (indices): returns cameras, world (1, J, 3), the ankle's joint index and the views."""
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    j = J["l_ankle"]
+    hidden = np.ones((len(cameras), 1, NUM_JOINTS), bool) & (np.arange(NUM_JOINTS) == j)
+    hidden[list(views)] = False
+    return cameras, world, j, exact_detections(cameras, world, hidden)

@@ -13,7 +13,15 @@ from voxeltrack.skeleton import BONE_RANGE_MM, FLIP, JOINTS, NUM_JOINTS, J, plau
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
 
-from .refine_scenes import LEGS, cross_person_joints, exact_detections, ring_cameras, standing_people, swap_sides
+from .refine_scenes import (
+    LEGS,
+    cross_person_joints,
+    exact_detections,
+    one_person_left_ankle_seen_by,
+    ring_cameras,
+    standing_people,
+    swap_sides,
+)
 
 
 @pytest.mark.parametrize("grouping", ["grouped", "ungrouped"])
@@ -362,12 +370,7 @@ def test_a_joint_one_view_sees_keeps_its_bone_from_the_parent_the_views_place():
     # A hidden ankle only one view detects lies on that view's ray; its depth along the ray is a guess. ARN's
     # whole pose sits 300 mm off along that ray, its ankle 100 mm more: its own ankle depth would stay 400 mm
     # off, its shin from the knee four views place 100 mm; the other shin, which the views place, is as long.
-    cameras = ring_cameras()
-    world = standing_people([(0.0, 0.0)])
-    j = J["l_ankle"]
-    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
-    hidden[1:, 0, j] = True
-    views = exact_detections(cameras, world, hidden)
+    cameras, world, j, views = one_person_left_ankle_seen_by((0,))
     ray = world[0, j] - cameras[0].center
     ray /= np.linalg.norm(ray)
     arn = world + 300.0 * ray

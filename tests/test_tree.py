@@ -14,7 +14,15 @@ from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.tree import assign_joint_points
 from voxeltrack.triangulation import ViewArrays
 
-from .refine_scenes import LEGS, cross_person_joints, exact_detections, ring_cameras, standing_people, swap_sides
+from .refine_scenes import (
+    LEGS,
+    cross_person_joints,
+    exact_detections,
+    one_person_left_ankle_seen_by,
+    ring_cameras,
+    standing_people,
+    swap_sides,
+)
 
 # ARN's failure in a close group: a pose whose neck, head and one arm sit on the neighbour's (its root, JEN's peak, on
 # its own person's hips).
@@ -141,12 +149,7 @@ def _crossed_ankle():
     # take a candidate once, by views and then score, so the crossing took view 0's and the person's own pair was
     # never made; the tree, finding nothing near the pose's ankle, gave it the crossing in its second round. The
     # pose's own two views, one of them the crossing's, now place it first.
-    cameras = ring_cameras()
-    world = standing_people([(0.0, 0.0)])
-    j = J["l_ankle"]
-    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
-    hidden[2:, 0, j] = True
-    views = exact_detections(cameras, world, hidden)
+    cameras, world, j, views = one_person_left_ankle_seen_by((0, 1))
     for v in (0, 1):
         views[v].people[0, j, 2] = 0.4
     ray = world[0, j] - cameras[0].center
