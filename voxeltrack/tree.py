@@ -318,6 +318,9 @@ def _own_pair(
     gate = _joined_with(cache)
     # A two-view 3D joint nobody took: a pair that won its candidates over the person's own on score alone.
     crossing = ~taken & ((members >= 0).sum(0) == 2)  # (M,)
+    spoiled = np.zeros(members.shape[1], bool)
+    if not crossing.any():
+        return spoiled
     free: list[np.ndarray] = []
     for v, cand in enumerate(cands):
         mine = np.ones(len(cand), bool)
@@ -333,11 +336,16 @@ def _own_pair(
         if not len(free[a]) or not len(free[b]):
             continue
         ca, cb = (x.ravel() for x in np.meshgrid(free[a], free[b], indexing="ij"))
+        # One of the two such a crossing's (two candidates of no 3D joint failed its noise gate, and one of a joint
+        # of more views lost to one with more evidence than the pair); tested first, so that only these are
+        # triangulated (on the court, eight views and ten people, all pairs cost 0.5 s a frame).
+        crossed = np.isin(ca, members[a, crossing]) | np.isin(cb, members[b, crossing])
+        ca, cb = ca[crossed], cb[crossed]
+        if not len(ca):
+            continue
         xa, xb = normalised(rig.cameras[a], cands[a][ca, :2]), normalised(rig.cameras[b], cands[b][cb, :2])
         X = two_view(rig.P[a], xa, rig.P[b], xb)
-        # One of the two such a crossing's (two candidates of no 3D joint failed its noise gate, and one of a joint
-        # of more views lost to one with more evidence than the pair).
-        meet = np.isin(ca, members[a, crossing]) | np.isin(cb, members[b, crossing])
+        meet = np.ones(len(ca), bool)
         for v, x in ((a, xa), (b, xb)):
             cam = X @ rig.P[v, :, :3].T + rig.P[v, :, 3]
             z = cam[:, 2]
@@ -346,7 +354,6 @@ def _own_pair(
         n = int(meet.sum())
         pairs.append(np.stack([np.full(n, a), ca[meet], np.full(n, b), cb[meet]], 1))
         points.append(X[meet])
-    spoiled = np.zeros(members.shape[1], bool)
     if not sum(len(x) for x in points):
         return spoiled
     H, X = np.concatenate(pairs), np.concatenate(points)  # (N, 4), (N, 3)
