@@ -66,7 +66,7 @@ from .sides import (
 )
 from .skeleton import BONE_ENDS, BONE_LIMITS_MM, NUM_JOINTS, ROOT, J
 from .solve import SolveRules, bone_prior, rehang_unseen, solve
-from .tree import JointPoints, TreeRules, assign_joint_points, fill_joint_points, gated_match
+from .tree import JointPoints, TreeRules, assign_joint_points, fill_joint_points, gated_match, unheld
 from .triangulation import (
     NEAR_MM,
     Inliers,
@@ -487,10 +487,8 @@ def _assign(
         if not (cost <= cfg.candidate_gate_mm).any():
             continue
         # ... nor one another pose already holds in this view.
-        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]  # (H, 2)
-        if len(held):
-            mine = np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
-            cand, cost = cand[mine], cost[:, mine]
+        mine = unheld(cand, obs[v, :, j])
+        cand, cost = cand[mine], cost[:, mine]
         for p, c in gated_match(cost, cfg.candidate_gate_mm):
             obs[v, p, j] = cand[c, :2]
             weight[v, p, j] = cand[c, 2]

@@ -326,10 +326,7 @@ def _own_pair(
         mine = np.ones(len(cand), bool)
         used = members[v, taken]
         mine[used[used >= 0]] = False
-        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]
-        if len(held) and len(cand):
-            mine &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
-        free.append(np.flatnonzero(mine))
+        free.append(np.flatnonzero(mine & unheld(cand, obs[v, :, j])))
     pairs: list[np.ndarray] = []  # (n, 4) view a, candidate, view b, candidate
     points: list[np.ndarray] = []
     for a, b in combinations(range(V), 2):
@@ -410,11 +407,8 @@ def _lone_view(
     for v, cand in enumerate(cands):
         if not len(cand):
             continue
-        held = obs[v, :, j][~np.isnan(obs[v, :, j, 0])]
-        free = np.ones(len(cand), bool)
+        free = unheld(cand, obs[v, :, j])
         free[used[v]] = False
-        if len(held):
-            free &= np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
         idx = np.flatnonzero(free)
         if not len(idx):
             continue
@@ -505,6 +499,15 @@ def _without_mirrored(points: JointPoints, near_mm: float) -> JointPoints:
         kept[j] = (points[j][0][~drop_j], points[j][1][:, ~drop_j])
         kept[m] = (points[m][0][~drop_m], points[m][1][:, ~drop_m])
     return kept
+
+
+def unheld(cand: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(n,) which of a view's candidates (n, >= 2) px no pose holds there: ``observed`` (P, 2) the poses'
+    observations of the joint in that view, NaN where a pose has none."""
+    held = observed[~np.isnan(observed[:, 0])]
+    if not len(held) or not len(cand):
+        return np.ones(len(cand), bool)
+    return np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
 
 
 def gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
