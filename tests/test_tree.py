@@ -11,8 +11,8 @@ from voxeltrack.io.detections import FrameDetections, ungrouped
 from voxeltrack.refine import RefineConfig, refine
 from voxeltrack.skeleton import BONE_RANGE_MM, JOINTS, NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
-from voxeltrack.tree import assign_joint_points
-from voxeltrack.triangulation import ViewArrays
+from voxeltrack.tree import _toward, assign_joint_points
+from voxeltrack.triangulation import Inliers, ViewArrays
 
 from .refine_scenes import (
     LEGS,
@@ -241,3 +241,31 @@ def test_an_ankle_one_view_sees_hangs_by_the_other_shin_where_arns_shin_points_a
     assert out.keep.all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
     assert np.linalg.norm(out.joints[0, k] - world[0, k]) < 5.0
+
+
+def test_the_own_pairs_ray_bound_keeps_every_ray_that_can_meet_the_joint_and_drops_the_far_ones():
+    # ``_toward`` decides which candidates ``_own_pair`` triangulates at all. Rays through points on the sphere
+    # of the joint gate around the expected joint, pushed sideways by just under the reprojection gate, are the
+    # farthest it must keep; a ray a metre and a half to the side of the joint must go, or the bound saves nothing.
+    rng = np.random.default_rng(3)
+    cameras = ring_cameras()
+    rig = ViewArrays.of(cameras)
+    cfg = RefineConfig().tree_rules
+    gate = Inliers(30.0, 6.0)
+    expected = np.array([[300.0, -200.0, 900.0], [-900.0, 400.0, 1200.0]])
+    wanted = np.array([True, False])
+    for v, camera in enumerate(cameras):
+        d = rng.normal(size=(200, 3))
+        X = expected[0] + 0.999 * cfg.joint_gate_mm * d / np.linalg.norm(d, axis=1, keepdims=True)
+        cam = X @ camera.R.T + camera.t
+        x = cam[:, :2] / cam[:, 2:]
+        side = rng.normal(size=(200, 2))
+        x += 0.999 * gate.gate(rig.focal[v], cam[:, 2])[:, None] * side / np.linalg.norm(side, axis=1, keepdims=True)
+        far = expected[0] + np.array([1500.0, 0.0, 0.0]) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        far_cam = far @ camera.R.T + camera.t
+        x = np.vstack([x, far_cam[:2] / far_cam[2]])
+        pixels = x @ camera.K[:2, :2].T + camera.K[:2, 2]
+        near = _toward(rig, v, pixels, expected, wanted, gate, cfg)
+        assert near[:-1, 0].all()
+        assert not near[-1, 0]
+        assert not near[:, 1].any()  # a pose that wants no joint here

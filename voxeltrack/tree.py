@@ -322,21 +322,27 @@ def _own_pair(
     if not crossing.any():
         return spoiled
     free: list[np.ndarray] = []
+    in_crossing: list[np.ndarray] = []  # per view (n,): the candidate is a crossing's
+    toward: list[np.ndarray] = []  # per view (free, P): the candidate's ray passes where it could meet pose p's joint
     for v, cand in enumerate(cands):
         mine = np.ones(len(cand), bool)
         used = members[v, taken]
         mine[used[used >= 0]] = False
         free.append(np.flatnonzero(mine & unheld(cand, obs[v, :, j])))
+        of = members[v, crossing]
+        in_crossing.append(np.zeros(len(cand), bool))
+        in_crossing[v][of[of >= 0]] = True
+        toward.append(_toward(rig, v, cands[v][free[v], :2], own.expected, own.wanted & ok[v, :, j], gate, cfg))
     pairs: list[np.ndarray] = []  # (n, 4) view a, candidate, view b, candidate
     points: list[np.ndarray] = []
     for a, b in combinations(range(V), 2):
-        if not len(free[a]) or not len(free[b]):
-            continue
-        ca, cb = (x.ravel() for x in np.meshgrid(free[a], free[b], indexing="ij"))
-        # One of the two such a crossing's (two candidates of no 3D joint failed its noise gate, and one of a joint
-        # of more views lost to one with more evidence than the pair); tested first, so that only these are
-        # triangulated (on the court, eight views and ten people, all pairs cost 0.5 s a frame).
-        crossed = np.isin(ca, members[a, crossing]) | np.isin(cb, members[b, crossing])
+        # Only two rays that may both meet one wanted pose's joint, and one of them a crossing's (two candidates of
+        # no 3D joint failed its noise gate, and one of a joint of more views lost to one with more evidence than
+        # the pair): tested before they are triangulated (on the court, eight views and ten people, all pairs
+        # cost 0.5 s a frame, and those of a crossing a quarter of a second).
+        ia, ib = np.nonzero(toward[a].astype(np.int32) @ toward[b].T.astype(np.int32))
+        ca, cb = free[a][ia], free[b][ib]
+        crossed = in_crossing[a][ca] | in_crossing[b][cb]
         ca, cb = ca[crossed], cb[crossed]
         if not len(ca):
             continue
@@ -371,6 +377,33 @@ def _own_pair(
             obs[v, p, j], weight[v, p, j] = cands[v][c, :2], cands[v][c, 2]
             spoiled |= members[v] == c
     return spoiled
+
+
+def _toward(
+    rig: ViewArrays, v: int, pixels: np.ndarray, expected: np.ndarray, wanted: np.ndarray, gate: Inliers, cfg: TreeRules
+) -> np.ndarray:
+    """(n, P) whether the ray of each of view ``v``'s candidates (n, 2) px passes where its two-view point could
+    meet, within ``gate``, a point within ``joint_gate_mm`` of a ``wanted`` pose's (P,) ``expected`` joint (P, 3)
+    world mm. A bound that never refuses a pair ``_own_pair`` would accept: the ray of such a point X lies within
+    asin(gate / distance) of the ray to the expected joint, and the candidate's ray within the reprojection gate
+    (normalised units, no smaller than the angle it subtends) of X's, at X's depth no less than the joint's less
+    the gate."""
+    out = np.zeros((len(pixels), len(wanted)), bool)
+    if not len(pixels) or not wanted.any():
+        return out
+    e = expected[wanted] @ rig.P[v, :, :3].T + rig.P[v, :, 3]  # (w, 3) camera mm
+    dist = row_norm(e)
+    reach = cfg.joint_gate_mm
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = np.arcsin(np.clip(reach / dist, 0.0, 1.0))
+        slack = gate.gate(rig.focal[v : v + 1], np.maximum(e[:, 2] - reach, NEAR_MM))
+    x = np.concatenate([normalised(rig.cameras[v], pixels), np.ones((len(pixels), 1))], 1)
+    cos = (x @ e.T) / (row_norm(x)[:, None] * dist[None])
+    angle = np.arccos(np.clip(cos, -1.0, 1.0))
+    # Everywhere a joint within reach of the camera (or behind it) could be: no bound.
+    free = (reach >= dist) | (e[:, 2] - reach <= NEAR_MM)
+    out[:, wanted] = free[None] | (angle <= spread[None] + slack[None] + 1e-6)
+    return out
 
 
 def _lone_view(
