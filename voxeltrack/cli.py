@@ -57,6 +57,13 @@ def cmd_export(args: argparse.Namespace) -> int:
         tracks = Journal(journal).apply(tracks)
     out = Path(args.out)
     log = _review_log(session, results, tracks, journal if journal.exists() and not args.uncorrected else None)
+    if args.smooth is not None:
+        from .smooth import SmoothConfig, smooth_tracks
+
+        try:
+            tracks = smooth_tracks(tracks, args.frame_rate or _frame_rate(session, results), SmoothConfig(args.smooth))
+        except ValueError as err:
+            raise VoxelTrackError(session, f"--smooth {args.smooth:g}: {err}") from None
     if args.format == "json":
         write_tracks(out, tracks)
     elif args.format == "csv":
@@ -240,6 +247,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--results", help="results folder (default: SESSION/results)")
     e.add_argument("--uncorrected", action="store_true", help="ignore the session's edit journal")
     e.add_argument("--frame-rate", type=float, default=None)
+    e.add_argument(
+        "--smooth",
+        type=float,
+        metavar="HZ",
+        help="low-pass each track's joints at this cut-off (zero-phase Butterworth; e.g. 6); the run's own "
+        "tracks.json stays raw",
+    )
     e.set_defaults(func=cmd_export)
 
     q = sub.add_parser("review", help="the review queue: the moments most likely to be wrong, most severe first")
