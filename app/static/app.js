@@ -250,8 +250,17 @@ async function cancelRun() {
 async function showResults() {
   $("#tracks-panel").hidden = false;
   $("#review-panel").hidden = false;
-  for (const a of document.querySelectorAll("#exports a")) a.href = authed(sessionUrl(`/exports/${a.dataset.export}`));
+  setExportLinks();
   await Promise.all([showScene(), loadTracks(), loadHistory(), loadReview(), renderViews()]);
+}
+
+// The export links, with the smoothing cut-off where one is set (the tracks' exports only, not the review log).
+function setExportLinks() {
+  const hz = Number($("#export-smooth").value);
+  for (const a of document.querySelectorAll("#exports a")) {
+    const smooth = hz > 0 && a.dataset.export !== "review.json" ? `?smooth=${hz}` : "";
+    a.href = authed(sessionUrl(`/exports/${a.dataset.export}${smooth}`));
+  }
 }
 
 async function showScene() {
@@ -576,6 +585,7 @@ $("#review-prev").addEventListener("click", () => stepFlag(-1));
 $("#review-next").addEventListener("click", () => stepFlag(+1));
 $("#review-apply").addEventListener("click", () => actOnFlag("apply"));
 $("#review-dismiss").addEventListener("click", () => actOnFlag("dismiss"));
+$("#export-smooth").addEventListener("input", () => { if (state.current) setExportLinks(); });
 document.addEventListener("keydown", (e) => {
   if (!state.current || $("#review-panel").hidden || e.ctrlKey || e.metaKey || e.altKey) return;
   if (e.target.closest && e.target.closest("input, textarea, select")) return;

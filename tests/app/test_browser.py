@@ -126,6 +126,16 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         assert new_id in tracks.ids and target not in tracks.ids and len(tracks) == 4
         assert 2 in tracks.frames_of(new_id)
 
+        # Smoothed from the page: the same people, the joints low-passed; the review log's link stays as it was.
+        page.fill("#export-smooth", "4")
+        with page.expect_download() as download:
+            page.click("#exports a[data-export='tracks.json']")
+        download.value.save_as(tmp_path / "smoothed.json")
+        smoothed = read_tracks(tmp_path / "smoothed.json")
+        assert [ft.ids.tolist() for ft in smoothed.frames] == [ft.ids.tolist() for ft in tracks.frames]
+        assert any(not np.allclose(a.joints, b.joints) for a, b in zip(smoothed.frames, tracks.frames, strict=True))
+        assert "smooth" not in (page.get_attribute("#exports a[data-export='review.json']", "href") or "")
+
         # The scene is drawn: its screenshot is far from one flat colour.
         time.sleep(1.0)
         shot = tmp_path / "scene.png"

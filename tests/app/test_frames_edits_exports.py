@@ -229,3 +229,22 @@ def test_view_pictures_come_from_images_or_videos_downscaled(client, session_fol
         assert image.shape == (120, 160, 3)
         assert abs(float(image.mean()) - (40 * frame + 20)) < 6  # the right frame of the right camera
     assert client.get("/api/sessions/pics/frames/9/views/1/image.jpg").status_code == 404
+
+
+def test_exports_smooth_the_tracks_where_asked_and_refuse_a_cut_off_the_frame_rate_cannot_carry(
+    client, session_with_results
+):
+    raw = tracks_from_json(client.get("/api/sessions/demo/exports/tracks.json").json())
+    r = client.get("/api/sessions/demo/exports/tracks.json?smooth=4")
+    assert r.status_code == 200, r.text
+    smoothed = tracks_from_json(r.json())
+    assert [ft.ids.tolist() for ft in smoothed.frames] == [ft.ids.tolist() for ft in raw.frames]
+    moved = max(float(np.abs(a.joints - b.joints).max()) for a, b in zip(raw.frames, smoothed.frames, strict=True))
+    assert moved > 0.1
+    assert client.get("/api/sessions/demo/exports/tracks.csv?smooth=4").status_code == 200
+    again = tracks_from_json(client.get("/api/sessions/demo/exports/tracks.json").json())
+    assert all(np.array_equal(a.joints, b.joints) for a, b in zip(raw.frames, again.frames, strict=True))
+    for bad in ("1000", "0", "x"):
+        r = client.get(f"/api/sessions/demo/exports/trc.zip?smooth={bad}")
+        assert r.status_code == 422 and "\n" not in r.json()["detail"], (bad, r.text)
+    assert "half the frame rate" in client.get("/api/sessions/demo/exports/tracks.json?smooth=1000").json()["detail"]
