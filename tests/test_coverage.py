@@ -5,9 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from tests.io.rig_fixtures import SHARED, ring_rig
-from voxeltrack.camera import Camera
+from voxeltrack.camera import Camera, visible
 from voxeltrack.coverage import check_rig, fit_space, space_rotation
 from voxeltrack.io.calibration import load_calibration
 from voxeltrack.io.detections import detections_from_arrays
@@ -139,3 +140,23 @@ def test_detections_outside_the_image_are_flagged():
     }
     warnings = check_rig(rig, None, dets)
     assert warnings == ["camera '1': 15 of 30 detected points lie outside its 640x480 image"]
+
+
+# Where the Pose2Sim demo's person at the back stands (her two-view joints, docs/benchmarks.md "Pose2Sim demo videos"):
+# a person's box around her root, seen by the first two cameras only.
+_BACK_OF_QUALISYS_DEMO = ([-4700, 100, 0], [-4100, 700, 1800])
+
+
+def test_a_narrower_ray_angle_takes_in_a_person_two_cameras_see_from_close_directions():
+    cams = load_calibration(FIXTURES / "pose2sim_multiperson_calib.qca.txt").cameras
+    person = _box(*_BACK_OF_QUALISYS_DEMO)
+    root = np.array([-4400.0, 400.0, 900.0])
+    seen = [bool(visible(c, torch.from_numpy(root[None])).numpy()[0]) for c in cams]
+    assert seen == [True, True, False, False]
+    a, b = cams[0].center - root, cams[1].center - root
+    angle = np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
+    assert 20.0 < angle < 30.0
+    assert not fit_space(cams)[0].contains(person).any()
+    space, report = fit_space(cams, min_ray_angle_deg=20.0)
+    assert space.contains(person).all() and "two >= 20 deg apart" in report
+    assert check_rig(cams, space) == []

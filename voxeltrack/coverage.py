@@ -51,12 +51,16 @@ def space_rotation(up: np.ndarray) -> np.ndarray:
 
 
 def fit_space(
-    cameras: Sequence[Camera], *, up: str | np.ndarray | None = None, voxel_mm: float = VOXEL_MM
+    cameras: Sequence[Camera],
+    *,
+    up: str | np.ndarray | None = None,
+    voxel_mm: float = VOXEL_MM,
+    min_ray_angle_deg: float = _MIN_RAY_ANGLE_DEG,
 ) -> tuple[Space, str]:
     """The capture space a rig covers, and a one-line report of what was chosen and why.
 
     The floor area is where at least ``max(2, ceil(V / 2))`` cameras see a person (probed at ankle, hip and
-    head height), two of them from directions at least 30 degrees apart so that depth is defined; padded by
+    head height), two of them from directions at least ``min_ray_angle_deg`` apart so that depth is defined; padded by
     0.5 m and rounded outwards to 0.5 m. The height runs from just below the floor to 2.5 m above it.
     ``up`` is "+z", "-y", ... or a vector; by default guessed from how the cameras are held.
     """
@@ -87,7 +91,7 @@ def fit_space(
     for height in _PROBE_HEIGHTS_MM:
         points_s = np.concatenate([cells, np.full((len(cells), 1), floor + height)], axis=1)
         points_w = points_s @ R.T  # (N, 3) world mm
-        seen &= _triangulable(cameras, points_w, need)
+        seen &= _triangulable(cameras, points_w, need, min_ray_angle_deg)
     if not seen.any():
         raise ValueError(
             f"no floor area is seen by {need} of the {len(cameras)} cameras with up {_axis_name(up_vec)}: "
@@ -111,22 +115,24 @@ def fit_space(
     report = (
         f"capture space fitted from {len(cameras)} cameras: {size[0] / 1000:.1f} x {size[1] / 1000:.1f} x "
         f"{size[2] / 1000:.1f} m around ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) m, up {_axis_name(up_vec)}, "
-        f"{floor_note}, floor area seen by >= {need} cameras (two >= {_MIN_RAY_ANGLE_DEG:.0f} deg apart)"
+        f"{floor_note}, floor area seen by >= {need} cameras (two >= {min_ray_angle_deg:g} deg apart)"
         + (f", capped at {_MAX_SIDE_MM / 1000:.0f} m a side" if capped else "")
         + f"; {space.shape[0]}x{space.shape[1]}x{space.shape[2]} voxels of {voxel_mm:g} mm"
     )
     return space, report
 
 
-def _triangulable(cameras: Sequence[Camera], points_world: np.ndarray, need: int) -> np.ndarray:
+def _triangulable(
+    cameras: Sequence[Camera], points_world: np.ndarray, need: int, min_ray_angle_deg: float
+) -> np.ndarray:
     """Whether each point (N, 3) is seen by ``need`` cameras, two of which view it from directions at least
-    ``_MIN_RAY_ANGLE_DEG`` apart (two nearly parallel rays fix no depth: that is where the far ends of two
+    ``min_ray_angle_deg`` apart (two nearly parallel rays fix no depth: that is where the far ends of two
     neighbouring cameras' views overlap)."""
     seen = np.stack([visible(cam, torch.from_numpy(points_world)).numpy() for cam in cameras])  # (V, N)
     rays = np.stack([cam.center for cam in cameras])[:, None, :] - points_world[None]  # (V, N, 3)
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
     wide = np.zeros(len(points_world), dtype=bool)
-    cos_max = np.cos(np.radians(_MIN_RAY_ANGLE_DEG))
+    cos_max = np.cos(np.radians(min_ray_angle_deg))
     for i in range(len(cameras)):
         for j in range(i + 1, len(cameras)):
             both = seen[i] & seen[j]

@@ -12,7 +12,8 @@ import numpy as np
 import torch
 
 from .camera import project
-from .io.calibration import save_calibration
+from .coverage import fit_space
+from .io.calibration import load_calibration, save_calibration
 from .io.detections import Detections, FrameDetections, save_detections
 from .io.session import write_session_json
 from .progress import ProgressPrinter
@@ -88,9 +89,18 @@ def write_synthetic_session(
     return folder
 
 
+# The Pose2Sim demo's person at the back stands where only its first two cameras see her, their rays 24 degrees
+# apart (their two-view joints put her root 0.9 m beyond the wall of the space fitted at the default 30): JEN put
+# her root on that wall, ARN's pose there lay 1 m from her, the refinement found none of her joints near it and
+# dropped it as a ghost in all 97 frames it had her. The demo's space is fitted at 20 degrees (8.5 x 4 m rather
+# than 6 x 4): her track then holds 99 frames (docs/benchmarks.md, "Pose2Sim demo videos").
+POSE2SIM_RAY_ANGLE_DEG = 22.0
+
+
 def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: int | None = None) -> Path:
     """A session folder for the Pose2Sim multi-person demo (fetched by ``frontend2d.fetch``): its four videos
-    and its Qualisys calibration, copied in (hard links where possible)."""
+    and its Qualisys calibration, copied in (hard links where possible), and the capture space fitted to its
+    cameras at ``POSE2SIM_RAY_ANGLE_DEG`` in session.json."""
     import os
     import shutil
 
@@ -106,7 +116,9 @@ def pose2sim_session(folder: str | Path, demo_dir: str | Path, *, num_frames: in
     calib = demo_dir / "calibration" / "Calib.qca.txt"
     if not (folder / calib.name).exists():
         shutil.copyfile(calib, folder / calib.name)
-    write_session_json(folder, name="pose2sim-demo", frame_rate=60.0, first_frame=0)
+    calibration = load_calibration(folder / calib.name)
+    space, _ = fit_space(calibration.cameras, up=calibration.up_axis, min_ray_angle_deg=POSE2SIM_RAY_ANGLE_DEG)
+    write_session_json(folder, name="pose2sim-demo", frame_rate=60.0, first_frame=0, space=(space.center, space.size))
     return folder
 
 
