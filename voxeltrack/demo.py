@@ -90,7 +90,7 @@ def write_synthetic_session(
 
 
 # The Pose2Sim demo's person at the back stands where only its first two cameras see her, their rays 24 degrees
-# apart (their two-view joints put her root 0.6-0.9 m beyond the wall of the space fitted at the default 30): JEN
+# apart (their two-view joints put her root 0.6-1 m beyond the wall of the space fitted at the default 30): JEN
 # put her root on that wall, ARN's pose there lay about 1 m from her, the refinement's tree placed at most two of its
 # joints and dropped it as a ghost in all 97 frames it had her. Fitted at 22 degrees (8 x 4 m rather than 6 x 4, her
 # root 1 m inside the wall) her track holds 99 frames; at 20 (8.5 m) 74, JEN's root for her moving with its grid
