@@ -519,3 +519,21 @@ def test_a_person_under_a_pose_with_the_neighbours_upper_body_is_seeded_from_the
     # The pose with person 1's own neck: nothing seeds person 1 again.
     seeds = _seeds(rig, views, world[1:], None, cfg, {}, up)[0]
     assert len(seeds) == 0 or np.linalg.norm(seeds - world[1, J["mid_hip"]], axis=-1).min() > cfg.recover_gap_mm
+
+
+def test_a_left_knee_the_views_tie_on_is_not_left_on_the_right_one():
+    # Views 0 and 2 report the legs left for right and views 1 and 3 do not see the left leg: at the right knee
+    # two views say left and three right, at the left knee two say right; ARN put the left leg on the right one.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[[1, 3], 0, J["l_knee"]] = hidden[[1, 3], 0, J["l_ankle"]] = True
+    views = exact_detections(cameras, world, hidden)
+    for v in (0, 2):
+        views[v] = FrameDetections(people=swap_sides(views[v].people, ("knee", "ankle")))
+    arn = world + 15.0
+    arn[0, [J["l_knee"], J["l_ankle"]]] = world[0, [J["r_knee"], J["r_ankle"]]] + 20.0
+    out = refine(cameras, arn, np.array([0.9]), [ungrouped(v) for v in views])
+    knees = out.joints[0, [J["l_knee"], J["r_knee"]]]
+    assert np.linalg.norm(knees[0] - knees[1]) > 100.0
+    assert np.linalg.norm(knees - world[0, [J["l_knee"], J["r_knee"]]], axis=-1).max() < 60.0

@@ -7,7 +7,7 @@ import numpy as np
 from voxeltrack.camera import project_views
 from voxeltrack.io.detections import FrameDetections
 from voxeltrack.refine import refine
-from voxeltrack.sides import consistent_sides, facing_order, front_against, uncrossed_order
+from voxeltrack.sides import consistent_sides, facing_order, front_against, legs_apart, uncrossed_order
 from voxeltrack.skeleton import NUM_JOINTS, J
 from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays
@@ -149,3 +149,19 @@ def test_hips_left_for_right_against_legs_and_shoulders_are_the_ones_exchanged()
     swapped[hips] = pose[hips[::-1]]
     order = uncrossed_order(swapped[None], np.full((1, NUM_JOINTS), 3))[0]
     assert np.allclose(np.take_along_axis(swapped, order[:, None], 0), pose)
+
+
+def test_a_left_knee_and_ankle_on_the_right_ones_hang_from_the_left_hip_by_the_right_leg():
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    seen = np.full((1, NUM_JOINTS), 3)
+    left, right = [J["l_knee"], J["l_ankle"]], [J["r_knee"], J["r_ankle"]]
+    on_right = pose.copy()
+    on_right[left] = pose[right] + 10.0
+    out, views = legs_apart(on_right[None], seen)
+    assert np.allclose(out[0, right], pose[right]) and (views[0, right] == 3).all()
+    assert np.linalg.norm(out[0, left] - pose[left], axis=-1).max() < 100.0  # the two legs' asymmetry
+    assert (views[0, left] == 0).all()
+    # Poses as bodies are, walking and standing, come back as they were.
+    poses = sample_poses(np.random.default_rng(1), 200, activities={"walking": 1.0, "standing": 1.0})
+    out, views = legs_apart(poses, np.full(poses.shape[:2], 3))
+    assert np.array_equal(out, poses) and (views == 3).all()

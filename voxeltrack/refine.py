@@ -17,7 +17,8 @@ were made from are still at hand, so per frame:
    is put back against the pose. After the solve, a pose whose shoulders and hips face apart has the limb
    pair that contradicts its nose relabelled, one mirrored whole against its nose is turned back (from ungrouped
    candidates only this, where a view that saw the face has it the other way), and one whose knees and ankles
-   both cross below the hips has them exchanged.
+   both cross below the hips has them exchanged; a knee or ankle left on the other leg's hangs from its own
+   parent by that leg's bone (``sides.legs_apart``).
    Ungrouped candidates are triangulated per joint type into 3D joints and assembled into the poses down the
    kinematic tree (``tree.py``), each child a plausible bone length from its parent as placed, the neck a spine's
    length from the pose's root; a joint whose parent is placed but that no two views place takes one view's
@@ -60,6 +61,7 @@ from .sides import (
     facing_order,
     front_against,
     front_against_candidates,
+    legs_apart,
     side_votes,
     uncrossed_order,
     unswap,
@@ -268,6 +270,8 @@ def refine(
         solved, solved_used, initial[idx] = _relabelled(
             uncrossed_order(solved, solved_used), solved, solved_used, initial[idx]
         )
+        # A knee or ankle on the other leg's, where the views tie on its sides (``sides.legs_apart``).
+        solved, solved_used = legs_apart(solved, solved_used)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False

@@ -447,3 +447,37 @@ def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     order[np.ix_(crossed & ~hips_wrong, both)] = swaps[1]  # the knees and ankles
     order[np.ix_(crossed & hips_wrong, both)] = swaps[2]  # the hips alone
     return order
+
+
+# A pose's two knees, or its two ankles, are never this close: a joint is a body part's width across (of 20000
+# sampled poses none had its knees or its ankles under 144 mm apart).
+_LEGS_APART_MM = 100.0
+
+
+def legs_apart(joints: np.ndarray, views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (P, J, 3) world mm and their ``views`` (P, J) with knees, then ankles, that sit within ``_LEGS_APART_MM``
+    of each other taken apart: the one labelled for the other side of the spine from where the two sit (across the
+    hips, as ``uncrossed_order`` measures it) hangs from its own parent by the other leg's bone, seen by no view.
+
+    Views that swap a leg's labels make both labels' 3D joints at both of its joints, and where as many swap as do
+    not, the refinement put the left and right knee (or ankle) on one of them, the other one's candidates left to
+    nobody (Panoptic-like set, default corruption, ungrouped: a knee and an ankle 340 and 380 mm off, the other leg's
+    within 20 mm). Hung by the other leg's bone, such a joint is a thigh's asymmetry off, not a leg's width."""
+    joints, views = joints.copy(), views.copy()
+    if not len(joints):
+        return joints, views
+    spine = _spine(joints)
+    hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
+    hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
+    mid = 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
+    for name, parent in (("knee", "hip"), ("ankle", "knee")):
+        lr = [J["l_" + name], J["r_" + name]]
+        close = np.linalg.norm(joints[:, lr[0]] - joints[:, lr[1]], axis=-1) < _LEGS_APART_MM
+        left = np.einsum("pi,pi->p", 0.5 * (joints[:, lr[0]] + joints[:, lr[1]]) - mid, hips) > 0
+        for p in np.flatnonzero(close):
+            keep = 0 if left[p] else 1  # the side they sit on keeps its joint
+            wrong, mate = lr[1 - keep], lr[keep]
+            own, other = (J[s + "_" + parent] for s in ("lr"[1 - keep], "lr"[keep]))
+            joints[p, wrong] = joints[p, own] + (joints[p, mate] - joints[p, other])
+            views[p, wrong] = 0
+    return joints, views
