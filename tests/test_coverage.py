@@ -9,7 +9,7 @@ import torch
 
 from tests.io.rig_fixtures import SHARED, ring_rig
 from voxeltrack.camera import Camera, visible
-from voxeltrack.coverage import check_rig, fit_space, space_rotation
+from voxeltrack.coverage import check_rig, fit_space, outside_the_space, space_rotation
 from voxeltrack.io.calibration import load_calibration
 from voxeltrack.io.detections import detections_from_arrays
 from voxeltrack.volume import Space
@@ -160,3 +160,28 @@ def test_a_narrower_ray_angle_takes_in_a_person_two_cameras_see_from_close_direc
     space, report = fit_space(cams, min_ray_angle_deg=20.0)
     assert space.contains(person).all() and "two >= 20 deg apart" in report
     assert check_rig(cams, space) == []
+
+
+@pytest.mark.parametrize("turned", [False, True])
+def test_someone_beyond_a_wall_is_named_once_a_fifth_of_the_frames_show_them(turned):
+    # A 6 x 4 m space; a root peak 150 mm inside its x = -3.5 m wall that no track holds, beside a tracked person
+    # in the middle. In a y-down world (Panoptic's) the same space and people, turned: the same wall.
+    R = space_rotation(np.array([0.0, -1.0, 0.0])) if turned else np.eye(3)
+    space = Space.with_voxel_size(R @ np.array([-500.0, 0.0, 1000.0]), np.array([6000.0, 4000.0, 2500.0]), 200.0)
+    space = replace(space, R_world_space=R)
+    person = np.array([[0.0, 0.0, 900.0]]) @ R.T  # space frame about the origin -> world
+    wall = np.array([[-3350.0, 300.0, 800.0]]) @ R.T
+    both = np.concatenate([person, wall])
+
+    def frames(with_wall: int, total: int = 100, held: bool = False):
+        for f in range(total):
+            peaks = both if f < with_wall else person
+            roots = both if held else person
+            yield peaks, roots
+
+    line = outside_the_space(frames(30), space)
+    assert line is not None and "30 of 100 frames" in line and "x = -3.5 m" in line
+    assert outside_the_space(frames(10), space) is None  # a ghost now and then
+    assert outside_the_space(frames(30, held=True), space) is None  # a tracked person near the wall
+    assert outside_the_space(frames(4, total=10), space) is None  # fewer than five frames
+    assert outside_the_space(((np.zeros((0, 3)), np.zeros((0, 3))) for _ in range(20)), space) is None

@@ -2,7 +2,8 @@
 
 ``fit_space`` picks the capture space from the cameras alone (a session without one in session.json uses it);
 ``check_rig`` turns common calibration mistakes (wrong units, a camera turned away, a wrong up axis) and
-detections outside the image into warnings a person can act on.
+detections outside the image into warnings a person can act on; after a run, ``outside_the_space`` says where
+someone seems to stand beyond the space's walls.
 
 Frames: world mm (the calibration's), and the space frame of ``volume.Space`` (x, y on the floor, z up).
 The floor is assumed at height 0 along the up axis, as in Shelf, Campus, CMU Panoptic and Qualisys rigs,
@@ -11,7 +12,7 @@ unless a camera hangs too low for that to hold.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -33,6 +34,15 @@ _MAX_SIDE_MM = 40_000.0  # beyond this the "overlap" is two cameras looking alon
 # in cm or m read as mm (a 5 m rig in cm reads as 0.5 m), over 1 km one in mm read as metres.
 _MIN_SPREAD_MM = 500.0
 _MAX_SPREAD_MM = 1_000_000.0
+# A person beyond a side wall of the space still has a root peak, on the wall (JEN's volume ends there), and the
+# pose built there lies as far from their detections as they stand outside, so the refinement drops it as a ghost
+# (the Pose2Sim demo's person at the back, 0.6-1 m beyond the wall of the 30-degree space: an unheld peak within
+# 190 mm of the wall in 97 of 100 frames; none once the space held her). A ghost also lands at a wall now and then
+# (the synthetic demo: 7 of 120 frames), so it takes a fifth of the frames.
+_WALL_MM = 300.0  # a root peak this near a side wall is "at" it (a root voxel is 200 mm)
+_HELD_MM = 500.0  # ... and a tracked root this near it on the floor holds it
+_WALL_SHARE = 0.2  # of the frames, and at least _WALL_FRAMES of them
+_WALL_FRAMES = 5
 
 
 def space_rotation(up: np.ndarray) -> np.ndarray:
@@ -218,3 +228,37 @@ def _axis_name(v: np.ndarray) -> str:
     if abs(abs(float(v[i])) - 1.0) < 1e-6:
         return ("+" if v[i] > 0 else "-") + "xyz"[i]
     return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
+
+
+def outside_the_space(frames: Iterable[tuple[np.ndarray, np.ndarray]], space: Space) -> str | None:
+    """A one-line warning where someone seems to stand beyond a side wall of ``space``, else None. ``frames``:
+    per frame of a run, its root peaks (K, 3) and its tracked poses' roots (P, 3), world mm. Someone does where,
+    in at least a fifth of the frames (and five), a root peak no tracked root holds lies at a side wall (the
+    constants above say why)."""
+    total, at_wall, where = 0, 0, []
+    for peaks, roots in frames:
+        total += 1
+        if not len(peaks):
+            continue
+        local = (np.asarray(peaks, np.float64) - space.center) @ space.R_world_space  # (K, 3) space frame
+        half = space.size[:2] / 2
+        gap = half[None] - np.abs(local[:, :2])  # (K, 2) mm inside each pair of walls
+        wall = (gap < _WALL_MM).any(1)
+        if len(roots):
+            mine = (np.asarray(roots, np.float64) - space.center) @ space.R_world_space
+            held = np.linalg.norm(local[:, None, :2] - mine[None, :, :2], axis=-1).min(1) < _HELD_MM
+            wall &= ~held
+        if wall.any():
+            at_wall += 1
+            k = int(np.flatnonzero(wall)[0])
+            axis = int(np.argmin(gap[k]))
+            where.append((axis, float(np.sign(local[k, axis]))))
+    if at_wall < max(_WALL_FRAMES, _WALL_SHARE * total):
+        return None
+    axis, side = max(set(where), key=where.count)
+    name = "xy"[axis]
+    edge = space.center @ space.R_world_space[:, axis] + side * space.size[axis] / 2
+    return (
+        f"in {at_wall} of {total} frames a root peak no track holds lies at the capture space's wall (space {name} = "
+        f"{edge / 1000:.1f} m): someone may stand outside the space; give session.json a larger one (docs/formats.md)"
+    )
