@@ -241,3 +241,21 @@ def test_an_ankle_one_view_sees_hangs_by_the_other_shin_where_arns_shin_points_a
     assert out.keep.all()
     assert np.linalg.norm(out.joints[0, j] - world[0, j]) < 20.0
     assert np.linalg.norm(out.joints[0, k] - world[0, k]) < 5.0
+
+
+@pytest.mark.parametrize("gap_mm", [200.0, 250.0])
+def test_two_poses_whose_knees_sit_on_one_knee_get_each_their_own_by_the_thigh_their_spine_implies(gap_mm):
+    # Both poses' left knees on person 1's (pose 1's a millimetre towards person 0's): by distance the costs tie,
+    # and the match gave person 0's pose person 1's knee and person 1's pose person 0's, each a thigh longer than
+    # the one its spine implies. Before, both knees crossed (the ankles following them down the tree).
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0), (gap_mm, 0.0)])
+    views = [ungrouped(v) for v in exact_detections(cameras, world)]
+    k = J["l_knee"]
+    arn = world.copy()
+    arn[0, k] = world[1, k]
+    arn[1, k] = world[1, k] + (world[0, k] - world[1, k]) / np.linalg.norm(world[0, k] - world[1, k])
+    out = refine(cameras, arn, np.array([0.9, 0.8]), views)
+    assert out.keep.all()
+    assert cross_person_joints(out.joints, world) == 0
+    assert np.linalg.norm(out.joints[:, k] - world[:, k], axis=-1).max() < 5.0

@@ -101,6 +101,15 @@ _SIDE = {"l_shoulder": 1.0, "r_shoulder": -1.0}
 # close groups 51.6 -> 52.2, a forearm turned away where the other one was wrong; 0.2 and 0.3 gave the same).
 _SYMMETRY = 0.25
 
+# Where two poses' joints sit on one 3D joint, the distance cannot say whose it is (their costs within ``_TIE_MM``):
+# the first round's match then adds, for those poses, how far the bone from the placed parent is from the length
+# the pose's own body implies, the other side's bone where the tree placed both its ends, else a share of its spine
+# (mid-hip to neck as placed; adults' 50th percentile segments, as the synthetic bodies'). Bench groups, ungrouped
+# seed 0 frame 108: two poses' knees on one person's knee (5 and 4 mm), the most pairs gave each the other's knee,
+# 348 mm from the hip of a person whose spine implies 470.
+_TIE_MM = 30.0
+_LIMB_PER_SPINE = {"elbow": 0.60, "wrist": 0.54, "knee": 0.86, "ankle": 0.84}
+
 
 def _mirror_pairs(
     left: tuple[np.ndarray, np.ndarray], right: tuple[np.ndarray, np.ndarray], near_mm: float
@@ -186,6 +195,7 @@ def assign_joint_points(
         points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
         near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
         expected = joints[:, j]
+        unlike: np.ndarray | None = None  # (P, M) a limb bone's distance from the body's (``_TIE_MM``)
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
         if parent is None:
             lo, hi = BONE_RANGE_MM[("neck", "mid_hip")]
@@ -212,6 +222,9 @@ def assign_joint_points(
                 other = row_norm(placed[:, mj] - placed[:, mk])  # (P,)
                 both = found[:, mj] & found[:, mk]
                 plausible &= ~both[:, None] | (np.abs(bone - other[:, None]) <= _SYMMETRY * other[:, None])
+                hips = 0.5 * (placed[:, J["l_hip"]] + placed[:, J["r_hip"]])
+                implied = np.where(both, other, _LIMB_PER_SPINE[name[2:]] * row_norm(placed[:, J["neck"]] - hips))
+                unlike = np.abs(bone - implied[:, None])  # (P, M) mm
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
@@ -231,7 +244,10 @@ def assign_joint_points(
                     spoiled = _own_pair(rig, cands, members, taken, own, ok, obs, weight, placed, found, cache, cfg)
                     paired[:, j] = found[:, j] & ~before
             allowed = allowed & plausible & (need & ~found[:, j])[:, None] & ~(taken | spoiled)[None] & (cost <= gate)
-            pairs = gated_match(np.where(allowed, cost + prior, np.inf), np.inf)
+            extra = prior
+            if not second and unlike is not None:
+                extra = prior + np.where(_tied(np.where(allowed, cost, np.inf))[:, None], unlike, 0.0)
+            pairs = gated_match(np.where(allowed, cost + extra, np.inf), np.inf)
             if not pairs:
                 continue
             # Each pose and each point in one pair at most, so the round's fills are written at once, view by view
@@ -508,6 +524,14 @@ def unheld(cand: np.ndarray, observed: np.ndarray) -> np.ndarray:
     if not len(held) or not len(cand):
         return np.ones(len(cand), bool)
     return np.min(np.abs(cand[:, None, :2] - held[None]).sum(-1), axis=1) > 1e-6
+
+
+def _tied(cost: np.ndarray) -> np.ndarray:
+    """(P,) which poses (rows of ``cost`` (P, M) mm, inf: not allowed) share a point with another pose at a cost
+    within ``_TIE_MM`` of each other."""
+    best = cost.min(0, initial=np.inf)  # (M,)
+    close = np.isfinite(cost) & (cost <= best[None] + _TIE_MM)
+    return np.asarray((close & (close.sum(0) >= 2)[None]).any(1), bool)
 
 
 def gated_match(cost: np.ndarray, gate: float) -> list[tuple[int, int]]:
