@@ -106,7 +106,9 @@ _SYMMETRY = 0.25
 # the pose's own body implies, the other side's bone where the tree placed both its ends, else a share of its spine
 # (mid-hip to neck as placed; adults' 50th percentile segments, as the synthetic bodies'). Bench groups, ungrouped
 # seed 0 frame 108: two poses' knees on one person's knee (5 and 4 mm), the most pairs gave each the other's knee,
-# 348 mm from the hip of a person whose spine implies 470.
+# 348 mm from the hip of a person whose spine implies 470. Bench groups, ungrouped, MOTA / IDF1 / per-joint switches:
+# seed 0 89.9 / 93.9 / 54 -> 91.3 / 95.0 / 36, seed 1 93.9 / 96.5 / 24 -> 94.5 / 96.9 / 16; grouped identical; the
+# same at 15 and 60 mm, and with the second round tied the same way too.
 _TIE_MM = 30.0
 _LIMB_PER_SPINE = {"elbow": 0.60, "wrist": 0.54, "knee": 0.86, "ankle": 0.84}
 
