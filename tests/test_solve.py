@@ -4,7 +4,9 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from voxeltrack.camera import look_at, project_views
-from voxeltrack.solve import reprojection_dlt
+from voxeltrack.skeleton import J, plausible_bones
+from voxeltrack.solve import bone_prior, reprojection_dlt
+from voxeltrack.training.synthetic import sample_poses
 from voxeltrack.triangulation import ViewArrays, dlt, normalised
 
 
@@ -32,3 +34,19 @@ def test_joints_are_solved_by_reprojection_error_not_by_dlts_depth_weighted_resi
     ours = reprojection_dlt(rig.P, xy, w)
     assert np.median(np.linalg.norm(plain - best, axis=-1)) > 30.0  # the set-up tells the two apart
     assert np.median(np.linalg.norm(ours - best, axis=-1)) < 6.0
+
+
+def test_the_bone_prior_keeps_a_placed_shoulder_whose_arn_joint_sits_on_the_other_shoulder():
+    pose = sample_poses(np.random.default_rng(0), 1, activities={"standing": 1.0})[0]
+    arm, other = [J["r_shoulder"], J["r_elbow"], J["r_wrist"]], [J["l_shoulder"], J["l_elbow"], J["l_wrist"]]
+    arn = pose.copy()
+    arn[arm] = pose[other] + 5.0  # ARN had the right arm on the left one
+    refined = arn.copy()
+    refined[J["r_shoulder"]] = pose[J["r_shoulder"]]  # the views placed the shoulder; its elbow stayed on the left's
+    assert not plausible_bones(refined).all()
+    out = bone_prior(refined[None], arn[None])[0]
+    assert np.allclose(out[J["r_shoulder"]], pose[J["r_shoulder"]])
+    # A refined joint that broke its bones on a wild ray is still put back.
+    wild = pose.copy()
+    wild[J["r_knee"]] += np.array([0.0, 900.0, 0.0])
+    assert np.allclose(bone_prior(wild[None], pose[None])[0], pose)

@@ -209,6 +209,11 @@ BONE_LIMITS_MM = (
     np.array([BONE_RANGE_MM[(a, b)][1] for a, b in BONE_RANGE_MM]),
 )
 
+# A joint's least distance (mm) to its other side's, where the body holds the two apart: of 20000 sampled poses
+# none had its shoulders under 204 mm apart, nor its knees or its ankles under 144 mm. 0: no such bound (the
+# arms' ends meet, the hips are the root's and were measured worse with one; the central joints have no pair).
+MIRROR_APART_MM = np.array([100.0 if name.split("_")[-1] in ("shoulder", "knee", "ankle") else 0.0 for name in JOINTS])
+
 
 def plausible_bones(poses: np.ndarray) -> np.ndarray:
     """(..., len(BONES)) whether each bone of poses (..., 15, 3) mm lies within ``BONE_RANGE_MM``."""

@@ -20,7 +20,7 @@ from itertools import combinations
 
 import numpy as np
 
-from .skeleton import BONE_ENDS, BONE_LIMITS_MM, FLIP, ROOT, J
+from .skeleton import BONE_ENDS, BONE_LIMITS_MM, FLIP, MIRROR_APART_MM, ROOT, J
 from .triangulation import NEAR_MM, Inliers, ViewArrays, dlt, normalised, reprojection_error, row_norm, two_view
 
 _BONE_LO, _BONE_HI = BONE_LIMITS_MM
@@ -288,7 +288,9 @@ def _within_shells(x: np.ndarray, shells: list[tuple[np.ndarray, float, float]],
 def bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
     """Where a bone of a refined pose leaves the plausible range, put back ARN's joint at one of its ends if
     that makes every bone of that joint plausible (the end that moved more first); otherwise leave the pose.
-    A refined joint next to a bad ARN joint is kept: the bad neighbour, not the refinement, breaks the bone."""
+    A refined joint next to a bad ARN joint is kept: the bad neighbour, not the refinement, breaks the bone; so is
+    one whose ARN joint sits on its other side's (``MIRROR_APART_MM``): ARN had the limb left for right, and the
+    bone breaks because the child the views placed sits on the other side's limb, not because the joint is wrong."""
     out = joints.copy()
     length = row_norm(out[:, _BONE_A] - out[:, _BONE_B])  # (P, B)
     bad = (length < _BONE_LO) | (length > _BONE_HI)
@@ -300,6 +302,8 @@ def bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
                 continue
             trial = out[p].copy()
             trial[j] = initial[p, j]
+            if row_norm(trial[j] - trial[FLIP[j]]) < MIRROR_APART_MM[j]:
+                continue
             mine = (j == _BONE_A) | (j == _BONE_B)
             lengths = row_norm(trial[_BONE_A[mine]] - trial[_BONE_B[mine]])
             if np.all((lengths >= _BONE_LO[mine]) & (lengths <= _BONE_HI[mine])):
