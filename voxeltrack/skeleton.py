@@ -210,9 +210,9 @@ BONE_LIMITS_MM = (
 )
 
 # A joint's least distance (mm) to its other side's, where the body holds the two apart: of 20000 sampled poses
-# none had its shoulders under 204 mm apart, nor its knees or its ankles under 144 mm. 0: no such bound (the
-# arms' ends meet, the hips are the root's and were measured worse with one; the central joints have no pair).
-MIRROR_APART_MM = np.array([100.0 if name.split("_")[-1] in ("shoulder", "knee", "ankle") else 0.0 for name in JOINTS])
+# none had its shoulders under 204 mm apart. 0: no such bound (the arms' ends meet; the knees and ankles, never under
+# 144 mm apart, were measured worse with one, the hips too; the central joints have no pair).
+MIRROR_APART_MM = np.array([100.0 if name.endswith("_shoulder") else 0.0 for name in JOINTS])
 
 
 def plausible_bones(poses: np.ndarray) -> np.ndarray:

@@ -289,8 +289,8 @@ def bone_prior(joints: np.ndarray, initial: np.ndarray) -> np.ndarray:
     """Where a bone of a refined pose leaves the plausible range, put back ARN's joint at one of its ends if
     that makes every bone of that joint plausible (the end that moved more first); otherwise leave the pose.
     A refined joint next to a bad ARN joint is kept: the bad neighbour, not the refinement, breaks the bone; so is
-    one whose ARN joint sits on its other side's (``MIRROR_APART_MM``): ARN had the limb left for right, and the
-    bone breaks because the child the views placed sits on the other side's limb, not because the joint is wrong."""
+    a shoulder whose ARN joint sits on the other shoulder (``MIRROR_APART_MM``): ARN had the arm left for right,
+    and the bone breaks because the elbow sits on the other arm's, not because the views misplaced the shoulder."""
     out = joints.copy()
     length = row_norm(out[:, _BONE_A] - out[:, _BONE_B])  # (P, B)
     bad = (length < _BONE_LO) | (length > _BONE_HI)
