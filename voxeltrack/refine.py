@@ -270,8 +270,12 @@ def refine(
         solved, solved_used, initial[idx] = _relabelled(
             uncrossed_order(solved, solved_used), solved, solved_used, initial[idx]
         )
-        # A knee or ankle on the other leg's, where the views tie on its sides (``sides.legs_apart``).
-        solved, solved_used = legs_apart(solved, solved_used)
+        # A knee or ankle on the other leg's, where the views tie on its sides (``sides.legs_apart``): from
+        # ungrouped candidates only, whose swapped labels make both sides' 3D joints at one knee. Where views give
+        # whole 2D people it moved a right knee away (bench groups, grouped seed 0: MOTA 97.6 -> 97.4, IDF1 98.8 ->
+        # 98.7) and changed one dev set's grouped row (Campus close groups, 92.3 -> 91.9 mm).
+        if not people_given:
+            solved, solved_used = legs_apart(solved, solved_used)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
         current[idx], used[idx] = solved, solved_used
         keep[idx[~real]] = False
