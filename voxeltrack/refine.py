@@ -273,7 +273,7 @@ def refine(
         # A knee or ankle on the other leg's, where the views tie on its sides (``sides.legs_apart``): from
         # ungrouped candidates only, whose swapped labels make both sides' 3D joints at one knee. Where views give
         # whole 2D people it moved a right knee away (bench groups, grouped seed 0: MOTA 97.6 -> 97.4, IDF1 98.8 ->
-        # 98.7) and changed one dev set's grouped row (Campus close groups, 92.3 -> 91.9 mm).
+        # 98.7), and of the dev sets' grouped rows changed only Campus close groups' (92.5 -> 92.2 mm with it).
         if not people_given:
             solved, solved_used = legs_apart(solved, solved_used)
         solved[:, ROOT] = 0.5 * (solved[:, J["l_hip"]] + solved[:, J["r_hip"]])
