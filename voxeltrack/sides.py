@@ -388,13 +388,9 @@ def facing_order(
     if P == 0:
         return order
     spine = _spine(joints)
-
-    def across(v: np.ndarray) -> np.ndarray:
-        return v - np.einsum("pi,pi->p", v, spine)[:, None] * spine
-
-    forward = across(joints[:, J["nose"]] - joints[:, J["neck"]])
+    forward = _across(joints[:, J["nose"]] - joints[:, J["neck"]], spine)
     right = np.cross(forward, spine)
-    lr = [across(joints[:, right_[0]] - joints[:, left[0]]) for left, right_ in SIDES]  # shoulders, hips
+    lr = [_across(joints[:, right_[0]] - joints[:, left[0]], spine) for left, right_ in SIDES]  # shoulders, hips
     twisted = np.einsum("pi,pi->p", lr[0], lr[1]) < 0
     wrong = np.stack([np.einsum("pi,pi->p", v, right) < 0 for v in lr], axis=1)  # (P, limbs)
     placed = views[:, [J["nose"], *SIDES[0][0][:1], *SIDES[0][1][:1], *SIDES[1][0][:1], *SIDES[1][1][:1]]]
@@ -419,6 +415,11 @@ def _spine(joints: np.ndarray) -> np.ndarray:
     return spine / np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
 
 
+def _across(v: np.ndarray, spine: np.ndarray) -> np.ndarray:
+    """(P, 3) vectors ``v`` less their part along the unit ``spine`` (P, 3) (``_spine``): across the body."""
+    return v - np.einsum("pi,pi->p", v, spine)[:, None] * spine
+
+
 def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     """(P, J) joint order of each pose (P, J, 3) world mm: the identity, or the legs' left and right exchanged
     below the hips, or the hips' alone, where both the knees and the ankles lie the other way round from the hips
@@ -434,15 +435,14 @@ def uncrossed_order(joints: np.ndarray, views: np.ndarray) -> np.ndarray:
     if P == 0:
         return order
     spine = _spine(joints)
-    hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
-    hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
+    hips = _across(joints[:, J["l_hip"]] - joints[:, J["r_hip"]], spine)
     legs = [J[f"{side}_{name}"] for side in "lr" for name in ("knee", "ankle")]
     crossed = (views[:, legs] >= 2).all(1)  # a leg one view or none places may be a neighbour's, not swapped
     for name in ("knee", "ankle"):
         crossed &= np.einsum("pi,pi->p", joints[:, J["l_" + name]] - joints[:, J["r_" + name]], hips) < 0
     # Which is wrong, the hips or the legs below them: the hips where they disagree with the shoulders.
     shoulders = joints[:, J["l_shoulder"]] - joints[:, J["r_shoulder"]]
-    hips_wrong = np.einsum("pi,pi->p", shoulders - np.einsum("pi,pi->p", shoulders, spine)[:, None] * spine, hips) < 0
+    hips_wrong = np.einsum("pi,pi->p", _across(shoulders, spine), hips) < 0
     both, swaps = side_swaps(1)
     order[np.ix_(crossed & ~hips_wrong, both)] = swaps[1]  # the knees and ankles
     order[np.ix_(crossed & hips_wrong, both)] = swaps[2]  # the hips alone
@@ -467,8 +467,7 @@ def legs_apart(joints: np.ndarray, views: np.ndarray) -> tuple[np.ndarray, np.nd
     if not len(joints):
         return joints, views
     spine = _spine(joints)
-    hips = joints[:, J["l_hip"]] - joints[:, J["r_hip"]]
-    hips -= np.einsum("pi,pi->p", hips, spine)[:, None] * spine
+    hips = _across(joints[:, J["l_hip"]] - joints[:, J["r_hip"]], spine)
     mid = 0.5 * (joints[:, J["l_hip"]] + joints[:, J["r_hip"]])
     for name, parent in (("knee", "hip"), ("ankle", "knee")):
         lr = [J["l_" + name], J["r_" + name]]
