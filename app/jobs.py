@@ -56,6 +56,9 @@ class Job:
     started: float | None = None
     finished: float | None = None
     pid: int | None = None
+    # What the user should know of this run's input or output: the session's load warnings (its rig, its
+    # detections) and, once it finished, the warning that someone stands beyond the capture space's wall.
+    warnings: tuple[str, ...] = ()
 
     @property
     def active(self) -> bool:
@@ -66,7 +69,7 @@ def read_job(path: Path) -> Job | None:
     """The job in ``path``, or None when there is none (or it is unreadable, e.g. from an older version)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-        return Job(**doc)
+        return Job(**{**doc, "warnings": tuple(doc.get("warnings", ()))})
     except (FileNotFoundError, json.JSONDecodeError, TypeError, UnicodeDecodeError):
         return None
 

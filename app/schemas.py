@@ -76,6 +76,9 @@ class JobOut(BaseModel):
     started: float | None = None
     finished: float | None = None
     pid: int | None = None
+    warnings: list[str] = Field(
+        default=[], description="one line each: the session's load warnings, and the run's own once it is done"
+    )
 
 
 def job_out(job: Job | None) -> JobOut | None:

@@ -88,13 +88,23 @@ def write_session(folder: Path, scene: SyntheticScene) -> Path:
     return folder
 
 
-def write_results(out_dir: Path, scene: SyntheticScene, *, session: str, voxels: int = 2000, seed: int = 0) -> Path:
-    """A results store for the scene as a run would write it: ``voxels`` active voxels per frame."""
+def write_results(
+    out_dir: Path,
+    scene: SyntheticScene,
+    *,
+    session: str,
+    voxels: int = 2000,
+    seed: int = 0,
+    stray_peaks: np.ndarray | None = None,
+) -> Path:
+    """A results store for the scene as a run would write it: ``voxels`` active voxels per frame.
+    ``stray_peaks`` (K, 3) world mm: root peaks no pose holds, added to every frame's."""
     from voxeltrack.io.results import FrameRecord, ResultsWriter, RunMeta
 
     rng = np.random.default_rng(seed)
     meta = RunMeta(session=session, cameras=scene.cameras, space=scene.space, frame_rate=25.0)
     T, P = scene.joints.shape[:2]
+    stray = None if stray_peaks is None else np.asarray(stray_peaks, np.float64).reshape(-1, 3)
     with ResultsWriter(out_dir, meta) as writer:
         for t in range(T):
             joints = scene.joints[t]
@@ -106,8 +116,8 @@ def write_results(out_dir: Path, scene: SyntheticScene, *, session: str, voxels:
                     frame=t,
                     poses=poses,
                     track_ids=np.arange(P),
-                    root_peaks=joints[:, 2, :],
-                    root_scores=poses.scores,
+                    root_peaks=joints[:, 2, :] if stray is None else np.concatenate([joints[:, 2, :], stray]),
+                    root_scores=poses.scores if stray is None else np.r_[poses.scores, np.full(len(stray), 0.5)],
                     voxel_index=index,
                     voxel_value=np.clip(1.0 - dist / (4 * dist.mean() + 1e-6), 0.15, 1.0),
                     voxel_joint=nearest % 15,

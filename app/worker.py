@@ -58,11 +58,13 @@ def run(
     from functools import partial
 
     from voxeltrack.io.session import load_session
-    from voxeltrack.pipeline import default_frontend
+    from voxeltrack.pipeline import default_frontend, space_warning
 
     job_path = session_dir / JOB_FILE
     job = read_job(job_path) or Job(state="queued", created=time.time())
-    job = replace(job, state="running", started=time.time(), pid=os.getpid(), stage="loading", done=0, total=0)
+    job = replace(
+        job, state="running", started=time.time(), pid=os.getpid(), stage="loading", done=0, total=0, warnings=()
+    )
     write_job(job_path, job)
 
     stop = _Stop()
@@ -85,6 +87,8 @@ def run(
     try:
         runner = load_runner(runner_spec)
         session = load_session(session_dir)
+        job = replace(job, warnings=session.warnings)
+        write_job(job_path, job)
         # Only a run sent to a cluster passes ``execution``, and only the pipeline gets the front end made from the
         # cache: stand-in runners need not know of either.
         extra: dict = {} if execution is None else {"execution": execution}
@@ -93,6 +97,9 @@ def run(
         runner(session, out_dir, progress=progress, should_stop=stop, **extra)
         if stop():
             raise _Stopped
+        wall = space_warning(out_dir)
+        if wall:
+            job = replace(job, warnings=(*job.warnings, wall))
         fsync_tree(out_dir)
         _archive_journal(session_dir)
         replace_dir(out_dir, results)

@@ -23,7 +23,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .executor import ExecutorConfig
     from .io.session import load_session
     from .paths import cache_dir
-    from .pipeline import PipelineConfig, default_frontend, run_session
+    from .pipeline import PipelineConfig, default_frontend, run_session, space_warning
 
     execution = ExecutorConfig(workers=args.workers, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
     session = load_session(args.session)
@@ -40,22 +40,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             progress=bar,
             frontend_factory=partial(default_frontend, cache_dir=cache_dir(os.environ)),
         )
-    outside = _outside_the_space(path)
+    outside = space_warning(path)
     if outside:
         print(f"warning: {outside}", file=sys.stderr)
     print(path / "tracks.json")
     return 0
-
-
-def _outside_the_space(results: Path) -> str | None:
-    """``coverage.outside_the_space`` over a run's records: its root peaks and tracked roots, frame by frame."""
-    from .coverage import outside_the_space
-    from .io.results import open_results
-    from .skeleton import ROOT
-
-    with open_results(results) as reader:
-        frames = (reader.frame(int(f)) for f in reader.frame_numbers)
-        return outside_the_space(((r.root_peaks, r.poses.joints[:, ROOT]) for r in frames), reader.meta.space)
 
 
 def cmd_export(args: argparse.Namespace) -> int:

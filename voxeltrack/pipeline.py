@@ -233,6 +233,17 @@ def run_session(
         return writer.finish()
 
 
+def space_warning(results: str | Path) -> str | None:
+    """``coverage.outside_the_space`` over a finished run's records (its root peaks and tracked roots, frame by
+    frame): the one-line warning that someone seems to stand beyond a side wall of the space, else None."""
+    from .coverage import outside_the_space
+    from .io.results import open_results
+
+    with open_results(Path(results)) as reader:
+        frames = (reader.frame(int(f)) for f in reader.frame_numbers)
+        return outside_the_space(((r.root_peaks, r.poses.joints[:, ROOT]) for r in frames), reader.meta.space)
+
+
 def estimate_frame(estimator: PoseEstimator, rig: Rig, item: FrameInput, cfg: PipelineConfig) -> FrameEstimate:
     """The per-frame part of the method: 3D estimate, occlusion per view, appearance per view. It depends on
     this frame alone, so it may run anywhere (``executor.py``)."""

@@ -212,6 +212,14 @@ function showJob(job) {
   $("#run-state").textContent = text;
   $("#run-state").classList.toggle("bad", !!job && job.state === "failed");
   $("#run-progress").value = job && job.total ? job.done / job.total : (job && job.state === "done" ? 1 : 0);
+  // What the run warned of (a rig that looks miscalibrated, someone beyond the space's wall): the same lines
+  // `voxeltrack run` prints.
+  const warnings = $("#run-warnings");
+  warnings.replaceChildren(...(job && job.warnings ? job.warnings : []).map((w) => {
+    const li = document.createElement("li");
+    li.textContent = `warning: ${w}`;
+    return li;
+  }));
   const active = !!job && !TERMINAL.includes(job.state);
   $("#run-start").disabled = active;
   $("#run-cancel").disabled = !active;

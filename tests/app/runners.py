@@ -6,6 +6,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from app.synthetic_session import SyntheticScene, make_walking_scene, write_results
 from voxeltrack.errors import VoxelTrackError
 
@@ -17,6 +19,17 @@ def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
         if progress is not None:
             progress("frames", t + 1, session.num_frames)
     write_results(out_dir, scene, session=session.name, voxels=200)
+    return out_dir / "tracks.json"
+
+
+def walled(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    """``quick``'s results with, in every frame, a root peak no track holds 100 mm inside the space's +x wall:
+    what a run records of someone standing beyond that wall."""
+    scene = make_walking_scene(views=len(session.cameras), people=2, frames=session.num_frames)
+    scene = SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
+    space = scene.space
+    stray = space.center + space.R_world_space @ np.array([space.size[0] / 2 - 100.0, 0.0, 0.0])
+    write_results(out_dir, scene, session=session.name, voxels=200, stray_peaks=stray[None])
     return out_dir / "tracks.json"
 
 

@@ -161,3 +161,26 @@ def test_upload_run_scrub_click_relabel_export_in_a_browser(tmp_path: Path, sess
         assert sorted(drawn.tolist()) == sorted(state.corrections.tracks("demo").frame(0).ids.tolist())
         assert external == [], external
         browser.close()
+
+
+def test_a_runs_warnings_show_under_its_state_in_a_browser(tmp_path: Path):
+    """A run whose records put someone at the space's wall: the page lists the warning `voxeltrack run` prints."""
+    from playwright.sync_api import sync_playwright
+
+    from app.synthetic_session import make_walking_scene, write_session
+
+    sessions = tmp_path / "sessions"
+    write_session(sessions / "demo", make_walking_scene(views=3, people=2, frames=8))
+    with live_server(sessions, runner="tests.app.runners:walled", token=TOKEN) as (base, _), sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.set_default_timeout(90_000)
+        page.goto(base + f"/?session=demo&token={TOKEN}")
+        page.wait_for_selector("#run-start:not([disabled])")
+        assert page.locator("#run-warnings li").count() == 0
+        page.click("#run-start")
+        page.wait_for_selector("#run-warnings li")
+        text = page.text_content("#run-warnings li")
+        assert text.startswith("warning: in 8 of 8 frames") and "capture space's wall" in text, text
+        assert page.text_content("#run-state").startswith(("done", "results"))
+        browser.close()

@@ -13,12 +13,14 @@ import pytest
 
 from app import jobs
 from app.jobs import Job, _worker_alive, read_job, write_job
+from app.synthetic_session import make_walking_scene, write_session
 
 from .conftest import make_client, zip_folder
 
 QUICK = "tests.app.runners:quick"
 SLOW = "tests.app.runners:slow"
 BROKEN = "tests.app.runners:broken"
+WALLED = "tests.app.runners:walled"
 
 
 def _upload(client, folder, name="demo"):
@@ -62,6 +64,23 @@ def test_run_streams_progress_and_ends_done_with_results(sessions_dir, session_f
         assert (sessions_dir / "demo" / "results" / "tracks.json").is_file()
         assert client.get("/api/sessions/demo").json()["has_results"] is True
         assert len(client.get("/api/sessions/demo/tracks").json()) == 2
+
+
+def test_a_run_that_sees_someone_beyond_the_wall_says_so_in_its_job(sessions_dir, tmp_path):
+    # Eight frames: the warning needs a peak at the wall in five of them at least.
+    folder = write_session(tmp_path / "upload" / "demo", make_walking_scene(views=3, people=2, frames=8))
+    with make_client(sessions_dir, runner=WALLED) as client:
+        _upload(client, folder)
+        client.post("/api/sessions/demo/run")
+        job = _wait(client)
+        assert job["state"] == "done", job
+        wall = [w for w in job["warnings"] if "capture space's wall" in w]
+        assert len(wall) == 1 and "in 8 of 8 frames" in wall[0] and "space x =" in wall[0], job["warnings"]
+        # The same session run by a runner that records no one there: no such warning, and none left over.
+    with make_client(sessions_dir, runner=QUICK) as client:
+        client.post("/api/sessions/demo/run")
+        job = _wait(client)
+        assert job["state"] == "done" and not any("wall" in w for w in job["warnings"]), job
 
 
 def test_second_run_of_a_session_is_refused_while_one_runs(sessions_dir, session_folder):
