@@ -1,5 +1,6 @@
 """Stand-ins for ``voxeltrack.pipeline.run_session`` (same signature) used to exercise the job machinery:
-one that writes a results store quickly, one slow enough to cancel, one that fails on bad input."""
+one that writes a results store quickly, one whose store puts someone at the space's wall, one slow enough to
+cancel, one that fails on bad input, one that stalls mid-run."""
 
 from __future__ import annotations
 
