@@ -7,7 +7,7 @@ from voxeltrack.despike import DespikeConfig, despike
 from voxeltrack.skeleton import ROOT, J
 from voxeltrack.training.sequences import template_pose
 
-CFG = DespikeConfig()  # half window 2, 100 mm
+CFG = DespikeConfig()  # half window 2 (4 for weak joints), 100 mm
 
 
 def _track(num: int = 5, step=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -65,14 +65,39 @@ def test_nothing_moves_at_a_track_end_or_where_a_joint_is_unknown():
     assert not despike(joints, track[:2], track[3:], CFG).any()
 
 
+def test_a_knee_few_views_place_is_taken_off_a_neighbour_for_four_frames_a_well_seen_one_is_not():
+    track = _track(num=12)
+    truth = track[4].copy()
+    track[4:8, J["l_knee"]] += np.array([0.0, 350.0, 0.0])  # on the neighbour's knee for four frames, then back
+    weak = np.zeros(len(truth), bool)
+    weak[J["l_knee"]] = True
+    for frame in range(4, 8):
+        joints = track[frame].copy()
+        spikes = despike(joints, track[:frame], track[frame + 1 :], CFG, weak)
+        assert np.flatnonzero(spikes).tolist() == [J["l_knee"]], frame
+        assert np.linalg.norm(joints[J["l_knee"]] - truth[J["l_knee"]]) < 30.0
+        # The views place it (no joint weak): four frames are a motion, left as it is.
+        joints = track[frame].copy()
+        assert not despike(joints, track[:frame], track[frame + 1 :], CFG).any()
+    # A weak knee raised and held from frame 4 on is a motion too.
+    track = _track(num=12)
+    track[4:, J["l_knee"]] += np.array([0.0, 0.0, 400.0])
+    for frame in range(4, 8):
+        assert not despike(track[frame].copy(), track[:frame], track[frame + 1 :], CFG, weak).any()
+
+
 def test_settings_are_checked():
     with pytest.raises(ValueError, match="half_window"):
         DespikeConfig(half_window=0)
+    with pytest.raises(ValueError, match="half_window"):
+        DespikeConfig(half_window=3, weak_half_window=2)
     with pytest.raises(ValueError, match="jump_mm"):
         DespikeConfig(jump_mm=0.0)
 
 
 def test_the_window_is_cut_to_a_quarter_second_each_side_at_low_frame_rates():
     assert CFG.at_frame_rate(25.0).half_window == 2 and CFG.at_frame_rate(25.0).enabled
+    assert CFG.at_frame_rate(25.0).weak_half_window == 4
     assert CFG.at_frame_rate(7.5).half_window == 1 and CFG.at_frame_rate(7.5).enabled
+    assert CFG.at_frame_rate(7.5).weak_half_window == 1 and CFG.at_frame_rate(12.0).weak_half_window == 3
     assert not CFG.at_frame_rate(3.0).enabled

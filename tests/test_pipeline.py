@@ -55,9 +55,10 @@ def test_a_person_who_walks_in_is_recorded_from_their_first_frame_and_a_one_fram
     records = []
     for t, xs in scene.items():
         got = track_frame(serial, _estimate(t, xs, [True] * len(xs), cameras))
-        # Each frame's record comes two frames late: confirm_frames - 1, and the spike filter's half window.
-        assert serial.lag == 2
-        assert [r.frame for r in got] == ([t - 2] if t >= 2 else [])
+        # Each frame's record comes four frames late: the spike filter's window for weakly seen joints, longer
+        # than confirm_frames - 1.
+        assert serial.lag == 4
+        assert [r.frame for r in got] == ([t - 4] if t >= 4 else [])
         records += got
     records += flush_frames(serial)
     assert [r.frame for r in records] == list(range(8))

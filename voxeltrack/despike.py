@@ -34,35 +34,65 @@ class DespikeConfig:
 
     enabled: bool = True
     half_window: int = 2  # frames each side: spikes of up to this many frames are taken out
+    # ... and this many for a joint at most ``weak_views`` views place in its frame (``estimate.Estimate.support``)
+    weak_half_window: int = 4
+    weak_views: int = 1
     max_half_window_s: float = 0.25  # ... and at most this long each side
     jump_mm: float = 100.0  # a joint further than this from its window's median is a spike
 
     def __post_init__(self) -> None:
-        if self.half_window < 1:
-            raise ValueError(f"half_window must be >= 1, got {self.half_window}")
+        if not 1 <= self.half_window <= self.weak_half_window:
+            raise ValueError(
+                f"need 1 <= half_window <= weak_half_window, got {self.half_window} and {self.weak_half_window}"
+            )
         if self.jump_mm <= 0:
             raise ValueError(f"jump_mm must be > 0, got {self.jump_mm}")
 
     def at_frame_rate(self, frame_rate: float) -> DespikeConfig:
         """The settings for a session at ``frame_rate`` (frames/s): the half window cut to ``max_half_window_s``,
         the filter off where not one frame fits."""
-        frames = min(self.half_window, int(self.max_half_window_s * frame_rate + 1e-9))
-        return replace(self, half_window=max(frames, 1), enabled=self.enabled and frames >= 1)
+        frames = int(self.max_half_window_s * frame_rate + 1e-9)
+        return replace(
+            self,
+            half_window=max(min(self.half_window, frames), 1),
+            weak_half_window=max(min(self.weak_half_window, frames), 1),
+            enabled=self.enabled and frames >= 1,
+        )
+
+    @property
+    def window(self) -> int:
+        """Frames each side the filter reads."""
+        return self.weak_half_window
 
 
 def despike(
-    joints: np.ndarray, before: Sequence[np.ndarray], after: Sequence[np.ndarray], config: DespikeConfig
+    joints: np.ndarray,
+    before: Sequence[np.ndarray],
+    after: Sequence[np.ndarray],
+    config: DespikeConfig,
+    weak: np.ndarray | None = None,
 ) -> np.ndarray:
-    """One pose's ``joints`` (J, 3) against its track's joints (J, 3) in the window's frames before and after it
-    -> (J,) which joints are spikes; ``joints`` is corrected in place. A joint NaN in any frame of the window is
-    left as it is."""
+    """One pose's ``joints`` (J, 3) against its track's joints (J, 3) in the frames before and after it, up to
+    ``config.window`` each side, in time order -> (J,) which joints are spikes; ``joints`` is corrected in place.
+    ``weak`` (J,) bool: the joints read over ``weak_half_window`` frames (few views place them in this frame),
+    the rest over ``half_window``. A joint NaN in any frame of its window is left as it is."""
     spikes = np.zeros(len(joints), bool)
     if not len(before) or not len(after):
         return spikes
-    median = np.median(np.stack([*before, joints, *after]), axis=0)  # (J, 3)
+    median = _median(joints, before, after, config.half_window)
+    if weak is not None and weak.any() and config.weak_half_window > config.half_window:
+        # A joint the views hardly place in this frame cannot be a real motion they outvote the track on: a
+        # neighbour's limb it sits on for three or four frames is taken out too (bench groups, grouped seed 0:
+        # a knee one view saw, on the next person's knee for four frames, two identity switches).
+        median[weak] = _median(joints, before, after, config.weak_half_window)[weak]
     with np.errstate(invalid="ignore"):
         spikes = np.linalg.norm(joints - median, axis=-1) > config.jump_mm  # NaN: False
     joints[spikes] = median[spikes]
     if spikes[[J["l_hip"], J["r_hip"]]].any():
         joints[ROOT] = 0.5 * (joints[J["l_hip"]] + joints[J["r_hip"]])
     return spikes
+
+
+def _median(joints: np.ndarray, before: Sequence[np.ndarray], after: Sequence[np.ndarray], half: int) -> np.ndarray:
+    """(J, 3) per coordinate, the median of ``joints`` and the ``half`` nearest frames each side."""
+    return np.median(np.stack([*before[max(len(before) - half, 0) :], joints, *after[:half]]), axis=0)

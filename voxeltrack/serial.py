@@ -9,7 +9,7 @@ frame.
 A frame's record comes ``TrackerConfig.confirm_frames - 1`` frames after the frame itself: a track that starts
 tentative is recorded from its first frame once a later frame confirms it (``tracking.py``), so the frames it
 may still claim are held back, and ``flush_frames`` gives the last ones at the end of the run; the spike filter
-needs ``DespikeConfig.half_window`` frames after a frame, so a record waits for the larger of the two.
+needs ``DespikeConfig.window`` frames after a frame, so a record waits for the larger of the two.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ class Serial:
         """Frames a record waits after its frame: until no tentative track can claim its poses, and until the
         spike filter has the frames after it."""
         lag = self.tracker.config.confirm_frames - 1
-        return max(lag, self.despike.half_window) if self.despike.enabled else lag
+        return max(lag, self.despike.window) if self.despike.enabled else lag
 
 
 def track_frame(serial: Serial, est: FrameEstimate) -> list[FrameRecord]:
@@ -117,7 +117,7 @@ def track_frame(serial: Serial, est: FrameEstimate) -> list[FrameRecord]:
     (``tracking.py``: a ghost or a duplicate lives a frame or two); when one does, its poses in the frames before
     are recorded too, under its id, and pass the continuity stage as a track's first frames. So a frame is
     complete, and its record returned, only once no tentative track can claim its poses: ``confirm_frames - 1``
-    frames later (``flush_frames`` returns the rest at the end), or ``DespikeConfig.half_window`` frames when the
+    frames later (``flush_frames`` returns the rest at the end), or ``DespikeConfig.window`` frames when the
     spike filter is on and that is later (``Serial.lag``)."""
     poses = est.poses
     strong = (poses.scores >= serial.min_score) & est.supported
@@ -167,11 +167,12 @@ def _recorded(serial: Serial, frame: int) -> FrameRecord:
     cfg = serial.despike
     if cfg.enabled:
         joints = joints.copy()
-        before = [r for r in serial.recorded if r.est.frame >= frame - cfg.half_window]
-        after = [serial.pending[f] for f in sorted(serial.pending) if f <= frame + cfg.half_window]
+        before = [r for r in serial.recorded if r.est.frame >= frame - cfg.window]
+        after = [serial.pending[f] for f in sorted(serial.pending) if f <= frame + cfg.window]
+        weak = item.est.support <= cfg.weak_views  # (P, J)
         for p in np.flatnonzero(item.links.ids != NO_TRACK):
             track = item.links.ids[p]
-            spikes[p] = despike(joints[p], _track_joints(before, track), _track_joints(after, track), cfg)
+            spikes[p] = despike(joints[p], _track_joints(before, track), _track_joints(after, track), cfg, weak[p])
         serial.recorded = [*before, item]
     return _record(item, joints, spikes)
 
