@@ -14,7 +14,11 @@ that does not turn back within the window), so only what turns back (a spike of 
 moved, and a joint within ``jump_mm`` of it (the detector's noise, small motions) is never touched. The window
 spans at most ``max_half_window_s`` each side, so that at a low frame rate a limb that swings and comes back
 (a wave, a step) is not taken for a spike: 2 frames at 25 fps, 1 at 7.5 fps, none below 4 fps. It needs
-frames on both sides: at a track's ends, or with fewer than three frames, nothing moves. The mid-hip is put back
+frames on both sides: at a track's ends, or with fewer than three frames, nothing moves. A joint at most
+``weak_views`` views place in its frame (``estimate.Estimate.support``) is read over ``weak_half_window`` frames
+each side instead, so that a neighbour's limb it holds for three or four frames comes out too: few views are
+weak evidence of a motion, and in close groups those views are often the neighbour's. The price: such a joint's
+real motion that turns back within four frames (at 25 fps, 0.16 s) is flattened. The mid-hip is put back
 between the hips after (``skeleton.py``'s root). Distances in world mm, windows in frames.
 """
 
@@ -36,7 +40,7 @@ class DespikeConfig:
     half_window: int = 2  # frames each side: spikes of up to this many frames are taken out
     # ... and this many for a joint at most ``weak_views`` views place in its frame (``estimate.Estimate.support``)
     weak_half_window: int = 4
-    weak_views: int = 1
+    weak_views: int = 2
     max_half_window_s: float = 0.25  # ... and at most this long each side
     jump_mm: float = 100.0  # a joint further than this from its window's median is a spike
 
@@ -81,9 +85,10 @@ def despike(
         return spikes
     median = _median(joints, before, after, config.half_window)
     if weak is not None and weak.any() and config.weak_half_window > config.half_window:
-        # A joint the views hardly place in this frame cannot be a real motion they outvote the track on: a
+        # A joint one or two views place in this frame is weak evidence of a real motion against its track: a
         # neighbour's limb it sits on for three or four frames is taken out too (bench groups, grouped seed 0:
-        # a knee one view saw, on the next person's knee for four frames, two identity switches).
+        # a knee on the next person's knee for four frames, two of its views taking the neighbour's, two
+        # identity switches).
         median[weak] = _median(joints, before, after, config.weak_half_window)[weak]
     with np.errstate(invalid="ignore"):
         spikes = np.linalg.norm(joints - median, axis=-1) > config.jump_mm  # NaN: False
