@@ -32,6 +32,7 @@ from .despike import DespikeConfig
 from .estimate import EstimatorConfig, PoseEstimator, Rig, apply_root_rule, root_space
 from .executor import Cancelled, ExecutorConfig, open_executor
 from .frontend2d.frontend import FrontEnd, find_peaks_2d, heatmap_size
+from .gaps import GapConfig, fill_gaps
 from .heatmaps import frame_heatmaps
 from .io.detections import Detections, FrameDetections
 from .io.results import ResultsWriter, RunMeta
@@ -69,6 +70,7 @@ class PipelineConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     continuity: ContinuityConfig = field(default_factory=ContinuityConfig)
     despike: DespikeConfig = field(default_factory=DespikeConfig)
+    gaps: GapConfig = field(default_factory=GapConfig)  # tracks.json only (``gaps.py``)
     weights: Path | None = None  # default: the shipped models
     min_score: float = 0.3
     continue_score: float = CONTINUE_SCORE
@@ -196,6 +198,7 @@ def run_session(
             "tracker": asdict(cfg.tracker),
             "continuity": asdict(cfg.continuity),
             "despike": asdict(cfg.despike),
+            "gaps": asdict(cfg.gaps),
             "min_score": cfg.min_score,
             "continue_score": cfg.continue_score,
             "capture_space": {
@@ -230,7 +233,7 @@ def run_session(
                         progress("frames", est.frame + 1, total)
         for record in flush_frames(serial):
             writer.write(record)
-        return writer.finish()
+        return writer.finish(fill_gaps(writer.tracked(), session.frame_rate, cfg.gaps))
 
 
 def space_warning(results: str | Path) -> str | None:

@@ -28,11 +28,13 @@ from ..coverage import fit_space
 from ..despike import DespikeConfig
 from ..estimate import PoseEstimator
 from ..failures import FailureScores, failure_scores, match_poses, pcp_all
+from ..gaps import GapConfig, fill_gaps
 from ..io.detections import Detections, FrameDetections, ungrouped
 from ..metrics import TrackingScores, tracking_scores
 from ..paths import default_shared
 from ..pipeline import PipelineConfig, detection_heatmaps, estimate_frame, load_estimator
 from ..serial import Serial, flush_frames, track_frame
+from ..tracks import Tracks
 from ..training.sequences import SequenceConfig, make_sequence, place_bodies
 from ..training.synthetic import Corruption, corrupt, frame_detections, sample_motions
 from ..training.synthetic.cameras import RigArrays
@@ -160,19 +162,17 @@ def evaluate(
     by_name = {d.camera: d for d in sequence.views}
     T = len(sequence.truth)
     serial = Serial.start(cfg, FRAME_RATE)
-    predicted, ids, elapsed = [], [], 0.0
+    frames, elapsed = [], 0.0
     rig = None
     for item in detection_heatmaps(sequence.cameras, by_name, range(T)):
         if rig is None:
             rig = estimator.rig(sequence.cameras, sequence.space, (item.heatmaps.shape[-1], item.heatmaps.shape[-2]))
         start = time.perf_counter()
-        records = track_frame(serial, estimate_frame(estimator, rig, item, cfg))
+        frames += [r.frame_tracks() for r in track_frame(serial, estimate_frame(estimator, rig, item, cfg))]
         elapsed += time.perf_counter() - start
-        predicted += [r.poses.joints for r in records]
-        ids += [r.track_ids for r in records]
-    records = flush_frames(serial)
-    predicted += [r.poses.joints for r in records]
-    ids += [r.track_ids for r in records]
+    frames += [r.frame_tracks() for r in flush_frames(serial)]
+    tracks = fill_gaps(Tracks(tuple(frames)), FRAME_RATE, cfg.gaps)  # what tracks.json holds
+    predicted, ids = [ft.joints for ft in tracks], [ft.ids for ft in tracks]
     truth = list(sequence.truth)
     true_ids = [np.arange(1, len(g) + 1) for g in truth]
     return GroupResult(
@@ -231,6 +231,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--no-continuity", action="store_true", help="without the continuity stage (continuity.py)")
     parser.add_argument("--no-despike", action="store_true", help="without the spike filter (despike.py)")
+    parser.add_argument("--no-gaps", action="store_true", help="without short gaps filled (gaps.py)")
 
 
 def run(args: argparse.Namespace) -> str:
@@ -243,6 +244,7 @@ def run(args: argparse.Namespace) -> str:
         threads=args.threads,
         continuity=ContinuityConfig(enabled=not args.no_continuity),
         despike=DespikeConfig(enabled=not args.no_despike),
+        gaps=GapConfig(max_gap_s=0.0 if args.no_gaps else GapConfig().max_gap_s),
     )
     estimator = load_estimator(config)  # the weights once for all sequences
     rows = []

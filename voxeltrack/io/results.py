@@ -206,6 +206,13 @@ class ResultsWriter:
         self._index.append((record.frame, offset, len(blob)))
         self._frames.append(record.frame_tracks())
 
+    def tracked(self) -> Tracks:
+        """The tracked poses of the records written so far, frame by frame."""
+        J = len(self.meta.joint_names)
+        frames = sorted(self._frames, key=lambda ft: ft.frame)
+        frames = [ft if len(ft) else FrameTracks.empty(ft.frame, J) for ft in frames]
+        return Tracks(tuple(frames), self.meta.joint_names)
+
     def finish(self, tracks: Tracks | None = None) -> Path:
         """Publish the folder: ``tracks`` (default: the tracked poses of the records written) go to
         tracks.json; everything is fsync'd, then swapped into ``out_dir`` in one atomic step."""
@@ -213,10 +220,7 @@ class ResultsWriter:
             raise RuntimeError("this results writer is finished")
         index = np.array(sorted(self._index), dtype=np.int64).reshape(-1, 3)
         if tracks is None:
-            J = len(self.meta.joint_names)
-            frames = sorted(self._frames, key=lambda ft: ft.frame)
-            frames = [ft if len(ft) else FrameTracks.empty(ft.frame, J) for ft in frames]
-            tracks = Tracks(tuple(frames), self.meta.joint_names)
+            tracks = self.tracked()
         self._data.flush()
         os.fsync(self._data.fileno())
         self._data.close()
