@@ -184,6 +184,7 @@ def assign_joint_points(
     # Per limb joint the lone view left to the other side's bone: parent, joint, candidates, those used, the poses
     # that may take one (before their parent's lone view), the bone's range.
     later: list[tuple[int, int, list[np.ndarray], list[np.ndarray], np.ndarray, tuple[float, float]]] = []
+    held: dict[int, np.ndarray] = {}  # per joint type: its 3D joints a pose took, as its own type or the other side's
     for name, parent in _TREE:
         j = J[name]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
@@ -195,7 +196,18 @@ def assign_joint_points(
             continue
         fill_joint_points(rig, views, cfg, cache)
         points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
-        near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
+        own_count = len(points)
+        source = _member_pixels(cands, members)  # (V, M, 3) the candidates behind each 3D joint, NaN: none
+        mirrored = np.zeros(len(points), bool)  # the other side's 3D joints (``_relabelled_points``)
+        if parent is not None and name[2:] in _LIMB_PER_SPINE:
+            flipped = _relabelled_points(rig, views, cands, members, cache, j, held.get(FLIP[j]), cfg.min_score)
+            if flipped is not None:
+                points = np.concatenate([points, flipped[0]])
+                members = np.concatenate([members, flipped[1]], axis=1)
+                source = np.concatenate([source, flipped[2]], axis=1)
+                mirrored = np.concatenate([mirrored, np.ones(len(flipped[0]), bool)])
+        # The other side's 3D joints only where the pose's own type left it nothing near (the second round).
+        near = (row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm) & ~mirrored[None]  # (P, M)
         expected = joints[:, j]
         unlike: np.ndarray | None = None  # (P, M) a limb bone's distance from the body's (``_TIE_MM``)
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
@@ -227,11 +239,18 @@ def assign_joint_points(
                 hips = 0.5 * (placed[:, J["l_hip"]] + placed[:, J["r_hip"]])
                 implied = np.where(both, other, _LIMB_PER_SPINE[name[2:]] * row_norm(placed[:, J["neck"]] - hips))
                 unlike = np.abs(bone - implied[:, None])  # (P, M) mm
+                if mirrored.any():
+                    # The other side's joint only where the pose's own other side, placed by the tree, cannot reach it.
+                    reach = row_norm(placed[:, mk][:, None] - points[None])
+                    theirs = ~found[:, mk][:, None] | ((reach >= lo) & (reach <= hi))
+                    plausible &= ~(mirrored[None] & theirs)
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
         taken = np.zeros(len(points), bool)
+        if j in held:
+            taken[:own_count] = held[j]
         spoiled = np.zeros(len(points), bool)  # 3D joints that lost a candidate to ``_own_pair``
         for second, (allowed, gate) in enumerate(
             ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm))
@@ -258,12 +277,15 @@ def assign_joint_points(
             taken[ms] = True
             placed[ps, j] = points[ms]
             found[ps, j] = True
-            fill = (members[:, ms] >= 0) & np.isnan(obs[:, ps, j, 0])  # (V, pairs)
+            fill = ~np.isnan(source[:, ms, 0]) & np.isnan(obs[:, ps, j, 0])  # (V, pairs)
             for v in np.flatnonzero(fill.any(1)):
                 at = np.flatnonzero(fill[v])
-                c = cands[v][members[v, ms[at]]]
-                obs[v, ps[at], j] = c[:, :2]
-                weight[v, ps[at], j] = c[:, 2]
+                obs[v, ps[at], j] = source[v, ms[at], :2]
+                weight[v, ps[at], j] = source[v, ms[at], 2]
+            if mirrored[ms].any():
+                m_idx = flipped[3][ms[mirrored[ms]] - own_count]  # type: ignore[index]
+                held.setdefault(FLIP[j], np.zeros(len(cache[FLIP[j]][0]), bool))[m_idx] = True
+        held[j] = held.get(j, np.zeros(own_count, bool)) | taken[:own_count]
         if parent is not None and cfg.lone_view_gate_mm > 0:
             # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
             open_near = (near & ~taken[None]).any(1)
@@ -288,6 +310,66 @@ def assign_joint_points(
             other = placed[:, k] + (placed[:, mj] - placed[:, mk])
             _lone_view(rig, cands, used, still, placed, other, bone_range, k, j, ok, obs, weight, lone, cfg)
     return found, lone, paired
+
+
+def _member_pixels(cands: Sequence[np.ndarray], members: np.ndarray) -> np.ndarray:
+    """(V, M, 3) the candidate (px, score) behind each of M 3D joints in each view (``members`` (V, M)), NaN: none."""
+    out = np.full((*members.shape, 3), np.nan)
+    for v, cand in enumerate(cands):
+        has = members[v] >= 0
+        if has.any():
+            out[v, has] = cand[members[v, has]]
+    return out
+
+
+def _relabelled_points(
+    rig: ViewArrays,
+    views: Sequence[FrameDetections],
+    cands: Sequence[np.ndarray],
+    members: np.ndarray,
+    cache: JointPoints,
+    j: int,
+    held: np.ndarray | None,
+    min_score: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The other side's 3D joints (type ``FLIP[j]``) that no pose holds (``held`` (M,)) and where a view outside
+    their members has a candidate of type ``j`` (``cands``, of no 3D joint of type ``j``: ``members`` (V, M))
+    within the gate the frame's candidates were joined with: views that disagree on a person's sides, where the
+    views with the label right are one too few to make a 3D joint of their own (so ``_without_mirrored`` has no
+    pair to judge). Returns their points (A, 3), members as type ``j``'s (V, A: the vouching view's candidate, -1
+    elsewhere), the candidates behind each (V, A, 3) px and score, NaN: none, and their indices among the other
+    type's 3D joints (A,); None where there are none."""
+    m = FLIP[j]
+    if m not in cache or not len(cache[m][0]):
+        return None
+    points, their = cache[m]
+    free = np.ones(len(points), bool) if held is None else ~held
+    free &= (their >= 0).sum(0) == 2
+    gate = _joined_with(cache)
+    vouch = np.full((len(cands), len(points)), -1)
+    for v, cand in enumerate(cands):
+        lone = np.ones(len(cand), bool)
+        lone[members[v][members[v] >= 0]] = False
+        at = free & (their[v] < 0)
+        if not lone.any() or not at.any():
+            continue
+        cam = points[at] @ rig.P[v, :, :3].T + rig.P[v, :, 3]
+        z = cam[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x = cam[:, :2] / z[:, None]
+            miss = row_norm(x[:, None] - normalised(rig.cameras[v], cand[:, :2])[None])  # (a, n)
+            miss = np.where(lone[None] & (z > NEAR_MM)[:, None], miss, np.inf)
+            close = miss <= gate.gate(rig.focal[v], z)[:, None]
+        best = np.argmin(miss, axis=1)
+        vouch[v, np.flatnonzero(at)] = np.where(close[np.arange(len(best)), best], best, -1)
+    keep = (vouch >= 0).any(0)
+    if not keep.any():
+        return None
+    other = [usable(det.candidates[m], min_score) for det in views]
+    source = _member_pixels(other, their[:, keep])
+    mine = _member_pixels(cands, vouch[:, keep])
+    source = np.where(np.isnan(mine), source, mine)
+    return points[keep], vouch[:, keep], source, np.flatnonzero(keep)
 
 
 @dataclass(frozen=True)
