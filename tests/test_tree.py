@@ -287,3 +287,27 @@ def test_two_poses_whose_knees_sit_on_one_knee_get_each_their_own_by_the_thigh_t
     assert out.keep.all()
     assert cross_person_joints(out.joints, world) == 0
     assert np.linalg.norm(out.joints[:, k] - world[:, k], axis=-1).max() < 5.0
+
+
+def test_an_arm_two_views_swap_and_one_view_has_right_takes_the_other_sides_joints_its_shoulder_reaches():
+    # Two views have a person's elbows and wrists left for right, one view has them right and the other two see
+    # no arm: the swapped views' pair makes the only 3D joint at each elbow and wrist, labelled for the other side,
+    # and the right view's candidates alone make none, so the views' majority has no pair to judge. ARN's cube had the
+    # arms mirrored. Each elbow's 3D joint is beyond an upper arm's reach from the shoulder of its label, which the
+    # tree placed, and within it from the other shoulder; the right view's label vouches for it there.
+    cameras = ring_cameras()
+    world = standing_people([(0.0, 0.0)])
+    arms = ("elbow", "wrist")
+    limbs = [J[s + n] for n in arms for s in ("l_", "r_")]
+    hidden = np.zeros((5, 1, NUM_JOINTS), bool)
+    hidden[np.ix_([2, 4], [0], limbs)] = True
+    views = exact_detections(cameras, world, hidden)
+    for v in (0, 1):
+        views[v] = FrameDetections(people=swap_sides(views[v].people, arms))
+    views = [ungrouped(v) for v in views]
+    cross = np.linalg.norm(world[0, J["r_shoulder"]] - world[0, J["l_elbow"]])
+    assert cross > BONE_RANGE_MM[("r_shoulder", "r_elbow")][1]  # the scene's premise
+    arn = swap_sides(world, arms) + 20.0
+    out = refine(cameras, arn, np.array([0.9]), views)
+    err = np.linalg.norm(out.joints[0] - world[0], axis=-1)
+    assert np.all(err[limbs] < 20.0), {JOINTS[j]: round(float(err[j])) for j in limbs}
