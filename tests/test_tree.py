@@ -289,12 +289,15 @@ def test_two_poses_whose_knees_sit_on_one_knee_get_each_their_own_by_the_thigh_t
     assert np.linalg.norm(out.joints[:, k] - world[:, k], axis=-1).max() < 5.0
 
 
-def test_an_arm_two_views_swap_and_one_view_has_right_takes_the_other_sides_joints_its_shoulder_reaches():
+@pytest.mark.parametrize("crossing", [False, True])
+def test_an_arm_two_views_swap_and_one_view_has_right_takes_the_other_sides_joints_its_shoulder_reaches(crossing):
     # Two views have a person's elbows and wrists left for right, one view has them right and the other two see
     # no arm: the swapped views' pair makes the only 3D joint at each elbow and wrist, labelled for the other side,
     # and the right view's candidates alone make none, so the views' majority has no pair to judge. ARN's cube had the
     # arms mirrored. Each elbow's 3D joint is beyond an upper arm's reach from the shoulder of its label, which the
-    # tree placed, and within it from the other shoulder; the right view's label vouches for it there.
+    # tree placed, and within it from the other shoulder; the right view's label vouches for it there. With a
+    # crossing, a false candidate in a view that sees no arm meets the right view's left elbow 600 mm behind it, out
+    # of the upper arm's reach: that candidate still vouches.
     cameras = ring_cameras()
     world = standing_people([(0.0, 0.0)])
     arms = ("elbow", "wrist")
@@ -305,6 +308,11 @@ def test_an_arm_two_views_swap_and_one_view_has_right_takes_the_other_sides_join
     for v in (0, 1):
         views[v] = FrameDetections(people=swap_sides(views[v].people, arms))
     views = [ungrouped(v) for v in views]
+    if crossing:
+        ray = world[0, J["l_elbow"]] - cameras[3].center
+        behind = world[0, J["l_elbow"]] + 600.0 * ray / np.linalg.norm(ray)
+        false = project_views([cameras[2]], behind[None])[0][0]
+        views[2].candidates[J["l_elbow"]] = np.concatenate([views[2].candidates[J["l_elbow"]], [[*false[0], 0.9]]])
     cross = np.linalg.norm(world[0, J["r_shoulder"]] - world[0, J["l_elbow"]])
     assert cross > BONE_RANGE_MM[("r_shoulder", "r_elbow")][1]  # the scene's premise
     arn = swap_sides(world, arms) + 20.0

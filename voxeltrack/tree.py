@@ -259,6 +259,8 @@ def assign_joint_points(
                 # Before reaching further: the pose's own two views, where a crossing took one of their candidates
                 # (``_own_pair``).
                 wanted = need & ~found[:, j] & ~(near & ~taken[None]).any(1)
+                # Nor where the other side's 3D joint a view vouches for is in reach (``_relabelled_points``).
+                wanted &= ~(mirrored[None] & plausible & ~taken[None] & (cost <= gate)).any(1)
                 if wanted.any():
                     own = _OwnPair(wanted, expected, (lo, hi), J[parent], j)
                     before = found[:, j].copy()
@@ -349,7 +351,7 @@ def _relabelled_points(
     vouch = np.full((len(cands), len(points)), -1)
     for v, cand in enumerate(cands):
         lone = np.ones(len(cand), bool)
-        lone[members[v][members[v] >= 0]] = False
+        lone[members[v][(members[v] >= 0) & ((members >= 0).sum(0) > 2)]] = False
         at = free & (their[v] < 0)
         if not lone.any() or not at.any():
             continue
