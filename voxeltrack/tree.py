@@ -17,6 +17,7 @@ from itertools import combinations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .camera import project_views
 from .io.detections import FrameDetections
 from .skeleton import BONE_RANGE_MM, FLIP, ROOT, J
 from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, two_view, usable
@@ -199,6 +200,13 @@ def assign_joint_points(
         own_count = len(points)
         source = _member_pixels(cands, members)  # (V, M, 3) the candidates behind each 3D joint, NaN: none
         mirrored = np.zeros(len(points), bool)  # the other side's 3D joints (``_relabelled_points``)
+        # A limb joint may take the other side's two-view 3D joint that a view's own label vouches for, where the
+        # pose's other side as the tree placed it cannot reach it (below): two views with an arm left for right and
+        # one with it right make only the swapped pair's 3D joints, each beyond an upper arm from the shoulder of
+        # its label. Panoptic-like set, default corruption, ungrouped (ad hoc, 20 frames): AP25 79.3 -> 82.6, AP50
+        # 86.4 -> 93.8, MPJPE 14.1 -> 11.5 mm; realistic 17.4 -> 16.0; Shelf close groups 40.5 -> 40.3; the Panoptic
+        # close groups the same. Without the two-view and placed-side limits the realistic set lost an arm (a pose
+        # whose own shoulder was 230 mm off took the other elbow's three-view joint).
         if parent is not None and name[2:] in _LIMB_PER_SPINE:
             flipped = _relabelled_points(rig, views, cands, members, cache, j, held.get(FLIP[j]), cfg.min_score)
             if flipped is not None:
@@ -334,44 +342,49 @@ def _relabelled_points(
     held: np.ndarray | None,
     min_score: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """The other side's 3D joints (type ``FLIP[j]``) that no pose holds (``held`` (M,)) and where a view outside
-    their members has a candidate of type ``j`` (``cands``, of no 3D joint of type ``j``: ``members`` (V, M))
-    within the gate the frame's candidates were joined with: views that disagree on a person's sides, where the
-    views with the label right are one too few to make a 3D joint of their own (so ``_without_mirrored`` has no
-    pair to judge). Returns their points (A, 3), members as type ``j``'s (V, A: the vouching view's candidate, -1
+    """The other side's two-view 3D joints (type ``FLIP[j]``) that no pose holds (``held`` (M,)) where a view outside
+    their members has a candidate of type ``j`` (``cands``; none of a 3D joint of three or more views, ``members``
+    (V, M)) within the gate the frame's candidates were joined with: views that disagree on a person's sides, where
+    the views with the label right are too few to make a 3D joint of their own, so ``_without_mirrored`` has no pair
+    to judge. Returns their points (A, 3), members as type ``j``'s (V, A: the vouching view's candidate, -1
     elsewhere), the candidates behind each (V, A, 3) px and score, NaN: none, and their indices among the other
     type's 3D joints (A,); None where there are none."""
     m = FLIP[j]
-    if m not in cache or not len(cache[m][0]):
+    if m not in cache:
         return None
     points, their = cache[m]
-    free = np.ones(len(points), bool) if held is None else ~held
-    free &= (their >= 0).sum(0) == 2
+    # A two-view joint only: a view's label does not turn a joint three or more views agree on.
+    free = (their >= 0).sum(0) == 2
+    if held is not None:
+        free &= ~held
+    if not free.any():
+        return None
+    at = np.flatnonzero(free)
+    pixels, depth, in_fov = project_views(rig.cameras, points[at])  # (V, A, 2), (V, A), (V, A)
     gate = _joined_with(cache)
-    vouch = np.full((len(cands), len(points)), -1)
+    # Per view the candidate of type j nearest each joint's projection, where within the gate (-1: none). A candidate
+    # of a joint of three or more views is that joint's evidence, not a vouch; one of a two-view joint may be a
+    # crossing's (``_own_pair``).
+    vouch = np.full((len(cands), len(at)), -1)
     for v, cand in enumerate(cands):
-        lone = np.ones(len(cand), bool)
-        lone[members[v][(members[v] >= 0) & ((members >= 0).sum(0) > 2)]] = False
-        at = free & (their[v] < 0)
-        if not lone.any() or not at.any():
+        mine = np.ones(len(cand), bool)
+        mine[members[v][(members[v] >= 0) & ((members >= 0).sum(0) > 2)]] = False
+        look = (their[v, at] < 0) & in_fov[v] & (depth[v] > NEAR_MM)
+        if not mine.any() or not look.any():
             continue
-        cam = points[at] @ rig.P[v, :, :3].T + rig.P[v, :, 3]
-        z = cam[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            x = cam[:, :2] / z[:, None]
-            miss = row_norm(x[:, None] - normalised(rig.cameras[v], cand[:, :2])[None])  # (a, n)
-            miss = np.where(lone[None] & (z > NEAR_MM)[:, None], miss, np.inf)
-            close = miss <= gate.gate(rig.focal[v], z)[:, None]
+        miss = np.where(mine[None], row_norm(pixels[v][:, None] - cand[None, :, :2]), np.inf)  # (A, n) px
         best = np.argmin(miss, axis=1)
-        vouch[v, np.flatnonzero(at)] = np.where(close[np.arange(len(best)), best], best, -1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            within = miss[np.arange(len(at)), best] <= gate.gate(rig.focal[v : v + 1], depth[v]) * rig.focal[v]
+        vouch[v] = np.where(look & within, best, -1)
     keep = (vouch >= 0).any(0)
     if not keep.any():
         return None
+    at, vouch = at[keep], vouch[:, keep]
     other = [usable(det.candidates[m], min_score) for det in views]
-    source = _member_pixels(other, their[:, keep])
-    mine = _member_pixels(cands, vouch[:, keep])
-    source = np.where(np.isnan(mine), source, mine)
-    return points[keep], vouch[:, keep], source, np.flatnonzero(keep)
+    source = _member_pixels(other, their[:, at])
+    mine_px = _member_pixels(cands, vouch)
+    return points[at], vouch, np.where(np.isnan(mine_px), source, mine_px), at
 
 
 @dataclass(frozen=True)
