@@ -17,6 +17,7 @@ from itertools import combinations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .camera import project_views
 from .io.detections import FrameDetections
 from .skeleton import BONE_RANGE_MM, FLIP, ROOT, J
 from .triangulation import NEAR_MM, Inliers, ViewArrays, candidate_joints, normalised, row_norm, two_view, usable
@@ -184,6 +185,7 @@ def assign_joint_points(
     # Per limb joint the lone view left to the other side's bone: parent, joint, candidates, those used, the poses
     # that may take one (before their parent's lone view), the bone's range.
     later: list[tuple[int, int, list[np.ndarray], list[np.ndarray], np.ndarray, tuple[float, float]]] = []
+    held: dict[int, np.ndarray] = {}  # per joint type: its 3D joints a pose took, as its own type or the other side's
     for name, parent in _TREE:
         j = J[name]
         need = (grouped[:, :, j].sum(0) < 2) & (ok[:, :, j].sum(0) >= 2)  # (P,)
@@ -195,7 +197,25 @@ def assign_joint_points(
             continue
         fill_joint_points(rig, views, cfg, cache)
         points, members = cache.get(j, (np.zeros((0, 3)), np.full((V, 0), -1)))
-        near = row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm  # (P, M)
+        own_count = len(points)
+        source = _member_pixels(cands, members)  # (V, M, 3) the candidates behind each 3D joint, NaN: none
+        mirrored = np.zeros(len(points), bool)  # the other side's 3D joints (``_relabelled_points``)
+        # A limb joint may take the other side's two-view 3D joint that a view's own label vouches for, where the
+        # pose's other side as the tree placed it cannot reach it (below): two views with an arm left for right and
+        # one with it right make only the swapped pair's 3D joints, each beyond an upper arm from the shoulder of
+        # its label. Panoptic-like set, default corruption, ungrouped (ad hoc, 20 frames): AP25 79.3 -> 82.6, AP50
+        # 86.4 -> 93.8, MPJPE 14.1 -> 11.5 mm; realistic 17.4 -> 16.0; Shelf close groups 40.5 -> 40.3; the Panoptic
+        # close groups the same. Without the two-view and placed-side limits the realistic set lost an arm (a pose
+        # whose own shoulder was 230 mm off took the other elbow's three-view joint).
+        if parent is not None and name[2:] in _LIMB_PER_SPINE:
+            flipped = _relabelled_points(rig, views, cands, members, cache, j, held.get(FLIP[j]), cfg.min_score)
+            if flipped is not None:
+                points = np.concatenate([points, flipped[0]])
+                members = np.concatenate([members, flipped[1]], axis=1)
+                source = np.concatenate([source, flipped[2]], axis=1)
+                mirrored = np.concatenate([mirrored, np.ones(len(flipped[0]), bool)])
+        # The other side's 3D joints only where the pose's own type left it nothing near (the second round).
+        near = (row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm) & ~mirrored[None]  # (P, M)
         expected = joints[:, j]
         unlike: np.ndarray | None = None  # (P, M) a limb bone's distance from the body's (``_TIE_MM``)
         prior = np.zeros(near.shape)  # (P, M) what the matching adds to the distance (mm)
@@ -227,11 +247,18 @@ def assign_joint_points(
                 hips = 0.5 * (placed[:, J["l_hip"]] + placed[:, J["r_hip"]])
                 implied = np.where(both, other, _LIMB_PER_SPINE[name[2:]] * row_norm(placed[:, J["neck"]] - hips))
                 unlike = np.abs(bone - implied[:, None])  # (P, M) mm
+                if mirrored.any():
+                    # The other side's joint only where the pose's own other side, placed by the tree, cannot reach it.
+                    reach = row_norm(placed[:, mk][:, None] - points[None])
+                    theirs = ~found[:, mk][:, None] | ((reach >= lo) & (reach <= hi))
+                    plausible &= ~(mirrored[None] & theirs)
         cost = row_norm(expected[:, None] - points[None])  # (P, M) mm, what the gates judge
         # Two rounds: near the pose's own joint first; then the points nobody took go to the poses still
         # without one, wherever a plausible bone from the parent reaches (ARN put a hidden limb on a
         # neighbour's, whose joint the neighbour has just taken; its own is what is left).
         taken = np.zeros(len(points), bool)
+        if j in held:
+            taken[:own_count] = held[j]
         spoiled = np.zeros(len(points), bool)  # 3D joints that lost a candidate to ``_own_pair``
         for second, (allowed, gate) in enumerate(
             ((near, cfg.joint_gate_mm), (np.ones_like(near), cfg.person_max_shift_mm))
@@ -240,6 +267,8 @@ def assign_joint_points(
                 # Before reaching further: the pose's own two views, where a crossing took one of their candidates
                 # (``_own_pair``).
                 wanted = need & ~found[:, j] & ~(near & ~taken[None]).any(1)
+                # Nor where the other side's 3D joint a view vouches for is in reach (``_relabelled_points``).
+                wanted &= ~(mirrored[None] & plausible & ~taken[None] & (cost <= gate)).any(1)
                 if wanted.any():
                     own = _OwnPair(wanted, expected, (lo, hi), J[parent], j)
                     before = found[:, j].copy()
@@ -258,12 +287,15 @@ def assign_joint_points(
             taken[ms] = True
             placed[ps, j] = points[ms]
             found[ps, j] = True
-            fill = (members[:, ms] >= 0) & np.isnan(obs[:, ps, j, 0])  # (V, pairs)
+            fill = ~np.isnan(source[:, ms, 0]) & np.isnan(obs[:, ps, j, 0])  # (V, pairs)
             for v in np.flatnonzero(fill.any(1)):
                 at = np.flatnonzero(fill[v])
-                c = cands[v][members[v, ms[at]]]
-                obs[v, ps[at], j] = c[:, :2]
-                weight[v, ps[at], j] = c[:, 2]
+                obs[v, ps[at], j] = source[v, ms[at], :2]
+                weight[v, ps[at], j] = source[v, ms[at], 2]
+            if mirrored[ms].any():
+                m_idx = flipped[3][ms[mirrored[ms]] - own_count]  # type: ignore[index]
+                held.setdefault(FLIP[j], np.zeros(len(cache[FLIP[j]][0]), bool))[m_idx] = True
+        held[j] = held.get(j, np.zeros(own_count, bool)) | taken[:own_count]
         if parent is not None and cfg.lone_view_gate_mm > 0:
             # Not where a point nobody took lies near the joint as it stands: the views may still agree on it.
             open_near = (near & ~taken[None]).any(1)
@@ -288,6 +320,71 @@ def assign_joint_points(
             other = placed[:, k] + (placed[:, mj] - placed[:, mk])
             _lone_view(rig, cands, used, still, placed, other, bone_range, k, j, ok, obs, weight, lone, cfg)
     return found, lone, paired
+
+
+def _member_pixels(cands: Sequence[np.ndarray], members: np.ndarray) -> np.ndarray:
+    """(V, M, 3) the candidate (px, score) behind each of M 3D joints in each view (``members`` (V, M)), NaN: none."""
+    out = np.full((*members.shape, 3), np.nan)
+    for v, cand in enumerate(cands):
+        has = members[v] >= 0
+        if has.any():
+            out[v, has] = cand[members[v, has]]
+    return out
+
+
+def _relabelled_points(
+    rig: ViewArrays,
+    views: Sequence[FrameDetections],
+    cands: Sequence[np.ndarray],
+    members: np.ndarray,
+    cache: JointPoints,
+    j: int,
+    held: np.ndarray | None,
+    min_score: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The other side's two-view 3D joints (type ``FLIP[j]``) that no pose holds (``held`` (M,)) where a view outside
+    their members has a candidate of type ``j`` (``cands``; none of a 3D joint of three or more views, ``members``
+    (V, M)) within the gate the frame's candidates were joined with: views that disagree on a person's sides, where
+    the views with the label right are too few to make a 3D joint of their own, so ``_without_mirrored`` has no pair
+    to judge. Returns their points (A, 3), members as type ``j``'s (V, A: the vouching view's candidate, -1
+    elsewhere), the candidates behind each (V, A, 3) px and score, NaN: none, and their indices among the other
+    type's 3D joints (A,); None where there are none."""
+    m = FLIP[j]
+    if m not in cache:
+        return None
+    points, their = cache[m]
+    # A two-view joint only: a view's label does not turn a joint three or more views agree on.
+    free = (their >= 0).sum(0) == 2
+    if held is not None:
+        free &= ~held
+    if not free.any():
+        return None
+    at = np.flatnonzero(free)
+    pixels, depth, in_fov = project_views(rig.cameras, points[at])  # (V, A, 2), (V, A), (V, A)
+    gate = _joined_with(cache)
+    # Per view the candidate of type j nearest each joint's projection, where within the gate (-1: none). A candidate
+    # of a joint of three or more views is that joint's evidence, not a vouch; one of a two-view joint may be a
+    # crossing's (``_own_pair``).
+    vouch = np.full((len(cands), len(at)), -1)
+    for v, cand in enumerate(cands):
+        mine = np.ones(len(cand), bool)
+        mine[members[v][(members[v] >= 0) & ((members >= 0).sum(0) > 2)]] = False
+        look = (their[v, at] < 0) & in_fov[v] & (depth[v] > NEAR_MM)
+        if not mine.any() or not look.any():
+            continue
+        miss = np.where(mine[None], row_norm(pixels[v][:, None] - cand[None, :, :2]), np.inf)  # (A, n) px
+        best = np.argmin(miss, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            within = miss[np.arange(len(at)), best] <= gate.gate(rig.focal[v : v + 1], depth[v]) * rig.focal[v]
+        vouch[v] = np.where(look & within, best, -1)
+    keep = (vouch >= 0).any(0)
+    if not keep.any():
+        return None
+    at, vouch = at[keep], vouch[:, keep]
+    other = [usable(det.candidates[m], min_score) for det in views]
+    source = _member_pixels(other, their[:, at])
+    mine_px = _member_pixels(cands, vouch)
+    return points[at], vouch, np.where(np.isnan(mine_px), source, mine_px), at
 
 
 @dataclass(frozen=True)
