@@ -211,7 +211,9 @@ def check_rig(
             w, h = cam.image_size
             outside, total = 0, 0
             for fd in det.frames.values():  # type: ignore[attr-defined]
-                pts = np.concatenate(fd.joint_peaks(), axis=0)
+                # ``joint_peaks``'s points in another order (only counted here), without its loop over joints.
+                people = fd.people.reshape(-1, 3)
+                pts = np.concatenate([*fd.candidates, people[people[:, 2] > 0]], axis=0)
                 total += len(pts)
                 outside += int(
                     np.sum((pts[:, 0] < -0.5) | (pts[:, 0] > w - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > h - 0.5))

@@ -162,11 +162,16 @@ def convert_keypoints(keypoints: np.ndarray, layout: str) -> np.ndarray:
     expected = len(LAYOUT_JOINTS[layout])
     if keypoints.shape[-2] != expected:
         raise ValueError(f"layout {layout!r} has {expected} joints, got {keypoints.shape[-2]}")
-    out = np.zeros((*keypoints.shape[:-2], NUM_JOINTS, 3))
-    for j, src in enumerate(sources):
-        picked = keypoints[..., list(src), :]
-        out[..., j, :2] = picked[..., :2].mean(axis=-2)
-        out[..., j, 2] = picked[..., 2].min(axis=-1)
+    # Every joint has one or two sources (``_DERIVED``): its first and last. Gathered for all joints at once:
+    # a loop over the joints cost a few ms a frame of a session's detections on load.
+    first = [src[0] for src in sources]
+    last = [src[-1] for src in sources]
+    a, b = keypoints[..., first, :], keypoints[..., last, :]
+    out = np.empty((*keypoints.shape[:-2], NUM_JOINTS, 3))
+    # The mean as numpy's ``mean`` computes it, (0 + a + b) / 2 (its sum starts from 0, so a -0.0 comes out
+    # 0.0); for one source that is a itself exactly (doubling and halving are exact in floating point).
+    out[..., :2] = (0.0 + a[..., :2] + b[..., :2]) / 2
+    out[..., 2] = np.minimum(a[..., 2], b[..., 2])
     return out
 
 
