@@ -72,6 +72,23 @@ def test_people_combine_by_max_not_sum():
     assert heatmaps[0, 0, 50, 50] == pytest.approx(max(0.6, 0.9 * np.exp(-1 / 8)))
 
 
+def test_a_ceiling_gives_the_stack_clamped_after():
+    # Overlapping blobs above 1 and below it, in two channels: the blobs' cells cut to the ceiling before they
+    # are merged make exactly the stack that clamping the merged one makes.
+    rng = np.random.default_rng(3)
+    pixels_h = torch.as_tensor(rng.uniform(20, 60, (40, 2)), dtype=torch.float32)
+    scores = torch.as_tensor(rng.uniform(0.2, 3.0, 40), dtype=torch.float32)
+    channels = torch.as_tensor(rng.integers(0, 2, 40))
+    args = (pixels_h, scores, channels)
+    kwargs = {"num_channels": 2, "heatmap_size": HEATMAP, "sigma": 3.0}
+    cut = render_blobs(*args, **kwargs, ceiling=1.0)
+    clamped = render_blobs(*args, **kwargs).clamp(0, 1)
+    assert (cut > 0.5).sum() > 100 and (cut == 1).sum() > 10  # blobs above the ceiling, and below
+    assert torch.equal(cut, clamped)
+    with pytest.raises(ValueError, match="ceiling"):
+        render_blobs(*args, **kwargs, ceiling=0.0)
+
+
 def test_zero_score_and_nan_render_nothing():
     kp = np.array([[[100.0, 100.0, 0.0], [np.nan, np.nan, 1.0], [1e12, -1e12, 1.0]]])
     heatmaps = render_keypoints(kp, image_size=IMAGE, heatmap_size=HEATMAP)

@@ -54,9 +54,11 @@ def render_blobs(
     num_channels: int,
     heatmap_size: tuple[int, int],
     sigma: float | torch.Tensor = 2.0,
+    ceiling: float | None = None,
 ) -> torch.Tensor:
     """Gaussian blobs at heatmap pixels ``pixels_h`` (N, 2) with amplitudes ``scores`` (N,) into the channels
     ``channels`` (N,) (int) of a (C, h, w) heatmap stack. ``sigma``: scalar, (N,) or (N, 2) heatmap pixels.
+    ``ceiling``: no value above it (the stack clamped to it, at the cost of the blobs' cells, not the stack's).
 
     Blobs with score <= 0 or non-finite coordinates are skipped.
     """
@@ -69,6 +71,8 @@ def render_blobs(
         raise ValueError(f"{n} blob positions but {scores.shape[0]} scores and {channels.shape[0]} channels")
     if n and (int(channels.min()) < 0 or int(channels.max()) >= num_channels):
         raise ValueError(f"blob channels must lie in [0, {num_channels}); got {channels.min()}..{channels.max()}")
+    if ceiling is not None and not ceiling > 0:
+        raise ValueError(f"ceiling must be positive, got {ceiling}")
     sig = _sigma_per_blob(sigma, n, what="N")  # (N, 2)
     # empty + zero_ rather than zeros: about twice as fast for the ~15 MB of a 5-view stack here.
     out = torch.empty(num_channels * h * w, dtype=torch.float32).zero_()
@@ -96,6 +100,10 @@ def render_blobs(
         inside = offsets.abs() <= own  # (M, K)
         gx, gy = gx * inside, gy * inside
     values = scores[:, None, None] * gy[:, :, None] * gx[:, None, :]  # (M, K, K)
+    if ceiling is not None:
+        # Clamping commutes with the max that merges the blobs (both are monotone), and the zeros the stack
+        # starts from lie below any ceiling > 0: the same stack as clamping it after.
+        values.clamp_(max=ceiling)
     # Window cells outside the image have value 0 and land on an edge pixel, where amax(0, x) changes nothing.
     xi = xs.clamp(0, w - 1).to(torch.int64)
     yi = ys.clamp(0, h - 1).to(torch.int64)
@@ -199,19 +207,22 @@ def frame_heatmaps(
         if len(fd.people):
             points.append(np.asarray(fd.people, dtype=np.float32).reshape(-1, 3))
             joint.append(np.tile(np.arange(Jn), len(fd.people)))
-        pts = torch.from_numpy(np.concatenate(points, axis=0))
+        # In numpy, the views' arrays made into tensors once: a few small torch calls per view cost more than the
+        # arithmetic (the float32 results are the same, bit for bit).
+        pts = np.concatenate(points, axis=0)
         pixels.append(to_heatmap_pixels(pts[:, :2], cam.image_size, heatmap_size))
         scores.append(pts[:, 2])
-        channels.append(torch.from_numpy(np.concatenate(joint) + v * Jn))
-        sigmas.append(torch.full((len(pts),), DETECTION_SIGMA * w / max(1, round(cam.image_size[0] / 4))))
+        channels.append(np.concatenate(joint) + v * Jn)
+        sigmas.append(np.full(len(pts), DETECTION_SIGMA * w / max(1, round(cam.image_size[0] / 4)), np.float32))
     if not pixels:
         return torch.zeros(len(cameras), Jn, h, w)
     maps = render_blobs(
-        torch.cat(pixels),
-        torch.cat(scores),
-        torch.cat(channels),
+        torch.from_numpy(np.concatenate(pixels)),
+        torch.from_numpy(np.concatenate(scores)),
+        torch.from_numpy(np.concatenate(channels)),
         num_channels=len(cameras) * Jn,
         heatmap_size=heatmap_size,
-        sigma=torch.cat(sigmas),
+        sigma=torch.from_numpy(np.concatenate(sigmas)),
+        ceiling=1.0,  # a stack of blobs of positive scores is >= 0 already
     )
-    return maps.clamp_(0, 1).view(len(cameras), Jn, h, w)
+    return maps.view(len(cameras), Jn, h, w)
