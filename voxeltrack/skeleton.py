@@ -135,6 +135,7 @@ LAYOUTS = tuple(LAYOUT_JOINTS)
 
 # Joints a layout may lack, and what stands in for them.
 _DERIVED = {"neck": ("l_shoulder", "r_shoulder"), "mid_hip": ("l_hip", "r_hip")}
+assert all(len(s) == 2 for s in _DERIVED.values()), "convert_keypoints averages a joint's first and last source"
 
 
 def layout_sources(layout: str) -> tuple[tuple[int, ...], ...]:
