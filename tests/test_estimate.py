@@ -223,3 +223,36 @@ def test_learned_window_step_runs_the_reduced_precision_network():
     out = est.estimate(est.rig(scene.cameras, scene.space, _size(scene)), heatmaps)
     assert len(out.poses) > 0 and out.poses.joints.dtype == np.float64 and np.isfinite(out.poses.joints).all()
     assert ran == {"as run": [torch.bfloat16] * est.config.window_passes, "as given": []}
+
+
+def test_root_volume_as_sampling_every_voxel(estimator):
+    """The root volume samples only the voxels enough views may have a blob at (``volume.reach_counts``): the
+    same active voxels and features as the max-over-joints test sampled at every voxel the rig has."""
+    import torch.nn.functional as F
+
+    from voxeltrack.estimate import root_volume
+    from voxeltrack.volume import SamplingGrid, backproject, pool_views
+
+    cfg = estimator.config
+    for seed in (3, 4):
+        rng = np.random.default_rng(seed)
+        cams = random_rig(rng, num_cameras=6)
+        scene = make_scene(rng, cams, floor_space(), num_people=5, corruption=Corruption.default())
+        rig = estimator.rig(scene.cameras, scene.space, _size(scene))
+        pooled = pool_views(apply_root_rule(scene.heatmaps.clone()), rig.root_pool)
+        grid = rig.root_grid
+        per_view = torch.stack(
+            [
+                F.grid_sample(p.amax(0)[None, None], grid.grid[v][None, None], align_corners=False)[0, 0, 0]
+                for v, p in enumerate(pooled)
+            ]
+        )
+        hits = (per_view >= cfg.threshold).sum(0)
+        every = torch.nonzero((hits >= rig.root_min_hits) & (per_view.sum(0) >= rig.root_min_sum)).squeeze(1)
+        feats = backproject(pooled, SamplingGrid(grid=grid.grid[:, every], seen=grid.seen[:, every]))
+        keep = feats.amax(1) > 0
+        coords, got = root_volume(rig, pooled, cfg)
+        X, Y, Z = rig.root_space.shape
+        assert torch.equal(coords[:, 0] * Y * Z + coords[:, 1] * Z + coords[:, 2], rig.root_index[every[keep]])
+        assert torch.equal(got, feats[keep])
+        assert len(coords) > 100

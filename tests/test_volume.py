@@ -1,9 +1,18 @@
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from voxeltrack.camera import look_at, project
+from voxeltrack.camera import UNSEEN, look_at, project
 from voxeltrack.heatmaps import heatmap_size_for, render_keypoints
-from voxeltrack.volume import Space, backproject, sampling_grid
+from voxeltrack.volume import (
+    SamplingGrid,
+    Space,
+    backproject,
+    bilinear,
+    footprint_cells,
+    reach_counts,
+    sampling_grid,
+)
 
 
 def _ring(n=4):
@@ -60,3 +69,51 @@ def test_backproject_needs_two_views_and_zeroes_weak_values():
     assert torch.all(backproject(ones, one_view) == 0.0)
     weak = torch.full((2, 1, 60, 80), 0.1)
     assert torch.all(backproject(weak, grid) == 0.0)
+
+
+def test_reach_counts_never_miss_a_sample_that_reaches_the_threshold():
+    """Maps with values on and just around the threshold, points anywhere in, on the edge of and outside them:
+    every view whose bilinear sample reaches the threshold is counted, and a view whose four pixels around the
+    point are all below it is not (the count is the look-up's, not the number of views)."""
+    rng = np.random.default_rng(5)
+    sizes = [(13, 17), (9, 11), (1, 6)]
+    threshold = 0.15
+    maps = []
+    for h, w in sizes:
+        m = rng.uniform(0.0, 0.1, (h, w))
+        blob = rng.random((h, w)) < 0.2
+        m[blob] = rng.choice([threshold, threshold + 1e-7, threshold - 1e-7, 0.9], blob.sum())
+        maps.append(torch.tensor(m, dtype=torch.float32))
+    N = 20000
+    grid = torch.tensor(rng.uniform(-1.3, 1.3, (len(sizes), N, 2)), dtype=torch.float32)
+    grid[:, :2000] = torch.round(grid[:, :2000] * 17) / 17  # on pixel centres and edges
+    grid[:, -500:] = UNSEEN
+    sampling = SamplingGrid(grid=grid, seen=torch.ones(len(sizes), N, dtype=torch.bool))
+    counts = reach_counts(maps, footprint_cells(sampling, sizes), threshold)
+    samples = torch.stack(
+        [F.grid_sample(m[None, None], grid[v][None, None], align_corners=False)[0, 0, 0] for v, m in enumerate(maps)]
+    )
+    exact = (samples >= threshold).sum(0)
+    assert torch.all(counts >= exact)
+    assert torch.all(counts[-500:] == 0)
+    assert int(exact.sum()) > 1000
+    # One blob pixel, at (row 4, column 6) of a 9 x 11 map: only points less than a pixel from its centre count.
+    one = torch.zeros(1, 9, 11)
+    one[0, 4, 6] = 1.0
+    pixel = torch.tensor(rng.uniform(-2.0, 12.0, (N, 2)))  # (x, y) pixel coordinates, centres at integers
+    norm = torch.stack([(pixel[:, 0] + 0.5) / 11, (pixel[:, 1] + 0.5) / 9], -1).float() * 2 - 1
+    near = ((pixel[:, 0] - 6).abs() < 1) & ((pixel[:, 1] - 4).abs() < 1)
+    single = SamplingGrid(grid=norm[None], seen=torch.ones(1, N, dtype=torch.bool))
+    assert torch.equal(reach_counts(list(one), footprint_cells(single, [(9, 11)]), threshold) > 0, near)
+
+
+def test_bilinear_split_over_threads_samples_as_one_batch():
+    maps = torch.rand(3, 20, 30)
+    grid = torch.rand(3 * 4096 + 7, 2) * 2.2 - 1.1
+    alone = F.grid_sample(maps[None], grid[None, None], align_corners=False)[0, :, 0]
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)
+        assert torch.equal(bilinear(maps, grid), alone)
+    finally:
+        torch.set_num_threads(threads)

@@ -27,7 +27,6 @@ from typing import Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from .arn import ARN, ARNConfig, cube_offsets, index_to_offset, soft_argmax3d
 from .camera import Camera
@@ -39,7 +38,19 @@ from .poses import Poses3D
 from .precision import Precision, compute_dtype
 from .refine import RefineConfig, join_halves, refine, unsupported_apart
 from .skeleton import NUM_JOINTS, ROOT, J
-from .volume import ACTIVE_THRESHOLD, SamplingGrid, Space, backproject, pool_factors, pool_views, sampling_grid
+from .volume import (
+    ACTIVE_THRESHOLD,
+    FootprintCells,
+    SamplingGrid,
+    Space,
+    backproject,
+    bilinear,
+    footprint_cells,
+    pool_factors,
+    pool_views,
+    reach_counts,
+    sampling_grid,
+)
 
 
 @dataclass(frozen=True)
@@ -83,6 +94,7 @@ class Rig:
     space: Space  # the capture space
     root_space: Space  # the same box at root_voxel_mm
     root_grid: SamplingGrid  # the root-volume voxel centres that at least ``min_views`` views see, (V, N, 2)
+    root_cells: FootprintCells  # their footprints in each view's heatmaps pooled by ``root_pool``
     root_index: torch.Tensor  # (N,) their linear indices in ``root_space``
     root_min_sum: torch.Tensor  # (N,) the sum over views at which each one's mean reaches the threshold
     root_min_hits: torch.Tensor  # (N,) how many views must have a blob at each one (``min_hits``, ``min_hit_fraction``)
@@ -106,16 +118,20 @@ def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, h
     index = torch.nonzero(count >= config.min_views).squeeze(1)
     count = count[index]
     cube_mm = config.arn.cube_mm / config.arn.cube_voxels
+    root_grid = SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous())
+    root_pool = pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool)
+    w, h = heatmap_size
     return Rig(
         cameras=tuple(cameras),
         space=space,
         root_space=root,
-        root_grid=SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous()),
+        root_grid=root_grid,
+        root_cells=footprint_cells(root_grid, [(-(-h // k), -(-w // k)) for k in root_pool]),
         root_index=index,
         root_min_sum=config.threshold * count.float(),
         root_min_hits=torch.ceil(config.min_hit_fraction * count - 1e-6).clamp(min=config.min_hits).to(torch.uint8),
         heatmap_size=heatmap_size,
-        root_pool=pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool),
+        root_pool=root_pool,
         cube_pool=pool_factors(cameras, space, heatmap_size, cube_mm, config.max_pool),
     )
 
@@ -145,18 +161,17 @@ class Estimate:
 def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Active voxels of the root volume: (coords (A, 3) int64, features (A, J)) from per-view pooled heatmaps."""
     # Pass 1, one channel: a voxel can only be active if its max-over-joints feature passes the threshold in
-    # the mean and in enough single views (``Rig.root_min_hits``).
+    # the mean and in enough single views (``Rig.root_min_hits``). Sampled only where enough views may have a
+    # blob (``reach_counts``): on a court's 240,000 voxels and 8 views, a look-up each in place of a sample.
     grid = rig.root_grid
-    per_view = torch.stack(
-        [
-            F.grid_sample(p.amax(dim=0)[None, None], grid.grid[v][None, None], align_corners=False)[0, 0, 0]
-            for v, p in enumerate(pooled)
-        ]
-    )  # (V, N), 0 where a view does not see the voxel
+    maps = [p.amax(dim=0) for p in pooled]
+    maybe = torch.nonzero(reach_counts(maps, rig.root_cells, config.threshold) >= rig.root_min_hits).squeeze(1)
+    at = grid.grid.index_select(1, maybe)
+    per_view = torch.cat([bilinear(m[None], at[v]) for v, m in enumerate(maps)])  # (V, M), 0 where a view does not see
     # Counted in uint8 (a rig has far fewer than 256 views): summing the bools as int64 took twice as long.
     hits = (per_view >= config.threshold).view(torch.uint8).sum(0, dtype=torch.uint8)
-    active = (hits >= rig.root_min_hits) & (per_view.sum(0) >= rig.root_min_sum)
-    candidates = torch.nonzero(active).squeeze(1)  # (A0,)
+    active = (hits >= rig.root_min_hits[maybe]) & (per_view.sum(0) >= rig.root_min_sum[maybe])
+    candidates = maybe[active]  # (A0,)
     sub = SamplingGrid(grid=grid.grid.index_select(1, candidates), seen=grid.seen.index_select(1, candidates))
     feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
     keep = feats.amax(dim=1) > 0

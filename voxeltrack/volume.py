@@ -134,6 +134,85 @@ def sampling_grid(cameras: Sequence[Camera], points_world: torch.Tensor) -> Samp
     return SamplingGrid(grid=grid, seen=seen)
 
 
+# A point's bilinear sample reaches a value only where one of the four pixels around it does. The cells below
+# come from the sampling coordinates in float64, ``grid_sample`` takes them in float32: the two can put a point
+# in neighbouring cells only within about 1e-4 px of a pixel centre, where the pixel between them weighs that
+# little; the test takes this much off the threshold so that it never misses a point the sample reaches.
+_CELL_SLACK = 1e-3
+
+
+@dataclass(frozen=True)
+class FootprintCells:
+    """Where each point's bilinear footprint (its four pixels) lies in each view's map, once per rig.
+
+    A view's cells are the footprint's possible top-left pixels in its (h, w) map padded by one zero pixel on every
+    side, (h + 1) x (w + 1) of them, flattened; the views' cells follow each other in that order, then one cell
+    that never holds a blob. ``cells`` (V, N) holds each point's cell in each view, that last one where the
+    footprint lies wholly outside the map (unseen points among them).
+    """
+
+    cells: torch.Tensor  # (V, N) int64
+    sizes: tuple[tuple[int, int], ...]  # (h, w) of each view's map
+
+
+def footprint_cells(sampling: SamplingGrid, sizes: Sequence[tuple[int, int]]) -> FootprintCells:
+    """The footprint cells of ``sampling``'s points in maps of ``sizes`` (h, w), one per view."""
+    V, N = sampling.grid.shape[:2]
+    if len(sizes) != V:
+        raise ValueError(f"{len(sizes)} map sizes for a sampling grid of {V} views")
+    outside = sum((h + 1) * (w + 1) for h, w in sizes)
+    cells = torch.empty(V, N, dtype=torch.int64)
+    first = 0
+    for v, (h, w) in enumerate(sizes):
+        g = sampling.grid[v].double()
+        # grid_sample's pixel coordinate (align_corners=False), whose floor is the footprint's top-left.
+        x0 = torch.floor(((g[:, 0] + 1) * w - 1) / 2)
+        y0 = torch.floor(((g[:, 1] + 1) * h - 1) / 2)
+        inside = (x0 >= -1) & (x0 <= w - 1) & (y0 >= -1) & (y0 <= h - 1)
+        cells[v] = torch.where(inside, first + (y0 + 1) * (w + 1) + (x0 + 1), float(outside)).long()
+        first += (h + 1) * (w + 1)
+    return FootprintCells(cells=cells, sizes=tuple((int(h), int(w)) for h, w in sizes))
+
+
+def reach_counts(maps: Sequence[torch.Tensor], cells: FootprintCells, threshold: float) -> torch.Tensor:
+    """(N,) uint8: in how many views each point's bilinear sample of ``maps`` (one (h, w) per view, values >= 0)
+    may reach ``threshold`` > 0. Never below the count of the samples that do: a point whose four pixels all lie
+    below the threshold samples below it. A look-up in a table of the views' cells per point, not a sample."""
+    blobs = []
+    for v, m in enumerate(maps):
+        if tuple(m.shape) != cells.sizes[v]:
+            raise ValueError(f"view {v}'s map of size {tuple(m.shape)} for cells made for {cells.sizes[v]}")
+        corners = F.max_pool2d(F.pad(m[None], (1, 1, 1, 1)), 2, stride=1)  # (1, h + 1, w + 1): each 2x2's max
+        blobs.append(corners.flatten() >= threshold - _CELL_SLACK)
+    table = torch.cat([*blobs, torch.zeros(1, dtype=torch.bool)]).view(torch.uint8)
+    found = table.index_select(0, cells.cells.view(-1)).view(cells.cells.shape)  # (V, N)
+    return found.sum(0, dtype=torch.uint8)
+
+
+# Points a thread samples at least: below this (a room's few thousand) one batch, as splitting costs more.
+_SPLIT_POINTS = 4096
+
+
+def bilinear(maps: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """``grid_sample`` of maps (C, h, w) at grid (N, 2) (bilinear, zero padding, align_corners=False) -> (C, N).
+
+    ``grid_sample`` spreads its batch over the threads, not a batch's points: many points are cut into one batch
+    per thread (the maps expanded, not copied), each point's sample computed as it would be alone.
+    """
+    N = grid.shape[0]
+    parts = min(torch.get_num_threads(), N // _SPLIT_POINTS)
+    if parts <= 1:
+        return F.grid_sample(maps[None], grid[None, None], mode="bilinear", padding_mode="zeros", align_corners=False)[
+            0, :, 0
+        ]
+    size = -(-N // parts)
+    padded = torch.cat([grid, grid.new_zeros(parts * size - N, 2)]).view(parts, 1, size, 2)
+    sampled = F.grid_sample(
+        maps[None].expand(parts, -1, -1, -1), padded, mode="bilinear", padding_mode="zeros", align_corners=False
+    )  # (parts, C, 1, size)
+    return sampled[:, :, 0].permute(1, 0, 2).reshape(maps.shape[0], parts * size)[:, :N]
+
+
 def backproject(
     heatmaps: torch.Tensor | Sequence[torch.Tensor],
     sampling: SamplingGrid,
@@ -151,13 +230,13 @@ def backproject(
         raise ValueError("no views to back-project")
     if sampling.grid.shape[0] != V:
         raise ValueError(f"{V} heatmaps for a sampling grid of {sampling.grid.shape[0]} views")
-    grid = sampling.grid.unsqueeze(1)  # (V, 1, N, 2)
     # Summed view by view into the first view's samples: stacking all (V, C, N) first and reducing them cost an
     # eighth more on a court's cubes (20 against 17 ms for 8 views). Unseen points read 0 (see ``SamplingGrid``).
+    # Sampling only the points a view sees saved 2% on a court's active voxels (half of them unseen per view).
     total = torch.empty(0)
     for v, h in enumerate(heatmaps):
-        sampled = F.grid_sample(h[None], grid[v : v + 1], mode="bilinear", padding_mode="zeros", align_corners=False)
-        total = sampled[0, :, 0] if v == 0 else total.add_(sampled[0, :, 0])  # (C, N)
+        sampled = bilinear(h, sampling.grid[v])
+        total = sampled if v == 0 else total.add_(sampled)  # (C, N)
     count = sampling.seen.sum(0)  # (N,)
     features = total.div_(count.clamp(min=1)).mul_(count >= min_views)
     if threshold > 0:
