@@ -93,7 +93,8 @@ class Rig:
     cameras: tuple[Camera, ...]
     space: Space  # the capture space
     root_space: Space  # the same box at root_voxel_mm
-    root_grid: SamplingGrid  # the root-volume voxel centres that at least ``min_views`` views see, (V, N, 2)
+    # The root-volume voxel centres that at least ``min_views`` views see, (V, N, 2), stored point by point.
+    root_grid: SamplingGrid
     root_cells: FootprintCells  # their footprints in each view's heatmaps pooled by ``root_pool``
     root_index: torch.Tensor  # (N,) their linear indices in ``root_space``
     root_min_sum: torch.Tensor  # (N,) the sum over views at which each one's mean reaches the threshold
@@ -118,7 +119,7 @@ def make_rig(cameras: Sequence[Camera], space: Space, config: EstimatorConfig, h
     index = torch.nonzero(count >= config.min_views).squeeze(1)
     count = count[index]
     cube_mm = config.arn.cube_mm / config.arn.cube_voxels
-    root_grid = SamplingGrid(grid=grid.grid[:, index].contiguous(), seen=grid.seen[:, index].contiguous())
+    root_grid = SamplingGrid(grid=grid.grid[:, index], seen=grid.seen[:, index]).point_major()
     root_pool = pool_factors(cameras, space, heatmap_size, config.root_voxel_mm, config.max_pool)
     w, h = heatmap_size
     return Rig(
@@ -166,14 +167,15 @@ def root_volume(rig: Rig, pooled: Sequence[torch.Tensor], config: EstimatorConfi
     grid = rig.root_grid
     maps = [p.amax(dim=0) for p in pooled]
     maybe = torch.nonzero(reach_counts(maps, rig.root_cells, config.threshold) >= rig.root_min_hits).squeeze(1)
-    at = grid.grid.index_select(1, maybe)
+    at = grid.select(maybe).grid
     per_view = torch.cat([bilinear(m[None], at[v]) for v, m in enumerate(maps)])  # (V, M), 0 where a view does not see
     # Counted in uint8 (a rig has far fewer than 256 views): summing the bools as int64 took twice as long.
     hits = (per_view >= config.threshold).view(torch.uint8).sum(0, dtype=torch.uint8)
     active = (hits >= rig.root_min_hits[maybe]) & (per_view.sum(0) >= rig.root_min_sum[maybe])
     candidates = maybe[active]  # (A0,)
-    sub = SamplingGrid(grid=grid.grid.index_select(1, candidates), seen=grid.seen.index_select(1, candidates))
-    feats = backproject(pooled, sub, min_views=config.min_views, threshold=config.threshold)  # (A0, J)
+    feats = backproject(
+        pooled, grid.select(candidates), min_views=config.min_views, threshold=config.threshold
+    )  # (A0, J)
     keep = feats.amax(dim=1) > 0
     linear = rig.root_index[candidates[keep]]
     X, Y, Z = rig.root_space.shape
