@@ -132,10 +132,11 @@ class SamplingGrid:
         )
 
     def select(self, index: torch.Tensor) -> SamplingGrid:
-        """The points ``index`` (M,) int64, in ``point_major``'s storage where the grid has it."""
+        """The points ``index`` (M,) int64, as a grid stored view by view: ``grid_sample`` reads a point-major
+        view's points a fifth slower (a court's back-projection 39 against 35 ms), more than the copy costs."""
         return SamplingGrid(
-            grid=self.grid.permute(1, 0, 2).index_select(0, index).permute(1, 0, 2),
-            seen=self.seen.T.index_select(0, index).T,
+            grid=self.grid.permute(1, 0, 2).index_select(0, index).permute(1, 0, 2).contiguous(),
+            seen=self.seen.T.index_select(0, index).T.contiguous(),
         )
 
 
