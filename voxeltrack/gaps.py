@@ -49,7 +49,8 @@ def fill_gaps(tracks: Tracks, frame_rate: float, config: GapConfig | None = None
     added: dict[int, list[tuple[int, float, np.ndarray]]] = {}
     for track in tracks.ids.tolist():
         frames, joints, scores = tracks.trajectory(track)
-        for k in np.flatnonzero((np.diff(frames) > 1) & (np.diff(frames) <= longest + 1)).tolist():
+        step = np.diff(frames)
+        for k in np.flatnonzero((step > 1) & (step <= longest + 1)).tolist():
             a, b = int(frames[k]), int(frames[k + 1])
             for f in range(a + 1, b):
                 if f not in position:

@@ -200,6 +200,7 @@ def assign_joint_points(
         own_count = len(points)
         source = _member_pixels(cands, members)  # (V, M, 3) the candidates behind each 3D joint, NaN: none
         mirrored = np.zeros(len(points), bool)  # the other side's 3D joints (``_relabelled_points``)
+        mirror_at = np.zeros(0, np.int64)  # ... their indices among that type's 3D joints
         # A limb joint may take the other side's two-view 3D joint that a view's own label vouches for, where the
         # pose's other side as the tree placed it cannot reach it (below): two views with an arm left for right and
         # one with it right make only the swapped pair's 3D joints, each beyond an upper arm from the shoulder of
@@ -214,6 +215,7 @@ def assign_joint_points(
                 members = np.concatenate([members, flipped[1]], axis=1)
                 source = np.concatenate([source, flipped[2]], axis=1)
                 mirrored = np.concatenate([mirrored, np.ones(len(flipped[0]), bool)])
+                mirror_at = flipped[3]
         # The other side's 3D joints only where the pose's own type left it nothing near (the second round).
         near = (row_norm(joints[:, j][:, None] - points[None]) <= cfg.joint_gate_mm) & ~mirrored[None]  # (P, M)
         expected = joints[:, j]
@@ -293,7 +295,7 @@ def assign_joint_points(
                 obs[v, ps[at], j] = source[v, ms[at], :2]
                 weight[v, ps[at], j] = source[v, ms[at], 2]
             if mirrored[ms].any():
-                m_idx = flipped[3][ms[mirrored[ms]] - own_count]  # type: ignore[index]
+                m_idx = mirror_at[ms[mirrored[ms]] - own_count]
                 held.setdefault(FLIP[j], np.zeros(len(cache[FLIP[j]][0]), bool))[m_idx] = True
         held[j] = held.get(j, np.zeros(own_count, bool)) | taken[:own_count]
         if parent is not None and cfg.lone_view_gate_mm > 0:

@@ -13,9 +13,14 @@ from app.synthetic_session import SyntheticScene, make_walking_scene, write_resu
 from voxeltrack.errors import VoxelTrackError
 
 
-def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+def _scene(session) -> SyntheticScene:
+    """Two people walking, seen by the session's own cameras."""
     scene = make_walking_scene(views=len(session.cameras), people=2, frames=session.num_frames)
-    scene = SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
+    return SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
+
+
+def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
+    scene = _scene(session)
     for t in range(session.num_frames):
         if progress is not None:
             progress("frames", t + 1, session.num_frames)
@@ -26,8 +31,7 @@ def quick(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
 def walled(session, out_dir: Path, *, progress=None, should_stop=None) -> Path:
     """``quick``'s results with, in every frame, a root peak no track holds 100 mm inside the space's +x wall:
     what a run records of someone standing beyond that wall."""
-    scene = make_walking_scene(views=len(session.cameras), people=2, frames=session.num_frames)
-    scene = SyntheticScene(cameras=tuple(session.cameras), joints=scene.joints, space=scene.space)
+    scene = _scene(session)
     space = scene.space
     stray = space.center + space.R_world_space @ np.array([space.size[0] / 2 - 100.0, 0.0, 0.0])
     write_results(out_dir, scene, session=session.name, voxels=200, stray_peaks=stray[None])

@@ -244,7 +244,7 @@ def run(args: argparse.Namespace) -> str:
         threads=args.threads,
         continuity=ContinuityConfig(enabled=not args.no_continuity),
         despike=DespikeConfig(enabled=not args.no_despike),
-        gaps=GapConfig(max_gap_s=0.0 if args.no_gaps else GapConfig().max_gap_s),
+        gaps=GapConfig(max_gap_s=0.0) if args.no_gaps else GapConfig(),
     )
     estimator = load_estimator(config)  # the weights once for all sequences
     rows = []
